@@ -1,0 +1,1 @@
+"""Hardware abstraction layer: board wire protocol, transports, and the Backend interface."""

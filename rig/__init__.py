@@ -1,0 +1,1 @@
+"""Shared rig model: configuration schema and loader, Stewart kinematics, errors."""

@@ -1,0 +1,1 @@
+"""Run logs: schema, background writer, reader, and the CSV interchange format."""
