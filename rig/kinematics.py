@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import cos, sin
 
 import numpy as np
 
@@ -129,15 +130,49 @@ def leg_vectors(geom: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return d[..., None, :] + r - geom.base_joints, r
 
 
+def rotation_one(alpha: float, beta: float, gamma: float) -> np.ndarray:
+    """rotation() for one pose with scalar math (the per-tick fast path)."""
+    ca, sa, cb, sb, cg, sg = cos(alpha), sin(alpha), cos(beta), sin(beta), cos(gamma), sin(gamma)
+    return np.array([
+        [cb * cg, -cb * sg, sb],
+        [ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb],
+        [sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb],
+    ])
+
+
 def inverse(geom: Geometry, pose: np.ndarray) -> np.ndarray:
     """Leg lengths (..., 6), m, for poses (..., 6) measured from home (Eq. 2)."""
+    pose = np.asarray(pose, float)
+    if pose.ndim == 1:
+        R = rotation_one(pose[3], pose[4], pose[5])
+        L = geom.top_joints @ R.T + (pose[:3] + (0.0, 0.0, geom.home_height_m) - geom.base_joints)
+        return np.sqrt((L * L).sum(axis=1))
     L, _ = leg_vectors(geom, pose)
     return np.sqrt(np.einsum("...ij,...ij->...i", L, L))
+
+
+def _jacobian_one(geom: Geometry, pose: np.ndarray) -> np.ndarray:
+    a, b = pose[3], pose[4]
+    r = geom.top_joints @ rotation_one(a, b, pose[5]).T
+    L = r + (pose[:3] + (0.0, 0.0, geom.home_height_m) - geom.base_joints)
+    n = L / np.sqrt((L * L).sum(axis=1))[:, None]
+    moment = np.empty((6, 3))
+    moment[:, 0] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]
+    moment[:, 1] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
+    moment[:, 2] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
+    ca, sa, cb, sb = cos(a), sin(a), cos(b), sin(b)
+    T = np.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
+    J = np.empty((6, 6))
+    J[:, :3] = n
+    J[:, 3:] = moment @ T
+    return J
 
 
 def jacobian(geom: Geometry, pose: np.ndarray) -> np.ndarray:
     """J with l' = J q' (..., 6, 6); rows [n_i, (R p_i x n_i) T]."""
     pose = np.asarray(pose, float)
+    if pose.ndim == 1:
+        return _jacobian_one(geom, pose)
     L, r = leg_vectors(geom, pose)
     n = L / np.linalg.norm(L, axis=-1, keepdims=True)
     T = angular_rate_matrix(pose[..., 3], pose[..., 4])
@@ -181,6 +216,8 @@ def forward(geom: Geometry, lengths, guess=None, tol_m: float = 1e-9, max_iter: 
         if np.max(np.abs(residual)) < tol_m:
             J = jacobian(geom, q)
             return ForwardResult(q, iteration - 1, float(np.max(np.abs(residual))), float(np.linalg.cond(J)))
+        if np.max(np.abs(q)) > 10.0:
+            break
         J = jacobian(geom, q)
         try:
             q = q - np.linalg.solve(J, residual)
