@@ -97,6 +97,12 @@ class Backend(ABC):
     def close(self) -> None:
         """Valves to zero, enables off, ports released. Safe to call twice."""
 
+    def stop_now(self) -> None:
+        """Zero every valve immediately (within this tick), without waiting for replies.
+
+        Used by the supervisor on FAULT so valves close in the same tick; transports override it.
+        """
+
     def link_stats(self) -> dict:
         """Per board counters: frames_sent, frames_received, crc_errors, misses, late_replies, rtt_us p50/p99."""
         return {}
