@@ -1,0 +1,113 @@
+"""The run-log writer process: turns shared-memory blocks into Arrow IPC stream record batches on disk.
+
+Started by runlog.writer as `python -m runlog.writer_process PATH SHM_FD SOCK_FD N_SLOTS ROWS WIDTH`, the metadata
+JSON on stdin. It imports only numpy and pyarrow, so the loop's process never hosts a CPU-busy thread.
+"""
+from __future__ import annotations
+
+import json
+import mmap
+import signal
+import socket
+import struct
+import sys
+
+import numpy as np
+import pyarrow as pa
+
+from runlog.schema import TICK_COLUMNS, UNITS
+
+MSG = struct.Struct("<qq")  # loop -> writer (slot, n_rows); writer -> loop (kind, value)
+MESSAGE_MAX = 65536
+FINISH = -1  # slot value: write the end-of-stream marker and exit
+READY, FREED, DONE, FAILED = 1, 2, 3, 4  # writer -> loop kinds; FAILED is followed by the reason text
+CTL_SLOT, CTL_ROWS = 0, 1  # shared control words: slot being filled and its row count (crash recovery)
+CTL_BYTES = 16
+METADATA_KEY = b"platformd"
+
+
+def shared_size(shape: tuple[int, int, int]) -> int:
+    return CTL_BYTES + 8 * shape[0] * shape[1] * shape[2]
+
+
+def shared_views(buffer, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(control words int64[2], slots float64[n_slots, rows, width]) over the shared buffer."""
+    ctl = np.frombuffer(buffer, dtype=np.int64, count=2)
+    slots = np.frombuffer(buffer, dtype=np.float64, offset=CTL_BYTES, count=shape[0] * shape[1] * shape[2])
+    return ctl, slots.reshape(shape)
+
+
+def arrow_schema(metadata_json: str) -> pa.Schema:
+    fields = [pa.field(name, pa.float64(), nullable=False, metadata={"unit": UNITS.get(name, "")}) for name in TICK_COLUMNS]
+    return pa.schema(fields, metadata={METADATA_KEY: metadata_json.encode()})
+
+
+def write_options() -> pa.ipc.IpcWriteOptions:
+    codec = "zstd" if pa.Codec.is_available("zstd") else None
+    return pa.ipc.IpcWriteOptions(compression=codec)
+
+
+def block_batch(block: np.ndarray, schema: pa.Schema) -> pa.RecordBatch:
+    columns = np.ascontiguousarray(block.T)  # a private copy: the slot may be reused once it is freed
+    return pa.RecordBatch.from_arrays([pa.array(col) for col in columns], schema=schema)
+
+
+def main(argv: list[str]) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the loop, which then closes the log properly
+    path, shm_fd, sock_fd = argv[0], int(argv[1]), int(argv[2])
+    shape = tuple(int(v) for v in argv[3:6])
+    sock = socket.socket(fileno=sock_fd)
+    try:
+        metadata_json = sys.stdin.buffer.read().decode()
+        json.loads(metadata_json)
+        shared = mmap.mmap(shm_fd, shared_size(shape))
+        ctl, slots = shared_views(shared, shape)
+        schema = arrow_schema(metadata_json)
+        sink = pa.OSFile(path, "wb")  # unbuffered: each batch reaches the OS as soon as it is written
+        stream = pa.ipc.new_stream(sink, schema, options=write_options())
+        _send(sock, READY, 0)
+        _serve(sock, stream, schema, slots, ctl)
+        stream.close()
+        sink.close()
+    except Exception as exc:  # report any failure to the loop, which raises it at close
+        _send(sock, FAILED, 0, f"{type(exc).__name__}: {exc}".encode())
+        return 1
+    _send(sock, DONE, 0)
+    return 0
+
+
+def _serve(sock, stream, schema, slots, ctl) -> None:
+    last_slot = None
+    while True:
+        try:
+            data = sock.recv(MESSAGE_MAX)
+        except OSError:
+            data = b""
+        if not data:  # the loop's process died: save the block it was filling
+            _save_partial_block(stream, schema, slots, ctl, last_slot)
+            return
+        slot, n_rows = MSG.unpack(data)
+        if slot == FINISH:
+            return
+        if n_rows:
+            stream.write_batch(block_batch(slots[slot][:n_rows], schema))
+        last_slot = slot
+        _send(sock, FREED, slot)
+
+
+def _save_partial_block(stream, schema, slots, ctl, last_slot) -> None:
+    slot, n_rows = int(ctl[CTL_SLOT]), int(ctl[CTL_ROWS])
+    # slot == last_slot: killed after handing the block over but before starting the next one (already written)
+    if slot >= 0 and n_rows > 0 and slot != last_slot:
+        stream.write_batch(block_batch(slots[slot][:n_rows], schema))
+
+
+def _send(sock, kind: int, value: int, text: bytes = b"") -> None:
+    try:
+        sock.send(MSG.pack(kind, value) + text[: MESSAGE_MAX - MSG.size])
+    except OSError:
+        pass  # the loop is gone; the file is what matters
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
