@@ -1,0 +1,131 @@
+"""CAN transport: three boards on one python-can bus (any interface), messages encoded with hal/boards.dbc."""
+from __future__ import annotations
+
+import time
+
+import can
+import cantools
+
+from hal.backend import N_BOARDS, BackendError
+from hal.board_set import BoardSetBackend
+from hal.dbc import load_dbc
+from hal.ports_file import wait_for_ports_file
+from hal.protocol import CAN_ID_BASE, Message, MsgType, can_id, split_can_id
+
+
+class CanBackend(BoardSetBackend):
+    """Backend over python-can: one frame per message, id = 0x100 + board << 4 + type (see the DBC)."""
+
+    transport_name = "can"
+
+    def __init__(self, cfg, raw_log_path: str | None = None, **options):
+        super().__init__(cfg, raw_log_path=raw_log_path, **options)
+        self.db = load_dbc()
+        for bid in self.board_ids:
+            try:
+                self.db.get_message_by_frame_id(can_id(bid, MsgType.COMMAND))
+            except KeyError:
+                raise BackendError(f"board id {bid} has no messages in hal/boards.dbc") from None
+        self.bus: can.BusABC | None = None
+        self.recorder: can.Listener | None = None
+        self.channel = cfg.boards.can.channel
+        self.error_frames = 0
+        self.foreign_frames = 0
+        self.decode_errors = [0] * N_BOARDS
+
+    def _open_transport(self) -> None:
+        bus_cfg = self.boards.can
+        interface = bus_cfg.interface
+        if self.boards.ports_file:
+            entry = wait_for_ports_file(self.boards.ports_file, "can", self.boards.open_timeout_s)
+            self.channel = entry.get("channel", self.channel)
+            interface = entry.get("interface", interface)
+        try:
+            self.bus = can.Bus(
+                interface=interface,
+                channel=self.channel,
+                bitrate=bus_cfg.bitrate,
+                can_filters=[{"can_id": CAN_ID_BASE, "can_mask": 0x700, "extended": False}],
+                **bus_cfg.options,
+            )
+        except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+            raise BackendError(f"boards.can: cannot open interface {interface!r} channel {self.channel!r}: {exc}") from None
+        if self.raw_log_path:
+            self.recorder = can.Logger(self.raw_log_path)
+
+    def _close_transport(self) -> None:
+        if self.bus is not None:
+            try:
+                self.bus.shutdown()
+            except (can.CanError, OSError):
+                pass
+            self.bus = None
+        if self.recorder is not None:
+            self.recorder.stop()
+            self.recorder = None
+
+    def _send(self, index: int, mtype: MsgType, values: dict) -> bool:
+        if self.bus is None or self.disconnected[index]:
+            return False
+        frame_id = can_id(self.board_ids[index], mtype)
+        data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time())
+        try:
+            self.bus.send(msg, timeout=0.002)
+        except (can.CanError, OSError) as exc:
+            self._mark_disconnected(index, str(exc))
+            return False
+        if self.recorder is not None:
+            self.recorder.on_message_received(msg)
+        return True
+
+    def _receive(self, deadline: float) -> list[tuple[int, Message, float]]:
+        if self.bus is None:
+            return []
+        out = []
+        timeout = max(0.0, deadline - time.perf_counter())
+        while True:
+            try:
+                frame = self.bus.recv(timeout=timeout)
+            except (can.CanError, OSError) as exc:
+                for i in range(N_BOARDS):
+                    self._mark_disconnected(i, str(exc))
+                return out
+            if frame is None:
+                return out
+            t_rx = time.perf_counter()
+            if self.recorder is not None:
+                self.recorder.on_message_received(frame)
+            decoded = self._decode(frame)
+            if decoded is not None:
+                out.append((*decoded, t_rx))
+            timeout = 0.0  # got something: take what else is queued, then return
+
+    def _decode(self, frame: can.Message) -> tuple[int, Message] | None:
+        if frame.is_error_frame:
+            self.error_frames += 1
+            return None
+        board, code = split_can_id(frame.arbitration_id)
+        index = self.index_of_board.get(board)
+        if index is None or frame.is_extended_id or code not in MsgType._value2member_map_:
+            self.foreign_frames += 1
+            return None
+        try:
+            values = self.db.get_message_by_frame_id(frame.arbitration_id).decode(bytes(frame.data), scaling=False)
+        except (KeyError, cantools.database.DecodeError, ValueError):
+            self.decode_errors[index] += 1
+            return None
+        return index, Message(board, MsgType(code), values)
+
+    def _crc_errors(self, index: int) -> int:
+        return self.decode_errors[index]
+
+    def _where(self, i: int) -> str:
+        return f"{self.boards.can.interface}:{self.channel}"
+
+    def link_stats(self) -> dict:
+        out = super().link_stats()
+        for entry in out.values():  # bus-wide counters, repeated so every entry has the same keys
+            entry["bus_error_frames"] = self.error_frames
+            entry["bus_foreign_frames"] = self.foreign_frames
+        return out
