@@ -93,7 +93,7 @@ class SmcCylinder(Section):
     """Sliding mode parameters of one cylinder, one gain set per motion direction."""
 
     c_per_s: float = Field(20.0, gt=0, description="sliding surface slope c_j, 1/s")
-    m1_v: float = Field(-0.10, description="psi_f constant part M1, V")
+    m1_v: float = Field(-0.010, description="psi_f constant part M1, V")
     m2_v_per_m: float = Field(-2.0, description="psi_f error part M2, V/m")
     expansion: GainPair = GainPair()
     retraction: GainPair = GainPair()

@@ -1,0 +1,165 @@
+"""A whole run: pre-flight check, backend, log writer, the tick loop, signals, and the summary (JSON and table)."""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import structlog
+
+from controller.core import ControlCore
+from controller.driver import LoopStats, StatusLine, run_ticks
+from controller.realtime import DeadlineClock, FreeRunClock, FrozenGc, enter_realtime, leave_realtime
+from controller.safety import State
+from controller.trajectory import Reference, configured_reference, preflight
+from hal.factory import make_backend
+from rig.config import RigConfig
+
+log = structlog.get_logger("controller.job")
+
+
+def configure_logging(level: str = "info") -> None:
+    structlog.configure(
+        wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, level.upper())),
+        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
+        processors=[structlog.processors.add_log_level, structlog.processors.TimeStamper(fmt="iso"),
+                    structlog.dev.ConsoleRenderer(colors=False)],
+    )
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    log_path: str | None
+    exit_code: int
+
+
+class StopFlag:
+    """SIGINT/SIGTERM -> a smooth stop; a second signal is passed on (KeyboardInterrupt)."""
+
+    def __init__(self):
+        self.count = 0
+        self.previous = {}
+
+    def __call__(self) -> bool:
+        return self.count > 0
+
+    def _handle(self, signum, frame):
+        self.count += 1
+        if self.count > 1:
+            raise KeyboardInterrupt
+        log.info("signal.stop_requested", signal=signal.Signals(signum).name)
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
+def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, realtime: bool = True,
+            duration_s: float | None = None, summary_path: str | None = None, metadata: dict | None = None,
+            status: bool = True, write_log: bool = True, backend_options: dict | None = None) -> RunResult:
+    """Pre-flight check, then run `reference` through the normal loop on the configured backend."""
+    preflight(cfg, reference)
+    law_name = law or cfg.controller.law
+    core = ControlCore(cfg, reference, law_name)
+    rate = cfg.controller.rate_hz
+    approach_margin_s = 3.0 * cfg.cylinders.stroke_m / cfg.safety.home_speed_m_per_s + 2.0
+    limit_s = duration_s if duration_s is not None else reference.t[-1] + approach_margin_s
+    max_ticks = int(math.ceil(limit_s * rate)) + 1
+    backend = make_backend(cfg, **(backend_options or {}))
+    writer = None
+    if write_log:
+        from runlog.writer import open_run_log
+
+        writer = open_run_log(cfg, controller=law_name, **(metadata or {}))
+        print(f"log: {writer.path}", flush=True)
+    achieved = {}
+    stats = LoopStats(1)
+    clock = None
+    try:
+        boards = backend.open()
+        log.info("backend.open", transport=cfg.boards.transport, boards=boards)
+        with StopFlag() as stop:
+            if realtime and cfg.controller.realtime:
+                achieved = enter_realtime(cfg.controller.cpu)
+            clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
+            try:
+                with FrozenGc():
+                    stats = run_ticks(backend, core, writer, clock, max_ticks, stop, StatusLine(status))
+            finally:
+                if realtime and cfg.controller.realtime:
+                    leave_realtime()
+            if duration_s is not None and core.state not in (State.SAFE, State.FAULT):
+                log.info("run.duration_reached", seconds=duration_s)
+    finally:
+        backend.close()
+        log_path = str(writer.close()) if writer is not None else None
+    summary = build_summary(core, stats, clock, backend, log_path, achieved)
+    for fault in summary["faults"]:
+        log.error("supervisor.fault", **fault)
+    if summary_path:
+        Path(summary_path).write_text(json.dumps(summary, indent=2) + "\n")
+    return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)
+
+
+def build_summary(core: ControlCore, stats: LoopStats, clock, backend, log_path, achieved) -> dict:
+    sup = core.supervisor
+    return {
+        "ticks": stats.ticks,
+        "duration_s": round(stats.ticks * core.dt, 4),
+        "overruns": int(getattr(clock, "skipped", 0)),
+        "jitter_us": stats.percentiles("lateness_us"),
+        "tick_compute_us": stats.percentiles("compute_us"),
+        "tracking_error_mm": core.tracking_error_mm(),
+        "final_state": core.state.name,
+        "faults": [f.as_dict() for f in sup.faults],
+        "stroke_violations": sup.stroke_violations,
+        "link": backend.link_stats(),
+        "log_path": log_path,
+        "law": core.law.name,
+        "transitions": [{"tick": t, "from": a.name, "to": b.name, "cause": c} for t, a, b, c in sup.transitions],
+        "realtime": achieved,
+    }
+
+
+def print_summary_table(summary: dict, stream=sys.stdout) -> None:
+    w = stream.write
+    w("\n== run summary ==\n")
+    w(f"final state        {summary['final_state']}   law {summary['law']}   ticks {summary['ticks']}   duration {summary['duration_s']} s\n")
+    w(f"overruns           {summary['overruns']}   stroke violations {summary['stroke_violations']}\n")
+    for key in ("jitter_us", "tick_compute_us"):
+        v = summary[key]
+        w(f"{key:<18} p50 {v['p50']:>8.1f}   p99 {v['p99']:>8.1f}   max {v['max']:>8.1f}\n")
+    err = summary["tracking_error_mm"]
+    w("tracking error mm  " + "  ".join(f"c{i + 1}" .rjust(7) for i in range(6)) + "\n")
+    w("  rms              " + "  ".join(f"{x:7.3f}" for x in err["rms"]) + "\n")
+    w("  max              " + "  ".join(f"{x:7.3f}" for x in err["max"]) + "\n")
+    for fault in summary["faults"]:
+        w(f"FAULT at tick {fault['tick']}: {fault['fault']}: {fault['cause']}\n")
+    for board, link in (summary.get("link") or {}).items():
+        w(f"link {board}: {link}\n")
+    if summary.get("log_path"):
+        w(f"log                {summary['log_path']}\n")
+    stream.flush()
+
+
+def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: str | None = None) -> int:
+    """`platformd --config FILE`: the configured trajectory on the configured backend, in real time."""
+    configure_logging(cfg.logging.level)
+    reference = configured_reference(cfg)
+    result = execute(cfg, reference, duration_s=duration_s, summary_path=summary_path)
+    print_summary_table(result.summary)
+    return result.exit_code

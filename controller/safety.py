@@ -1,0 +1,162 @@
+"""Safety supervisor: states, plausibility and link checks on every tick, command clamps, latched faults."""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.backend import BoardStatus, DioIn, Feedback, LinkError
+from rig.config import RigConfig
+
+
+class State(enum.IntEnum):
+    INIT = 0
+    READY = 1
+    RUNNING = 2
+    STOPPING = 3
+    SAFE = 4
+    FAULT = 5
+
+
+class FaultFlag(enum.IntFlag):
+    ESTOP = 1
+    COMMS = 2
+    BOARD_FAULT = 4
+    LVDT_RAIL = 8
+    LVDT_JUMP = 16
+    LVDT_FROZEN = 32
+    VALVE_POWER = 64
+    SOFT_LIMIT = 128  # informational: a command was cut at a soft stroke limit
+    VELOCITY_LIMIT = 256  # informational: a command was cut at the velocity limit
+
+
+LATCHING = FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER
+
+
+@dataclass
+class Fault:
+    tick: int
+    flag: FaultFlag
+    cause: str
+
+    def as_dict(self) -> dict:
+        return {"tick": self.tick, "fault": self.flag.name, "cause": self.cause}
+
+
+class Supervisor:
+    """Checks feedback, owns the state machine, and clamps commands to the soft envelope."""
+
+    def __init__(self, cfg: RigConfig, board_cylinders: list[tuple[int, int]]):
+        sf, cyl = cfg.safety, cfg.cylinders
+        self.cfg = cfg
+        self.state = State.INIT
+        self.lo, self.hi = sf.stroke_margin_m, cyl.stroke_m - sf.stroke_margin_m
+        self.valve_limit = cyl.valve_limit_v
+        self.vel_limit = sf.velocity_limit_m_per_s
+        self.adc_max = (1 << cyl.adc_bits) - 1
+        self.board_of_cylinder = np.zeros(6, dtype=int)
+        for b, cyls in enumerate(board_cylinders):
+            for c in cyls:
+                self.board_of_cylinder[c - 1] = b
+        self.misses = np.zeros(3, dtype=int)
+        self.last_counts = np.full(6, -1, dtype=np.int64)
+        self.frozen_ticks = np.zeros(6, dtype=int)
+        self.last_pos = np.full(6, np.nan)
+        self.faults: list[Fault] = []
+        self.transitions: list[tuple[int, State, State, str]] = []
+        self.flags = 0
+        self.stroke_violations = 0
+
+    # -- state machine -------------------------------------------------
+    def to(self, state: State, tick: int, cause: str) -> None:
+        if state != self.state and self.state != State.FAULT:
+            self.transitions.append((tick, self.state, state, cause))
+            self.state = state
+
+    def fault(self, tick: int, flag: FaultFlag, cause: str) -> None:
+        if self.state == State.FAULT:
+            return
+        self.faults.append(Fault(tick, flag, cause))
+        self.flags |= flag
+        self.transitions.append((tick, self.state, State.FAULT, cause))
+        self.state = State.FAULT
+
+    def reset(self, tick: int, fb: Feedback) -> bool:
+        """Explicit recovery: leave FAULT for READY only if no fault condition is present now."""
+        if self.state != State.FAULT:
+            return True
+        self.misses[:] = 0
+        self.frozen_ticks[:] = 0
+        self.last_pos[:] = np.nan
+        saved = self.state
+        self.state = State.READY  # evaluate the checks as if running
+        cause = self._first_problem(tick, fb, np.zeros(6), dry_run=True)
+        if cause:
+            self.state = saved
+            return False
+        self.flags = 0
+        self.transitions.append((tick, State.FAULT, State.READY, "explicit reset"))
+        return True
+
+    # -- per tick ------------------------------------------------------
+    def check(self, tick: int, fb: Feedback, last_u: np.ndarray) -> None:
+        """Latch a FAULT if the feedback shows an e-stop, a dead link or an implausible sensor."""
+        if self.state in (State.FAULT, State.INIT):
+            return
+        self._first_problem(tick, fb, last_u, dry_run=False)
+
+    def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
+        link_ok = fb.link == LinkError.OK
+        self.misses = np.where(link_ok, 0, self.misses + 1)
+        for b in range(3):
+            fresh = link_ok[b]
+            if fresh and fb.dio_in[b] & DioIn.ESTOP:
+                return self._raise(tick, FaultFlag.ESTOP, f"e-stop pressed (board {b + 1})", dry_run)
+            if fresh and not fb.dio_in[b] & DioIn.VALVE_POWER_OK:
+                return self._raise(tick, FaultFlag.VALVE_POWER, f"valve power lost (board {b + 1})", dry_run)
+            if fb.link[b] == LinkError.FAULT or (fresh and fb.status[b] & BoardStatus.FAULT_LATCHED):
+                return self._raise(tick, FaultFlag.BOARD_FAULT, f"board {b + 1} reports a latched fault (status 0x{int(fb.status[b]):02x})", dry_run)
+            if self.misses[b] >= self.cfg.safety.comms_miss_limit:
+                return self._raise(tick, FaultFlag.COMMS, f"board {b + 1}: {self.misses[b]} consecutive ticks without a valid reply (last: {LinkError(int(fb.link[b])).name})", dry_run)
+        fresh_cyl = link_ok[self.board_of_cylinder]
+        counts = fb.adc_counts
+        for c in range(6):
+            if not fresh_cyl[c]:
+                continue
+            if counts[c] <= 0 or counts[c] >= self.adc_max:
+                return self._raise(tick, FaultFlag.LVDT_RAIL, f"cylinder {c + 1}: LVDT at the ADC rail ({int(counts[c])} counts): wire break?", dry_run)
+            if abs(fb.position_m[c] - self.last_pos[c]) > self.cfg.safety.lvdt_jump_m:
+                return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (fb.position_m[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
+        if not dry_run:
+            hard = np.abs(last_u) > 0.2 * self.valve_limit
+            same = (counts == self.last_counts) & fresh_cyl & hard
+            self.frozen_ticks = np.where(same, self.frozen_ticks + 1, 0)
+            stuck = np.flatnonzero(self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks)
+            if stuck.size:
+                c = stuck[0]
+                return self._raise(tick, FaultFlag.LVDT_FROZEN, f"cylinder {c + 1}: LVDT frozen at {int(counts[c])} counts for {self.frozen_ticks[c]} ticks while commanded {last_u[c]:+.2f} V", dry_run)
+            self.last_counts = np.where(fresh_cyl, counts, self.last_counts)
+            self.last_pos = np.where(fresh_cyl, fb.position_m, self.last_pos)
+        return ""
+
+    def _raise(self, tick, flag, cause, dry_run) -> str:
+        if not dry_run:
+            self.fault(tick, flag, cause)
+        return cause
+
+    def clamp(self, u: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """Valve limit, no push past a soft stroke limit, no push to a higher speed past the velocity limit."""
+        u = np.clip(u, -self.valve_limit, self.valve_limit)
+        past_hi, past_lo = pos > self.hi, pos < self.lo
+        if past_hi.any() or past_lo.any():
+            self.stroke_violations += int(past_hi.sum() + past_lo.sum())
+            cut = (past_hi & (u > 0)) | (past_lo & (u < 0))
+            if cut.any():
+                self.flags |= FaultFlag.SOFT_LIMIT
+                u = np.where(cut, 0.0, u)
+        fast = (np.abs(vel) > self.vel_limit) & (u * vel > 0)
+        if fast.any():
+            self.flags |= FaultFlag.VELOCITY_LIMIT
+            u = np.where(fast, 0.0, u)
+        return u
