@@ -129,7 +129,7 @@ class Supervisor:
             if abs(fb.position_m[c] - self.last_pos[c]) > self.cfg.safety.lvdt_jump_m:
                 return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (fb.position_m[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
         if not dry_run:
-            hard = np.abs(last_u) > 0.2 * self.valve_limit
+            hard = np.abs(last_u) > 0.05 * self.valve_limit
             same = (counts == self.last_counts) & fresh_cyl & hard
             self.frozen_ticks = np.where(same, self.frozen_ticks + 1, 0)
             stuck = np.flatnonzero(self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks)
