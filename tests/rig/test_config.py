@@ -57,3 +57,9 @@ def test_cli_bad_config_exits_2_without_traceback(tmp_path, capsys):
 def test_missing_config_file_exits_2(capsys):
     assert main(["--config", "/nonexistent/rig.toml"]) == 2
     assert "cannot read config" in capsys.readouterr().err
+
+
+def test_config_doc_is_current():
+    from rig.config_doc import render
+
+    assert (ROOT / "docs" / "config.md").read_text() == render(), "regenerate: python -m rig.config_doc > docs/config.md"

@@ -1,0 +1,68 @@
+"""Generate docs/config.md from the rig.toml schema, so every key is documented with its default and limits."""
+from __future__ import annotations
+
+import sys
+
+from pydantic import BaseModel
+
+from rig.config import RigConfig, _unwrap_model
+
+INTRO = """# rig.toml reference
+
+Generated from the schema by `python -m rig.config_doc > docs/config.md` (a test checks it is current).
+Units are SI (m, rad, s, V, N, kg); where a key could be ambiguous its name carries the unit.
+Unknown keys are rejected with a "did you mean" suggestion; errors name the file, line and dotted key path.
+Shipped configs: `config/sim.toml` (default, in-process simulation), `config/paper.toml` (the paper's values),
+`config/rig-serial.toml`, `config/rig-can.toml` (the real boards), `config/hil-serial.toml`, `config/hil-can.toml`
+(the board emulator of `platformd sim-boards`).
+"""
+
+
+def constraints(field) -> str:
+    parts = []
+    for meta in field.metadata:
+        for name, symbol in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            value = getattr(meta, name, None)
+            if value is not None:
+                parts.append(f"{symbol} {value}")
+    return ", ".join(parts)
+
+
+def type_name(annotation) -> str:
+    text = getattr(annotation, "__name__", None) or str(annotation)
+    text = text.replace("typing.", "").replace("Literal", "one of ")
+    text = text.replace("tuple[float, float, float]", "xyz").replace("tuple[xyz, xyz, xyz, xyz, xyz, xyz]", "6 x [x, y, z]")
+    return text if len(text) <= 60 else "array (see meaning)"
+
+
+def section_rows(model: type[BaseModel], prefix: str, out: list[str], nested: list[tuple[str, type[BaseModel]]]) -> None:
+    for name, field in model.model_fields.items():
+        sub = _unwrap_model(field.annotation)
+        key = f"{prefix}.{name}" if prefix else name
+        if sub is not None:
+            nested.append((key, sub))
+            continue
+        default = field.default
+        out.append(f"| `{key}` | {type_name(field.annotation)} | `{default!r}` | {constraints(field)} | {field.description or ''} |")
+
+
+def render() -> str:
+    lines = [INTRO]
+    queue: list[tuple[str, type[BaseModel]]] = [("", RigConfig)]
+    while queue:
+        prefix, model = queue.pop(0)
+        rows: list[str] = []
+        nested: list[tuple[str, type[BaseModel]]] = []
+        section_rows(model, prefix, rows, nested)
+        if rows:
+            lines.append(f"\n## `[{prefix}]`\n" if prefix else "\n## top level\n")
+            if model.__doc__:
+                lines.append(model.__doc__.strip().splitlines()[0] + "\n")
+            lines.append("| key | type | default | range | meaning |\n|---|---|---|---|---|")
+            lines.extend(rows)
+        queue = nested + queue
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.stdout.write(render())
