@@ -31,6 +31,8 @@ class FaultFlag(enum.IntFlag):
     VELOCITY_LIMIT = 256  # informational: a command was cut at the velocity limit
 
 
+_OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)
+_ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(BoardStatus.FAULT_LATCHED)
 LATCHING = FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER
 
 
@@ -107,34 +109,39 @@ class Supervisor:
         self._first_problem(tick, fb, last_u, dry_run=False)
 
     def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
-        link_ok = fb.link == LinkError.OK
+        """The first fault condition in this feedback (vectorised; messages built only when something is wrong)."""
+        link_ok = fb.link == _OK
         self.misses = np.where(link_ok, 0, self.misses + 1)
-        for b in range(3):
-            fresh = link_ok[b]
-            if fresh and fb.dio_in[b] & DioIn.ESTOP:
-                return self._raise(tick, FaultFlag.ESTOP, f"e-stop pressed (board {b + 1})", dry_run)
-            if fresh and not fb.dio_in[b] & DioIn.VALVE_POWER_OK:
-                return self._raise(tick, FaultFlag.VALVE_POWER, f"valve power lost (board {b + 1})", dry_run)
-            if fb.link[b] == LinkError.FAULT or (fresh and fb.status[b] & BoardStatus.FAULT_LATCHED):
-                return self._raise(tick, FaultFlag.BOARD_FAULT, f"board {b + 1} reports a latched fault (status 0x{int(fb.status[b]):02x})", dry_run)
-            if self.misses[b] >= self.cfg.safety.comms_miss_limit:
-                return self._raise(tick, FaultFlag.COMMS, f"board {b + 1}: {self.misses[b]} consecutive ticks without a valid reply (last: {LinkError(int(fb.link[b])).name})", dry_run)
+        dio, status = fb.dio_in.astype(np.int64), fb.status.astype(np.int64)
+        board_checks = (
+            (link_ok & ((dio & _ESTOP) != 0), FaultFlag.ESTOP, lambda b: f"e-stop pressed (board {b + 1})"),
+            (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost (board {b + 1})"),
+            ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
+             lambda b: f"board {b + 1} reports a latched fault (status 0x{int(fb.status[b]):02x})"),
+            (self.misses >= self.cfg.safety.comms_miss_limit, FaultFlag.COMMS,
+             lambda b: f"board {b + 1}: {self.misses[b]} consecutive ticks without a valid reply (last: {LinkError(int(fb.link[b])).name})"),
+        )
+        for mask, flag, message in board_checks:
+            if mask.any():
+                return self._raise(tick, flag, message(int(np.argmax(mask))), dry_run)
         fresh_cyl = link_ok[self.board_of_cylinder]
         counts = fb.adc_counts
-        for c in range(6):
-            if not fresh_cyl[c]:
-                continue
-            if counts[c] <= 0 or counts[c] >= self.adc_max:
-                return self._raise(tick, FaultFlag.LVDT_RAIL, f"cylinder {c + 1}: LVDT at the ADC rail ({int(counts[c])} counts): wire break?", dry_run)
-            if abs(fb.position_m[c] - self.last_pos[c]) > self.cfg.safety.lvdt_jump_m:
-                return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (fb.position_m[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
+        rail = fresh_cyl & ((counts <= 0) | (counts >= self.adc_max))
+        if rail.any():
+            c = int(np.argmax(rail))
+            return self._raise(tick, FaultFlag.LVDT_RAIL, f"cylinder {c + 1}: LVDT at the ADC rail ({int(counts[c])} counts): wire break?", dry_run)
+        step = np.abs(fb.position_m - self.last_pos)
+        jump = fresh_cyl & (step > self.cfg.safety.lvdt_jump_m)  # NaN (no previous sample) compares False
+        if jump.any():
+            c = int(np.argmax(jump))
+            return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (fb.position_m[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
         if not dry_run:
             hard = np.abs(last_u) > 0.05 * self.valve_limit
             same = (counts == self.last_counts) & fresh_cyl & hard
             self.frozen_ticks = np.where(same, self.frozen_ticks + 1, 0)
-            stuck = np.flatnonzero(self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks)
-            if stuck.size:
-                c = stuck[0]
+            stuck = self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks
+            if stuck.any():
+                c = int(np.argmax(stuck))
                 return self._raise(tick, FaultFlag.LVDT_FROZEN, f"cylinder {c + 1}: LVDT frozen at {int(counts[c])} counts for {self.frozen_ticks[c]} ticks while commanded {last_u[c]:+.2f} V", dry_run)
             self.last_counts = np.where(fresh_cyl, counts, self.last_counts)
             self.last_pos = np.where(fresh_cyl, fb.position_m, self.last_pos)

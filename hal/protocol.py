@@ -7,6 +7,7 @@ docs/protocol.md is the human-readable spec; hal/boards.dbc is generated from ME
 from __future__ import annotations
 
 import binascii
+import functools
 import enum
 from dataclasses import dataclass
 
@@ -54,9 +55,9 @@ class MessageSpec:
     signals: tuple[Signal, ...]
     comment: str
 
-    @property
+    @functools.cached_property
     def length(self) -> int:
-        """Body length in bytes (sequence number included)."""
+        """Body length in bytes (sequence number included); cached: it sits on the per-tick path."""
         return max(s.start + s.bits for s in self.signals) // 8
 
 
