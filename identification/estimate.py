@@ -1,0 +1,205 @@
+"""Identification API: per-cylinder, per-direction (wn, zeta) from recorded arrays, by method 'oe' (default), 'paper' or 'scm'.
+
+Python API (used by the diagnosis):
+
+    from identification.estimate import identify_arrays
+    est = identify_arrays(t, ref, pos, u, kp=25.0, command_delay_ticks=1, method="oe")
+    est.expansion.wn, est.expansion.zeta, est.expansion.wn_std, est.expansion.zeta_std
+    est.retraction.wn, ...; est.fit_rms_m
+
+t (n,) s at a constant rate; ref, pos (n,) stroke positions in m; u (n,) valve commands in V or
+None. The record must hold a periodic test signal (TSP or multisine, >= 1 full period, better 2);
+give period_samples / lead_in_samples when known, otherwise they are found from ref. Methods:
+- 'paper': pre-processor + compression + Bode comparison + cross-correlation maximisation
+  (paper section 2.2), one model per direction; ignores the loop's sampling and delay.
+- 'scm': compression of the whole response, one model for both directions (Table 1's baseline).
+- 'oe': switched output-error fit of the exact sampled loop (identification.oe), initialised from
+  'paper'; returns the plant's Eq. (19) values per direction with standard deviations.
+`identify_record` does the same for several cylinders of one record at once (faster for 'oe').
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from identification.compress import PulseResponse, compress
+from identification.layout import LayoutError, SignalLayout, find_layout
+from identification.oe import OeProblem, fit_oe, problem_from_record, simulate
+from identification.paper_fit import PaperFit, paper_fit
+from identification.preprocess import SplitResponse, preprocess
+from rig.errors import UserError
+
+METHODS = ("oe", "paper", "scm")
+DEFAULT_METHOD = "oe"
+
+
+class EstimateError(UserError):
+    """The record cannot be identified (bad arrays, unknown method)."""
+
+
+@dataclass(frozen=True)
+class DirectionEstimate:
+    """Closed-loop natural frequency (rad/s) and damping ratio of one motion direction, with standard deviations."""
+
+    wn: float
+    zeta: float
+    wn_std: float | None = None
+    zeta_std: float | None = None
+
+
+@dataclass
+class PaperPipeline:
+    """Intermediate results of the paper's pipeline on one cylinder (for the report)."""
+
+    split: SplitResponse
+    pulse_expansion: PulseResponse
+    pulse_retraction: PulseResponse
+    pulse_whole: PulseResponse
+    expansion: PaperFit
+    retraction: PaperFit
+    whole: PaperFit
+
+
+@dataclass
+class CylinderEstimate:
+    """Estimates of one cylinder and what they came from."""
+
+    cylinder: int
+    method: str
+    expansion: DirectionEstimate
+    retraction: DirectionEstimate
+    fit_rms_m: float
+    layout: SignalLayout
+    bias_m_per_s2: float = 0.0
+    paper: PaperPipeline | None = None
+    span: slice = field(default_factory=lambda: slice(0))
+    model_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def eq21(kp_v_per_m: float, k_ksv_n_per_v: float, wn: float, zeta: float) -> tuple[float, float]:
+    """Equivalent mass M_TL (kg) and damping C_TL (kg/s) of Eq. (21)."""
+    stiffness = kp_v_per_m * k_ksv_n_per_v
+    mass = stiffness / wn**2
+    return mass, 2.0 * zeta * np.sqrt(stiffness * mass)
+
+
+def run_paper_pipeline(ref: np.ndarray, pos: np.ndarray, layout: SignalLayout, rate_hz: float, window_s: float = 7.0) -> PaperPipeline:
+    """Pre-processor, compression and the paper's fit on the last full period."""
+    w = layout.window
+    split = preprocess(pos[w])
+    window_s = min(window_s, 0.5 * layout.period / rate_hz)
+    pulses = [compress(part, ref[w], rate_hz, window_s) for part in (split.upper, split.lower, pos[w] - split.centre_m)]
+    fits = [paper_fit(p) for p in pulses]
+    return PaperPipeline(split, *pulses, *fits)
+
+
+def check_arrays(t, ref, pos, u) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, float]:
+    """(n, c) float arrays and the sample period; raises EstimateError on shape, NaN or irregular time."""
+    t = np.asarray(t, float)
+    ref = np.asarray(ref, float).reshape(len(t), -1)
+    pos = np.asarray(pos, float).reshape(len(t), -1)
+    if u is not None:
+        u = np.asarray(u, float).reshape(len(t), -1)
+    for name, arr in (("t", t), ("ref", ref), ("pos", pos)) + ((("u", u),) if u is not None else ()):
+        if not np.all(np.isfinite(arr)):
+            raise EstimateError(f"{name} contains NaN or infinite values")
+    steps = np.diff(t)
+    if len(t) < 16 or np.any(steps <= 0):
+        raise EstimateError("t must be increasing and hold at least 16 samples")
+    dt = float(np.median(steps))
+    if np.max(np.abs(steps - dt)) > 0.05 * dt:
+        raise EstimateError(f"t is not at a constant rate (steps {steps.min():.6f}..{steps.max():.6f} s)")
+    return t, ref, pos, u, dt
+
+
+def fit_span(layout: SignalLayout, n: int, rate_hz: float) -> tuple[int, int, int]:
+    """(start, score_from, end) of the OE span: up to 1 s of hold before the signal, up to 1 s after."""
+    hold = min(layout.start, int(rate_hz))
+    start = layout.start - hold
+    score_from = layout.start if hold >= int(0.3 * rate_hz) else start + int(0.5 * rate_hz)
+    end = min(n, layout.end + int(rate_hz))
+    return start, score_from, end
+
+
+def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, method: str = DEFAULT_METHOD,
+                    cylinders: list[int] | None = None, period_samples: int | None = None,
+                    lead_in_samples: int | None = None) -> list[CylinderEstimate]:
+    """Estimates for every column of (n, c) arrays; cylinders labels the columns (default 1..c)."""
+    if method not in METHODS:
+        raise EstimateError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if kp <= 0:
+        raise EstimateError(f"kp_v_per_m = {kp}: the P gain of the identification run must be positive")
+    t, ref, pos, u, dt = check_arrays(t, ref, pos, u)
+    rate = 1.0 / dt
+    labels = list(cylinders) if cylinders is not None else list(range(1, ref.shape[1] + 1))
+    layouts = []
+    for col, label in enumerate(labels):
+        try:
+            layouts.append(find_layout(ref[:, col], period_samples, lead_in_samples))
+        except LayoutError as exc:
+            raise LayoutError(f"cylinder {label}: {exc}") from None
+    papers = [run_paper_pipeline(ref[:, c], pos[:, c], layouts[c], rate) for c in range(len(labels))]
+    init = np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0] for p in papers])
+    if method == "scm":
+        init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0] for p in papers])
+    groups: dict[tuple[int, int, int], list[int]] = {}
+    for c, lay in enumerate(layouts):
+        groups.setdefault(fit_span(lay, len(t), rate), []).append(c)
+    out: list[CylinderEstimate | None] = [None] * len(labels)
+    for (start, score_from, end), cols in groups.items():
+        problem = problem_from_record(ref[:, cols], pos[:, cols], None if u is None else u[:, cols], kp, dt,
+                                      command_delay_ticks, start, score_from, end)
+        if method == "oe":
+            fit = fit_oe(problem, init[cols])
+            params, stds, model, rms = fit.params, fit.stds, fit.model_pos, fit.rms_m
+        else:
+            params, stds = init[cols], None
+            model = simulate(problem, params)
+            rms = np.sqrt(np.mean((model - problem.pos)[:, problem.score_from:] ** 2, axis=1))
+        for i, c in enumerate(cols):
+            out[c] = make_estimate(labels[c], method, params[i], None if stds is None else stds[i], float(rms[i]),
+                                   layouts[c], papers[c], slice(start, end), model[i])
+    return out
+
+
+def make_estimate(label, method, params, stds, rms, layout, paper, span, model) -> CylinderEstimate:
+    def direction(k):
+        if stds is None:
+            return DirectionEstimate(float(params[k]), float(params[k + 1]))
+        return DirectionEstimate(float(params[k]), float(params[k + 1]), float(stds[k]), float(stds[k + 1]))
+    return CylinderEstimate(label, method, direction(0), direction(2), rms, layout, float(params[4]), paper, span, model)
+
+
+def identify_arrays(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, method: str = DEFAULT_METHOD,
+                    period_samples: int | None = None, lead_in_samples: int | None = None) -> CylinderEstimate:
+    """Estimates of one cylinder from 1-D arrays (see the module docstring)."""
+    ref = np.asarray(ref, float).ravel()
+    if np.asarray(pos).size != ref.size or (u is not None and np.asarray(u).size != ref.size) or np.asarray(t).size != ref.size:
+        raise EstimateError("t, ref, pos and u must have the same length")
+    return identify_record(t, ref[:, None], np.asarray(pos, float).reshape(-1, 1),
+                           None if u is None else np.asarray(u, float).reshape(-1, 1), kp, command_delay_ticks,
+                           method, [1], period_samples, lead_in_samples)[0]
+
+
+def direction_entry(est: DirectionEstimate, kp: float, k_ksv: float) -> dict:
+    mass, damping = eq21(kp, k_ksv, est.wn, est.zeta)
+    return {"wn": est.wn, "zeta": est.zeta, "M_TL": float(mass), "C_TL": float(damping),
+            "wn_std": est.wn_std, "zeta_std": est.zeta_std}
+
+
+def result_document(estimates: list[CylinderEstimate], kp: float, method: str, k_ksv_expansion: float,
+                    k_ksv_retraction: float, **extra) -> dict:
+    """The identification.json document (keys fixed by issue #7; extra top-level keys are informative)."""
+    return {
+        "kp_v_per_m": kp,
+        "method": method,
+        "cylinders": [
+            {"cylinder": e.cylinder,
+             "expansion": direction_entry(e.expansion, kp, k_ksv_expansion),
+             "retraction": direction_entry(e.retraction, kp, k_ksv_retraction),
+             "fit_rms_m": e.fit_rms_m}
+            for e in estimates
+        ],
+        **extra,
+    }

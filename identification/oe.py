@@ -1,0 +1,144 @@
+"""Default estimator 'oe': switched second-order output-error fit of the sampled P loop over the whole record.
+
+For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g) of identification.loop_model are
+fitted with scipy.optimize.least_squares so that the simulated closed loop, driven by the recorded
+reference with the log's Kp and command delay, reproduces the measured positions. All cylinders
+are fitted in one problem whose Jacobian is block diagonal; every residual evaluation simulates the
+base parameters and the forward-difference perturbations in one batch (the loop costs the same
+for 6 or 36 trajectories), so the Jacobian comes at no extra cost. Uncertainties: the Gauss-Newton
+covariance s^2 (J^T J)^-1 per cylinder with s^2 from the residuals, inflated by the residuals'
+correlation time (1 + 2 sum of their autocorrelation), since closed-loop filtered sensor noise is
+not white.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from identification.loop_model import simulate_p_loop
+
+N_PARAMS = 5
+LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0])
+UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0])
+REL_STEP = 1e-6
+
+
+@dataclass(frozen=True)
+class OeProblem:
+    """Arrays of one fit: the simulated span [start, end) and the residual span [score_from, end)."""
+
+    ref: np.ndarray  # (c, n) reference over the simulated span
+    pos: np.ndarray  # (c, n) measured positions over the simulated span
+    u_before: np.ndarray | None  # (c, d) commands applied over the first d ticks
+    kp: float
+    dt: float
+    delay: int
+    score_from: int  # index into the span
+
+
+@dataclass(frozen=True)
+class OeFit:
+    """Fitted parameters (c, 5), their standard deviations, the model response and the RMS misfit per cylinder."""
+
+    params: np.ndarray
+    stds: np.ndarray
+    model_pos: np.ndarray  # (c, n)
+    rms_m: np.ndarray
+    evaluations: int
+
+
+def problem_from_record(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, kp: float, dt: float, delay: int,
+                        start: int, score_from: int, end: int) -> OeProblem:
+    """Cut (n, c) record arrays to the span and work out the commands pending at its start."""
+    ref_s = np.ascontiguousarray(ref[start:end].T)
+    pos_s = np.ascontiguousarray(pos[start:end].T)
+    u_before = None
+    if delay:
+        idx = np.arange(start - delay, start)
+        if u is not None and idx[0] >= 0:
+            u_before = u[idx].T.copy()
+        else:
+            safe = np.clip(idx, 0, None)
+            u_before = (kp * (ref[safe] - pos[safe])).T.copy()
+    return OeProblem(ref_s, pos_s, u_before, kp, dt, delay, score_from - start)
+
+
+def simulate(problem: OeProblem, params: np.ndarray) -> np.ndarray:
+    """Model positions (B, n) for params (B, 5), B a multiple of the cylinder count (cylinder-major repeats)."""
+    cylinders = problem.ref.shape[0]
+    repeats = params.shape[0] // cylinders
+    ref = np.repeat(problem.ref, repeats, axis=0)
+    y0 = np.repeat(problem.pos[:, 0], repeats)
+    u_before = np.repeat(problem.u_before, repeats, axis=0) if problem.u_before is not None else None
+    return simulate_p_loop(ref, params, problem.kp, problem.dt, problem.delay, y0, u_before)
+
+
+def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> OeFit:
+    """Least-squares fit of (c, 5) parameters starting from init (c, 5)."""
+    cylinders = problem.ref.shape[0]
+    measured = problem.pos[:, problem.score_from:]
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
+
+    def evaluate(flat):
+        key = flat.tobytes()
+        if key not in cache:
+            theta = flat.reshape(cylinders, N_PARAMS)
+            batch = np.repeat(theta, N_PARAMS + 1, axis=0).reshape(cylinders, N_PARAMS + 1, N_PARAMS)
+            for j in range(N_PARAMS):
+                batch[:, j + 1, j] += steps[:, j]
+            sim = simulate(problem, batch.reshape(-1, N_PARAMS))[:, problem.score_from:]
+            sim = sim.reshape(cylinders, N_PARAMS + 1, -1)
+            residual = sim[:, 0] - measured
+            jac_blocks = (sim[:, 1:] - sim[:, :1]) / steps[:, :, None]  # (c, p, m)
+            cache.clear()
+            cache[key] = (residual, jac_blocks)
+        return cache[key]
+
+    def fun(flat):
+        return evaluate(flat)[0].ravel()
+
+    def jac(flat):
+        blocks = evaluate(flat)[1]
+        m = blocks.shape[2]
+        full = np.zeros((cylinders * m, cylinders * N_PARAMS))
+        for c in range(cylinders):
+            full[c * m:(c + 1) * m, c * N_PARAMS:(c + 1) * N_PARAMS] = blocks[c].T
+        return full
+
+    x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9).ravel()
+    result = least_squares(fun, x0, jac=jac, bounds=(np.tile(LOWER, cylinders), np.tile(UPPER, cylinders)),
+                           x_scale="jac", max_nfev=max_evaluations, xtol=1e-10, ftol=1e-12, gtol=1e-10)
+    residual, blocks = evaluate(result.x)
+    params = result.x.reshape(cylinders, N_PARAMS)
+    stds = np.vstack([parameter_std(residual[c], blocks[c]) for c in range(cylinders)])
+    model = simulate(problem, params)
+    return OeFit(params, stds, model, np.sqrt(np.mean(residual**2, axis=1)), int(result.nfev))
+
+
+def parameter_std(residual: np.ndarray, jac_rows: np.ndarray) -> np.ndarray:
+    """Standard deviations from the Gauss-Newton covariance, inflated for correlated residuals."""
+    m, p = len(residual), jac_rows.shape[0]
+    s2 = float(residual @ residual) / max(m - p, 1)
+    info = jac_rows @ jac_rows.T
+    try:
+        cov = np.linalg.inv(info) * s2 * correlation_time(residual)
+    except np.linalg.LinAlgError:
+        return np.full(p, np.inf)
+    return np.sqrt(np.clip(np.diag(cov), 0, None))
+
+
+def correlation_time(residual: np.ndarray, max_lag: int = 200) -> float:
+    """1 + 2 * sum of the residual autocorrelation up to its first zero crossing (>= 1)."""
+    r = residual - residual.mean()
+    n = len(r)
+    spec = np.fft.rfft(r, 2 * n)
+    acf = np.fft.irfft(np.abs(spec) ** 2)[:min(max_lag, n)]
+    if acf[0] <= 0:
+        return 1.0
+    acf = acf / acf[0]
+    below = np.flatnonzero(acf[1:] <= 0)
+    stop = below[0] + 1 if len(below) else len(acf)
+    return max(1.0, 1.0 + 2.0 * float(acf[1:stop].sum()))

@@ -1,0 +1,49 @@
+"""Synthetic identify runs for tests and the Table 1 bench: the nominal direction-dependent plant under the sampled P loop.
+
+Independent of the estimator's exact-ZOH model (identification.loop_model): the plant is
+integrated on a fine sub-step grid with the mode chosen by the sign of velocity at each sub-step,
+and the controller sees the LVDT through noise and an ADC quantiser, as on the rig.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retraction: tuple[float, float], kp: float,
+                         rate_hz: float = 100.0, delay_ticks: int = 1, noise_m: float = 5e-5, adc_lsb_m: float = 0.33 / 4096,
+                         substeps: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Measured positions and commands (both (n, c)) of P-controlled cylinders following ref (n, c) in m.
+
+    expansion / retraction: (wn rad/s, zeta) of Eq. 19 per direction (the same for every column).
+    """
+    ref = np.atleast_2d(np.asarray(ref, float).T).T
+    n, cols = ref.shape
+    rng = np.random.default_rng(seed)
+    a = {+1: expansion[0] ** 2 / kp, -1: retraction[0] ** 2 / kp}
+    b = {+1: 2 * expansion[1] * expansion[0], -1: 2 * retraction[1] * retraction[0]}
+    h = 1.0 / rate_hz / substeps
+    decay = {s: np.exp(-b[s] * h) for s in (1, -1)}
+    pos = ref[0].copy()
+    vel = np.zeros(cols)
+    measured = np.empty((n, cols))
+    commands = np.empty((n, cols))
+    queue = [np.zeros(cols)] * delay_ticks
+    for k in range(n):
+        reading = pos + noise_m * rng.standard_normal(cols)
+        if adc_lsb_m > 0:
+            reading = np.round(reading / adc_lsb_m) * adc_lsb_m
+        measured[k] = reading
+        commands[k] = kp * (ref[k] - reading)
+        queue.append(commands[k])
+        u = queue.pop(0)
+        for _ in range(substeps):
+            sign = np.where(vel > 0, 1, np.where(vel < 0, -1, np.sign(u)))
+            out = sign > 0
+            a_s = np.where(out, a[1], a[-1])
+            b_s = np.where(out, b[1], b[-1])
+            dec = np.where(out, decay[1], decay[-1])
+            v_inf = a_s * u / b_s
+            new_vel = v_inf + (vel - v_inf) * dec
+            pos = pos + v_inf * h + (vel - v_inf) * (1 - dec) / b_s
+            vel = new_vel
+    return measured, commands
