@@ -9,7 +9,7 @@ from controller.trajectory import Reference, move_between
 from hal.backend import Command, DioOut, Feedback
 from hal.calibration import Calibration
 from rig.config import RigConfig
-from runlog.schema import COLUMN_INDEX, TICK_COLUMNS
+from runlog.schema import COLUMN_INDEX, SEGMENTS, TICK_COLUMNS
 
 ENABLED = np.full(3, int(DioOut.VALVE_ENABLE | DioOut.PUMP_ENABLE), dtype=np.uint8)
 DISABLED = np.zeros(3, dtype=np.uint8)
@@ -173,6 +173,7 @@ class ControlCore:
         row[LINK] = fb.link
         row[DIO] = fb.dio_in
         row[STATUS] = fb.status
+        row[COLUMN_INDEX["segment"]] = SEGMENTS.get(self.segment_name, 0) if j >= 0 else 0
 
     def tracking_error_mm(self) -> dict:
         n = max(self.error_n, 1)

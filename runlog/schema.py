@@ -23,8 +23,12 @@ TICK_COLUMNS: list[str] = (
     + _per_cylinder("dir")  # +1 expansion gain set, -1 retraction
     + _per_cylinder("s")  # sliding surface, m/s
     + ["link_1", "link_2", "link_3", "dio_in_1", "dio_in_2", "dio_in_3", "status_1", "status_2", "status_3"]
+    + ["segment"]  # which part of the run the reference row belongs to: SEGMENTS code, 0 = none (not moving)
 )
 COLUMN_INDEX = {name: i for i, name in enumerate(TICK_COLUMNS)}
+
+# Codes of the "segment" column: the approach move to the reference start, the reference itself, the move home.
+SEGMENTS = {"approach": 1, "main": 2, "home": 3}
 
 UNITS = {
     "t": "s", "tick": "1", "state": "enum SupervisorState", "fault_flags": "bits", "wake_lateness_us": "us",
@@ -38,3 +42,4 @@ for _i in (1, 2, 3):
     UNITS[f"link_{_i}"] = "enum LinkError"
     UNITS[f"dio_in_{_i}"] = "bits DioIn"
     UNITS[f"status_{_i}"] = "bits BoardStatus"
+UNITS["segment"] = "enum runlog.schema.SEGMENTS (0 none, 1 approach, 2 main, 3 home)"
