@@ -1,0 +1,177 @@
+"""`platformd replay LOG [--json]`: re-run the controller on a log's recorded feedback and compare its commands bit for bit."""
+from __future__ import annotations
+
+import copy
+import sys
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.commands.common import print_json
+from runlog.reader import LogError, RunLog, read_log
+from runlog.schema import SEGMENTS
+
+SHOWN_MISMATCHES = 10
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("log", metavar="LOG", help="run log file or directory (its newest log)")
+    parser.add_argument("--json", action="store_true", help='print {"ticks": .., "mismatches": ..} as one JSON line')
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value before replaying (e.g. controller.kp_v_per_m=30); repeatable")
+
+
+@dataclass
+class ReplayResult:
+    ticks: int
+    mismatches: int  # (tick, cylinder) pairs whose command differs from the recorded one
+    first: list[dict] = field(default_factory=list)  # the first mismatches: tick, cylinder, expected, got
+    first_state_difference: dict | None = None
+    reference: str = ""  # how the main reference was rebuilt
+
+    def as_dict(self) -> dict:
+        return {"ticks": self.ticks, "mismatches": self.mismatches, "first": self.first,
+                "first_state_difference": self.first_state_difference, "reference": self.reference}
+
+
+def run(args) -> int:
+    log = read_log(args.log)
+    result = replay(log, parse_overrides(args.set))
+    if args.json:
+        print_json({"ticks": result.ticks, "mismatches": result.mismatches})
+    else:
+        print_report(log, result)
+    return 1 if result.mismatches else 0
+
+
+def print_report(log: RunLog, result: ReplayResult, stream=sys.stdout) -> None:
+    stream.write(f"replay {log.path}: {result.ticks} ticks, law {log.controller}, reference {result.reference}\n")
+    for m in result.first:
+        stream.write(f"  mismatch tick {m['tick']} cylinder {m['cylinder']}: expected {m['expected']!r} got {m['got']!r}\n")
+    if result.first_state_difference:
+        d = result.first_state_difference
+        stream.write(f"  state differs first at tick {d['tick']}: expected {d['expected']} got {d['got']}\n")
+    verdict = "identical commands" if not result.mismatches else f"{result.mismatches} mismatching commands"
+    stream.write(f"{verdict}\n")
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """["a.b=1", ...] -> nested dict with TOML-typed values."""
+    import tomllib
+
+    from rig.config import merge_tables
+    from rig.errors import UserError
+
+    merged: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. controller.kp_v_per_m=30")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()
+        nested = parsed
+        for part in reversed(key.strip().split(".")):
+            nested = {part: nested}
+        merged = merge_tables(merged, nested)
+    return merged
+
+
+# --- the replay ----------------------------------------------------------------------------------
+
+def replay(log: RunLog, overrides: dict | None = None) -> ReplayResult:
+    """Feed every recorded row's feedback to a fresh ControlCore and compare its valve commands with the log's."""
+    from controller.core import ControlCore
+    from controller.safety import State
+
+    if log.source_format != "arrow":
+        raise LogError(log.path, "replay needs a platformd run log (.arrows): a CSV lacks the board feedback "
+                       "(links, digital inputs, status) the supervisor acts on")
+    cfg = config_of(log, overrides)
+    reference, how = main_reference(cfg, log)
+    core = ControlCore(cfg, reference, log.controller)
+    rows = np.column_stack([log.column(name) for name in log.columns]) if log.n_ticks else np.zeros((0, 0))
+    index = {name: i for i, name in enumerate(log.columns)}
+    result = ReplayResult(ticks=log.n_ticks, mismatches=0, reference=how)
+    u_cols = [index[f"u_{c}"] for c in range(1, 7)]
+    previous_state = None
+    for k in range(log.n_ticks):
+        row = rows[k]
+        tick = int(row[index["tick"]])
+        fb = feedback_of(row, index, rows[k - 1] if k else None)
+        recorded_state = int(row[index["state"]])
+        if recorded_state == State.STOPPING and previous_state == State.RUNNING and _stop_was_requested(core, tick, fb):
+            core.request_stop(tick, "signal (replayed)")
+        command = core.step(tick, fb)
+        _compare(result, tick, row[u_cols], command.valve_v)
+        if result.first_state_difference is None and int(core.state) != recorded_state:
+            result.first_state_difference = {"tick": tick, "expected": State(recorded_state).name, "got": core.state.name}
+        previous_state = recorded_state
+    return result
+
+
+def _compare(result: ReplayResult, tick: int, expected: np.ndarray, got: np.ndarray) -> None:
+    differ = np.flatnonzero(expected != got)
+    result.mismatches += len(differ)
+    for i in differ[: max(0, SHOWN_MISMATCHES - len(result.first))]:
+        result.first.append({"tick": tick, "cylinder": int(i) + 1, "expected": float(expected[i]), "got": float(got[i])})
+
+
+def _stop_was_requested(core, tick: int, fb) -> bool:
+    """The log starts STOPPING here: by the trajectory's end (the core gets there alone) or by a signal?"""
+    from controller.safety import State
+
+    probe = copy.deepcopy(core)
+    probe.step(tick, fb)
+    return probe.state != State.STOPPING
+
+
+def config_of(log: RunLog, overrides: dict | None = None):
+    from rig.config import config_from_dict, merge_tables
+
+    raw = log.metadata.get("config")
+    if not isinstance(raw, dict):
+        raise LogError(log.path, "the log's metadata has no config: cannot rebuild the controller")
+    if overrides:
+        raw = merge_tables(raw, overrides)
+    return config_from_dict(raw, log.metadata.get("config_source", f"{log.path} (metadata)"))
+
+
+def main_reference(cfg, log: RunLog):
+    """The reference the run followed: regenerated from the config when it was a pose trajectory, else the logged rows."""
+    from controller.trajectory import Reference, configured_reference
+    from rig.errors import UserError
+
+    segment = log.column("segment") if log.has("segment") else None
+    main = np.flatnonzero(segment == SEGMENTS["main"]) if segment is not None else np.zeros(0, int)
+    pose_given = main.size == 0 or np.isfinite(log.column("pose_d_u")[main]).any()
+    if pose_given:
+        try:
+            return configured_reference(cfg), "regenerated from the config's trajectory"
+        except UserError as exc:
+            if main.size == 0:
+                raise LogError(log.path, f"cannot rebuild the reference: {exc}") from None
+    if main.size == 0:
+        raise LogError(log.path, "the log has no rows of the main reference (segment column) to replay against")
+    columns = {p: np.column_stack([log.column(f"{p}_{c}")[main] for c in range(1, 7)]) for p in ("ref", "ref_vel", "ref_acc")}
+    pose = np.column_stack([log.column(f"pose_d_{d}")[main] for d in ("u", "v", "w", "alpha", "beta", "gamma")])
+    t = np.arange(main.size) * cfg.period_s
+    return Reference(t, columns["ref"], columns["ref_vel"], columns["ref_acc"], pose), "the logged main-segment rows"
+
+
+def feedback_of(row: np.ndarray, index: dict, previous: np.ndarray | None):
+    """The Feedback the loop received in this tick, rebuilt from the logged row (dac counts: the previous command)."""
+    from hal.backend import Feedback
+
+    def span(prefix: str, n: int, dtype=np.float64):
+        start = index[f"{prefix}_1"]
+        return row[start: start + n].astype(dtype)
+
+    dac_start = index["dac_1"]
+    dac = previous[dac_start: dac_start + 6].astype(np.int64) if previous is not None else np.zeros(6, np.int64)
+    return Feedback(
+        position_m=span("pos", 6), adc_counts=span("adc", 6, np.int64), dac_counts=dac,
+        dio_in=span("dio_in", 3, np.int64), status=span("status", 3, np.int64),
+        seq_echo=np.zeros(3, np.int64), board_time_us=np.zeros(3, np.int64), link=span("link", 3, np.int64),
+    )

@@ -1,0 +1,113 @@
+"""Replay: a fresh controller fed a log's feedback reproduces its commands bit for bit; a changed gain does not."""
+import json
+
+import numpy as np
+import pytest
+
+from controller.cli import main
+from controller.commands.replay import replay
+from controller.core import ControlCore
+from controller.driver import run_ticks
+from controller.realtime import FreeRunClock
+from controller.trajectory import configured_reference, reference_from_strokes
+from hal.backend import Backend, DioIn, DioOut, Feedback
+from hal.calibration import Calibration
+from rig.config import parse_config
+from runlog.reader import read_log
+from runlog.writer import open_run_log
+
+CONFIG = """
+name = "replay-test"
+[controller]
+law = "%s"
+[trajectory]
+kind = "sine"
+duration_s = 1.5
+ramp_s = 0.3
+amplitude = [0.0, 0.0, 0.02, 0.0, 0.0, 0.0]
+frequency_hz = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+[logging]
+dir = "%s"
+"""
+
+
+class RateLimitedPlant(Backend):
+    """Six cylinders whose speed follows the valve command (first order), read through the LVDT calibration."""
+
+    def __init__(self, cfg, start_stroke=0.14):
+        self.cal, self.dt = Calibration(cfg.cylinders), cfg.period_s
+        self.x = np.full(6, start_stroke) + 0.001 * np.arange(6)
+        self.v = np.zeros(6)
+        self.tick = 0
+
+    def open(self):
+        return [{"board": b + 1} for b in range(3)]
+
+    def close(self):
+        pass
+
+    def exchange(self, cmd):
+        counts = self.cal.volts_to_counts(cmd.valve_v)
+        u = np.where(np.repeat((cmd.dio_out & DioOut.VALVE_ENABLE) > 0, 2), self.cal.counts_to_volts(counts), 0.0)
+        adc = self.cal.m_to_counts(self.x)
+        fb = Feedback(self.cal.counts_to_m(adc), adc, counts, np.full(3, int(DioIn.VALVE_POWER_OK), dtype=np.int64),
+                      np.zeros(3, np.int64), np.full(3, self.tick), np.full(3, self.tick * 10_000), np.zeros(3, np.int64))
+        self.v += (0.02 * u - self.v) * 0.3
+        self.x += self.v * self.dt
+        self.tick += 1
+        return fb
+
+
+def record(tmp_path, law="smc", strokes=None, stop_at=None, max_ticks=2000):
+    cfg = parse_config(CONFIG % (law, tmp_path))
+    reference = configured_reference(cfg) if strokes is None else reference_from_strokes(cfg, strokes)
+    core = ControlCore(cfg, reference, law)
+    writer = open_run_log(cfg, controller=law)
+    stop = (lambda: False) if stop_at is None else (lambda: core.row[1] >= stop_at - 1)
+    run_ticks(RateLimitedPlant(cfg), core, writer, FreeRunClock(), max_ticks, stop)
+    return read_log(writer.close())
+
+
+@pytest.fixture(scope="module")
+def smc_log(tmp_path_factory):
+    return record(tmp_path_factory.mktemp("smc"))
+
+
+def test_replay_of_an_smc_run_is_bit_exact(smc_log):
+    segments = set(np.unique(smc_log.column("segment")).tolist())
+    assert {1.0, 2.0, 3.0} <= segments  # approach, main and home were all exercised
+    assert np.abs(smc_log.u(3)).max() > 0.1
+    result = replay(smc_log)
+    assert result.ticks == smc_log.n_ticks and result.mismatches == 0, result.first
+    assert result.first_state_difference is None
+    assert "regenerated" in result.reference
+
+
+def test_changed_gain_makes_replay_fail(smc_log, capsys):
+    result = replay(smc_log, {"controller": {"smc": {"cylinder": [{"c_per_s": 21.0}] * 6}}})
+    assert result.mismatches > 0 and result.first[0]["cylinder"] >= 1
+    changed = "controller.smc.cylinder=[" + ",".join(["{c_per_s = 21.0}"] * 6) + "]"
+    assert main(["replay", str(smc_log.path), "--json", "--set", changed]) == 1
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["mismatches"] == result.mismatches
+
+
+def test_replay_command_passes_and_prints_json(smc_log, capsys):
+    assert main(["replay", str(smc_log.path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"ticks": smc_log.n_ticks, "mismatches": 0}
+
+
+def test_p_run_on_a_stroke_reference_replays_from_logged_rows(tmp_path):
+    t = np.arange(120) * 0.01
+    strokes = 0.15 + 0.01 * np.sin(2 * np.pi * t)[:, None] * np.ones(6)
+    log = record(tmp_path, law="p", strokes=strokes)
+    result = replay(log)
+    assert result.mismatches == 0 and "logged" in result.reference
+    assert replay(log, {"controller": {"kp_v_per_m": 25.5}}).mismatches > 0
+
+
+def test_run_stopped_by_a_signal_replays(tmp_path):
+    log = record(tmp_path, stop_at=150)
+    states = log.column("state")
+    assert log.n_ticks > 150 and np.any(np.diff(log.column("segment")) > 0)
+    result = replay(log)
+    assert result.mismatches == 0 and result.first_state_difference is None, (result.first, states[145:155])
