@@ -49,23 +49,25 @@ class SlidingMode:
     def reset(self, pos, vel) -> None:
         self.direction = np.ones(N)
 
-    def _switch(self, name: str, product: np.ndarray, expanding: np.ndarray) -> np.ndarray:
+    def _switched(self, name: str, x: np.ndarray, switching: np.ndarray, expanding: np.ndarray) -> np.ndarray:
+        """psi x with psi = value 1 if s x > 0 else value 2, written as mean x + half-difference |x| sign(s).
+
+        With sign(s) this is exactly Eq. (24); with the boundary layer, sat(s / phi) replaces sign(s)
+        in every switching term, so the whole law is continuous inside the layer.
+        """
         exp, ret = self.gains["expansion"][name], self.gains["retraction"][name]
         first = np.where(expanding, exp[0], ret[0])
         second = np.where(expanding, exp[1], ret[1])
-        return np.where(product > 0, first, second)
+        return 0.5 * (first + second) * x + 0.5 * (first - second) * np.abs(x) * switching
 
     def compute(self, pos, vel, ref_pos, ref_vel, ref_acc):
         self.direction = direction_with_hysteresis(self.direction, ref_vel, self.band)
         expanding = self.direction > 0
         e = pos - ref_pos
         s = (vel - ref_vel) + self.c * e
-        psi_a = self._switch("alpha", s * e, expanding)
-        psi_b = self._switch("beta", s * ref_vel, expanding)
-        psi_g = self._switch("gamma", s * ref_acc, expanding)
         switching = np.clip(s / self.phi, -1.0, 1.0) if self.phi > 0 else np.sign(s)
-        psi_f = (self.m1 + self.m2 * np.abs(e)) * switching
-        u = psi_a * e + psi_f + psi_b * ref_vel + psi_g * ref_acc
+        u = (self._switched("alpha", e, switching, expanding) + (self.m1 + self.m2 * np.abs(e)) * switching
+             + self._switched("beta", ref_vel, switching, expanding) + self._switched("gamma", ref_acc, switching, expanding))
         return u, s, self.direction
 
 

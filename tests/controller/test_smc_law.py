@@ -50,8 +50,11 @@ def test_boundary_layer_makes_switching_term_continuous():
     z = np.zeros(6)
     e = 1e-4
     u_small, s, _ = smc.compute(z + e, z, z, z, z)
-    # |s| = c e = 0.002 < phi: psi_f scaled by s / phi instead of sign(s)
-    np.testing.assert_allclose(u_small, -25 * e + (-0.01 - 2 * e) * (20 * e / 0.1))
+    # |s| = c e = 0.002 < phi: sat(s / phi) = 0.02 replaces sign(s) in every switching term
+    k = 20 * e / 0.1
+    np.testing.assert_allclose(u_small, 0.5 * (-25 + 17) * e + 0.5 * (-25 - 17) * e * k + (-0.01 - 2 * e) * k)
+    u_out, _, _ = smc.compute(z + 0.01, z, z, z, z)  # outside the layer: Eq. (24) exactly
+    np.testing.assert_allclose(u_out, -25 * 0.01 + (-0.01 - 2 * 0.01))
 
 
 def test_p_law_is_eq19():
