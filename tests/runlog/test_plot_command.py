@@ -11,7 +11,7 @@ def write_identify_csv(path, n=200):
     pos = 0.15 + 0.008 * np.sin(2 * np.pi * t - 0.5)
     u = 25.0 * (ref - pos)
     lines = [f"# format: {FORMAT}", "# rate_hz: 100", "# controller: p", "# kp_v_per_m: 25", "# signal: scm",
-             "t,ref_2,pos_2,u_2"] + [f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in zip(t, ref, pos, u)]
+             "t,ref_2,pos_2,u_2"] + [f"{a!r},{b!r},{c!r},{d!r}" for a, b, c, d in zip(t.tolist(), ref.tolist(), pos.tolist(), u.tolist())]
     path.write_text("\n".join(lines) + "\n")
     return path
 
