@@ -29,6 +29,7 @@ from rig.config import RigConfig
 log = structlog.get_logger("hal")
 
 CHANNELS_PER_BOARD = 2
+SEND_FAILURES_TO_DISCONNECT = 25  # consecutive failed writes (a quarter second at 100 Hz) mean the link is gone
 
 
 class BoardSetBackend(Backend):
@@ -51,6 +52,7 @@ class BoardSetBackend(Backend):
         self.index_of_board = {bid: i for i, bid in enumerate(self.board_ids)}
         self.stats = [BoardLinkStats() for _ in self.board_ids]
         self.disconnected = [False] * N_BOARDS
+        self._send_failures = [0] * N_BOARDS
         self.last_fault: list[dict | None] = [None] * N_BOARDS
         self.watchdog_ms = max(1, min(65535, round(cfg.safety.watchdog_timeout_s * 1000)))
         self._seq = 0
@@ -67,7 +69,7 @@ class BoardSetBackend(Backend):
         raise NotImplementedError
 
     def _send(self, index: int, mtype: MsgType, values: dict) -> bool:
-        """Send one message to board `index`; False when the link is gone (never raises)."""
+        """Send one message to board `index`; never raises: calls _send_ok or _send_failed and returns which."""
         raise NotImplementedError
 
     def _receive(self, deadline: float) -> list[tuple[int, Message, float]]:
@@ -95,14 +97,15 @@ class BoardSetBackend(Backend):
         dio_out = np.asarray(cmd.dio_out, dtype=np.int64) & 0xFF
         t_sent = np.zeros(N_BOARDS)
         pending = set()
+        link = np.full(N_BOARDS, LinkError.MISS, dtype=np.int64)
         for i in range(N_BOARDS):
             if self._send_command(i, seq, dac, int(dio_out[i])):
                 t_sent[i] = time.perf_counter()
                 pending.add(i)
-        link = np.full(N_BOARDS, LinkError.MISS, dtype=np.int64)
-        for i in range(N_BOARDS):
-            if self.disconnected[i]:
+            elif self.disconnected[i]:
                 link[i] = LinkError.DISCONNECTED
+            else:
+                self.stats[i].misses += 1  # the write failed: nothing to wait for this tick
         fb = self._copy_last(dac)
         deadline = time.perf_counter() + self.boards.reply_timeout_s
         stale_seen = set()
@@ -204,8 +207,9 @@ class BoardSetBackend(Backend):
         for _attempt in range(self.boards.config_retries):
             seq = self._next_seq()
             if not self._send(i, mtype, dict(values, seq=seq)):
-                return None
-            self.stats[i].frames_sent += 1
+                if self.disconnected[i]:
+                    return None
+                continue
             deadline = time.perf_counter() + self.boards.config_reply_timeout_s
             while time.perf_counter() < deadline:
                 for j, msg, _t in self._receive(deadline):
@@ -230,10 +234,7 @@ class BoardSetBackend(Backend):
         if self.disconnected[i]:
             return False
         ch0, ch1 = self.channel_cyl[i]
-        ok = self._send(i, MsgType.COMMAND, {"seq": seq, "dac0": int(dac[ch0]), "dac1": int(dac[ch1]), "dio_out": dio_out})
-        if ok:
-            self.stats[i].frames_sent += 1
-        return ok
+        return self._send(i, MsgType.COMMAND, {"seq": seq, "dac0": int(dac[ch0]), "dac1": int(dac[ch1]), "dio_out": dio_out})
 
     def _is_current_feedback(self, i: int, msg: Message, seq: int) -> bool:
         self.stats[i].frames_received += 1
@@ -305,6 +306,17 @@ class BoardSetBackend(Backend):
             board_time_us=np.zeros(N_BOARDS, dtype=np.int64),
             link=np.full(N_BOARDS, LinkError.MISS, dtype=np.int64),
         )
+
+    def _send_failed(self, i: int, reason: str, permanent: bool = False) -> None:
+        """A write failed: a timeout is a miss this tick; a lasting or hard failure is a disconnect."""
+        self.stats[i].send_errors += 1
+        self._send_failures[i] += 1
+        if permanent or self._send_failures[i] >= SEND_FAILURES_TO_DISCONNECT:
+            self._mark_disconnected(i, reason)
+
+    def _send_ok(self, i: int) -> None:
+        self._send_failures[i] = 0
+        self.stats[i].frames_sent += 1
 
     def _mark_disconnected(self, i: int, reason: str) -> None:
         if not self.disconnected[i]:

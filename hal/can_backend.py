@@ -13,6 +13,9 @@ from hal.ports_file import wait_for_ports_file
 from hal.protocol import CAN_ID_BASE, Message, MsgType, can_id, split_can_id
 
 
+SEND_TIMEOUT_S = 0.003
+
+
 class CanBackend(BoardSetBackend):
     """Backend over python-can: one frame per message, id = 0x100 + board << 4 + type (see the DBC)."""
 
@@ -71,10 +74,11 @@ class CanBackend(BoardSetBackend):
         data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
         msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time())
         try:
-            self.bus.send(msg, timeout=0.002)
+            self.bus.send(msg, timeout=SEND_TIMEOUT_S)
         except (can.CanError, OSError) as exc:
-            self._mark_disconnected(index, str(exc))
+            self._send_failed(index, str(exc))  # a full tx queue or a slow adapter: lasting failure = gone
             return False
+        self._send_ok(index)
         if self.recorder is not None:
             self.recorder.on_message_received(msg)
         return True

@@ -18,6 +18,7 @@ class BoardLinkStats:
         self.stale = 0
         self.faults_reported = 0
         self.disconnects = 0
+        self.send_errors = 0
         self._rtt_us = np.zeros(RTT_WINDOW)
         self._rtt_count = 0
 
@@ -40,6 +41,7 @@ class BoardLinkStats:
             "stale": self.stale,
             "faults_reported": self.faults_reported,
             "disconnects": self.disconnects,
+            "send_errors": self.send_errors,
             "rtt_us": {"p50": _round(p50), "p99": _round(p99), "samples": int(rtt.size)},
         }
 

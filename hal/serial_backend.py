@@ -7,7 +7,7 @@ import time
 import serial
 
 from hal.backend import N_BOARDS, BackendError
-from hal.board_set import BoardSetBackend, log
+from hal.board_set import BoardSetBackend
 from hal.ports_file import wait_for_ports_file
 from hal.protocol import FrameDecoder, Message, MsgType, encode_frame
 from hal.raw_capture import SerialCapture
@@ -26,6 +26,7 @@ class SerialBackend(BoardSetBackend):
         self.decoders = [FrameDecoder() for _ in range(N_BOARDS)]
         self.port_names = [b.port for b in cfg.boards.board]
         self.capture: SerialCapture | None = None
+        self.low_latency = [False] * N_BOARDS
 
     def _open_transport(self) -> None:
         if self.boards.ports_file:
@@ -49,11 +50,13 @@ class SerialBackend(BoardSetBackend):
             port = serial.serial_for_url(name, baudrate=self.boards.baud, timeout=0, write_timeout=0.005)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BackendError(f"boards.board[{i}].port = {name!r}: cannot open: {exc}") from None
+        self.low_latency[i] = False
         if self.boards.low_latency:
             try:
                 port.set_low_latency_mode(True)
+                self.low_latency[i] = True
             except (AttributeError, OSError, ValueError, NotImplementedError):
-                log.debug("serial_low_latency_unsupported", port=name)  # ptys and loop:// have none
+                pass  # ptys and loop:// have no such mode; USB adapters with ASYNC_LOW_LATENCY do
         port.reset_input_buffer()
         return port
 
@@ -76,9 +79,13 @@ class SerialBackend(BoardSetBackend):
         frame = encode_frame(self.board_ids[index], mtype, values)
         try:
             port.write(frame)
-        except (serial.SerialException, OSError) as exc:
-            self._mark_disconnected(index, str(exc))
+        except serial.SerialTimeoutException as exc:
+            self._send_failed(index, str(exc))
             return False
+        except (serial.SerialException, OSError) as exc:
+            self._send_failed(index, str(exc), permanent=True)
+            return False
+        self._send_ok(index)
         if self.capture is not None:
             self.capture.record(self.board_ids[index], "tx", frame)
         return True
@@ -136,6 +143,11 @@ class SerialBackend(BoardSetBackend):
 
     def _where(self, i: int) -> str:
         return self.port_names[i]
+
+    def _open_board(self, i: int) -> dict:
+        info = super()._open_board(i)
+        info["low_latency"] = self.low_latency[i]
+        return info
 
     def link_stats(self) -> dict:
         out = super().link_stats()

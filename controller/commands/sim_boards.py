@@ -1,0 +1,128 @@
+"""`platformd sim-boards --config C`: run the three emulated boards (ptys or CAN) for hardware-in-the-loop runs."""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+import tomllib
+
+from controller.commands.common import add_config_argument
+from rig.config import RigConfig, load_config, merge_tables, parse_config
+from rig.errors import UserError
+
+
+def add_arguments(parser) -> None:
+    add_config_argument(parser)
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.add_argument("--ports-file", metavar="PATH", help="write the device paths here (default: boards.ports_file)")
+    parser.add_argument("--plant", choices=("sim", "integrator"), help="override boards.emulator.plant")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="config override in TOML syntax, e.g. boards.emulator.faults.drop_rate=0.01 (repeatable)",
+    )
+
+
+def run(args) -> int:
+    cfg = _config(args)
+    ports_file = args.ports_file or cfg.boards.ports_file
+    from hal.ports_file import remove_ports_file, write_ports_file
+    from sim_backend.emulator import BoardEmulator, make_plant
+
+    transport = _make_transport(cfg)
+    emulator = BoardEmulator(cfg, _plant(cfg, make_plant), transport)
+    entry = transport.ports_entry()
+    _announce(entry, ports_file)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if ports_file:
+        write_ports_file(ports_file, entry)
+    started = time.monotonic()
+    try:
+        emulator.run(stop, args.duration)
+    finally:
+        if ports_file:
+            remove_ports_file(ports_file)
+        transport.close()
+    print(
+        f"sim-boards: stopped after {time.monotonic() - started:.1f} s, {emulator.commands_received} commands, "
+        f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms, {emulator.stalls} stalls > 5 ms",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _config(args) -> RigConfig:
+    overrides: dict = {}
+    for item in args.set:
+        overrides = merge_tables(overrides, _override(item))
+    if args.plant:
+        overrides = merge_tables(overrides, {"boards": {"emulator": {"plant": args.plant}}})
+    if not overrides:
+        return load_config(args.config)
+    base = load_config(args.config)  # reports file errors with the file's own lines first
+    return parse_config(open(args.config, encoding="utf-8").read(), base.source, overrides)
+
+
+def _override(item: str) -> dict:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. boards.emulator.faults.drop_rate=0.01")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # a bare word is taken as a string
+    table: dict = {}
+    node = table
+    parts = key.strip().split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = parsed
+    return table
+
+
+def _make_transport(cfg: RigConfig):
+    from sim_backend.emulator_transport import CanBusTransport, PtyTransport, SlcanTransport
+
+    ids = [b.id for b in cfg.boards.board]
+    if cfg.boards.transport == "serial":
+        return PtyTransport(ids, seed=cfg.boards.emulator.faults.seed)
+    if cfg.boards.transport != "can":
+        raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: sim-boards emulates 'serial' or 'can' boards")
+    interface = cfg.boards.can.interface
+    if interface == "slcan":
+        return SlcanTransport(ids)
+    if interface == "virtual":
+        raise UserError(
+            f"{cfg.source}: boards.can.interface = 'virtual' only reaches buses in the same process; "
+            "for a separate sim-boards process use interface = 'slcan' (the emulator acts as the adapter)"
+        )
+    import can
+
+    try:
+        bus = can.Bus(interface=interface, channel=cfg.boards.can.channel, bitrate=cfg.boards.can.bitrate, **cfg.boards.can.options)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+        raise UserError(f"{cfg.source}: boards.can: cannot open {interface!r} channel {cfg.boards.can.channel!r}: {exc}") from None
+    return CanBusTransport(bus, ids, interface, cfg.boards.can.channel)
+
+
+def _plant(cfg: RigConfig, make_plant):
+    try:
+        return make_plant(cfg)
+    except ImportError as exc:
+        raise UserError(
+            f"{cfg.source}: boards.emulator.plant = {cfg.boards.emulator.plant!r}: plant unavailable ({exc}); "
+            "use --plant integrator for the simple test plant"
+        ) from None
+
+
+def _announce(entry: dict, ports_file: str) -> None:
+    if entry["transport"] == "serial":
+        for board, path in entry["ports"].items():
+            print(f"sim-boards: board {board} on {path}")
+    else:
+        print(f"sim-boards: CAN boards on {entry['interface']} channel {entry['channel']}")
+    if ports_file:
+        print(f"sim-boards: device paths written to {ports_file}")
+    sys.stdout.flush()

@@ -1,0 +1,296 @@
+"""Board firmware emulator: three boards speaking hal.protocol, driving the plant in real (wall-clock) time.
+
+BoardFirmware is one board's firmware as docs/protocol.md specifies it (identify, configure, command
+with watchdog kick, clear-fault, latched faults, DIO, ADC quantisation). BoardEmulator runs three of
+them on one transport (ptys, a python-can bus, slcan over a pty; see emulator_transport.py) and
+advances the shared plant to the wall clock in whole integration steps between messages.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import structlog
+
+from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
+from hal.calibration import Calibration
+from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType
+from rig.config import RigConfig
+from sim_backend.emulator_faults import FaultInjector
+
+log = structlog.get_logger("emulator")
+
+DEFAULT_WATCHDOG_MS = 30
+IDLE_WAIT_S = 0.001  # longest wait for input before the plant is advanced again
+CHANNELS = 2
+STALL_S = 0.005  # a loop iteration longer than this counts as an emulator stall
+
+
+class EmulatedRig:
+    """The plant shared by the three boards, kept in step with the wall clock."""
+
+    def __init__(self, cfg: RigConfig, plant, clock=time.monotonic):
+        self.plant = plant
+        self.dt_s = cfg.sim.dt_s
+        self.clock = clock
+        self.t0 = clock()
+        self.steps = 0
+        self.cal = Calibration(cfg.cylinders)
+        self.dac_counts = np.full(6, self.cal.zero_volt_counts, dtype=np.int64)
+        self.extra_dio_in = 0  # bits forced on every board's inputs (fault injection: e-stop)
+        plant.set_dac_counts(self.dac_counts)
+
+    def sync(self, now: float) -> None:
+        """Advance the plant to `now` in whole steps of dt (never backwards, never partial)."""
+        due = int((now - self.t0) / self.dt_s) - self.steps
+        if due > 0:
+            self.plant.advance(due * self.dt_s)
+            self.steps += due
+
+    def adc(self, cylinders) -> tuple[list[int], bool]:
+        """Quantised, range-limited ADC counts of the given cylinders and whether one sits at a rail."""
+        counts = np.clip(np.asarray(self.plant.adc_counts(), dtype=np.int64)[list(cylinders)], 0, self.cal.adc_full_scale)
+        rail = bool(np.any((counts == 0) | (counts == self.cal.adc_full_scale)))
+        return [int(c) for c in counts], rail
+
+    def dio_in(self, index: int) -> int:
+        return (int(np.asarray(self.plant.dio_in())[index]) | self.extra_dio_in) & 0xF
+
+    def apply(self, cylinders, counts) -> None:
+        self.dac_counts[list(cylinders)] = counts
+        self.plant.set_dac_counts(self.dac_counts.copy())
+
+
+class BoardFirmware:
+    """One dual-cylinder board: protocol handling, watchdog, latched faults."""
+
+    def __init__(self, board_id: int, index: int, cylinders, rig: EmulatedRig, cfg: RigConfig, now: float):
+        self.board_id = board_id
+        self.index = index
+        self.cylinders = [c - 1 for c in cylinders]
+        self.rig = rig
+        self.fw_version = cfg.boards.emulator.fw_version
+        self.adc_bits = cfg.cylinders.adc_bits
+        self.dac_bits = cfg.cylinders.dac_bits
+        self.zero_counts = rig.cal.zero_volt_counts
+        self.dac_full_scale = rig.cal.dac_full_scale
+        self.boot(now, latched=False)
+
+    def boot(self, now: float, latched: bool) -> list[tuple[MsgType, dict]]:
+        """Power-on state; after a reset mid-run the outputs stay off until a clear-fault."""
+        self.boot_time = now
+        self.watchdog_s = DEFAULT_WATCHDOG_MS / 1000
+        self.armed = False
+        self.last_command_t = now
+        self.last_seq = 0
+        self.dio_out = 0
+        self.status = BoardStatus(0)
+        self.rig.apply(self.cylinders, [self.zero_counts] * CHANNELS)
+        if latched:
+            return self._latch(BoardStatus.FAULT_LATCHED, FaultCode.BOARD_RESET, now)
+        return []
+
+    def handle(self, msg: Message, now: float) -> list[tuple[MsgType, dict]]:
+        handler = {
+            MsgType.IDENTIFY: self._identify,
+            MsgType.CONFIGURE: self._configure,
+            MsgType.COMMAND: self._command,
+            MsgType.CLEAR_FAULT: self._clear_fault,
+        }.get(msg.type)
+        return handler(msg.values, now) if handler else []  # board->host types are ignored
+
+    def poll(self, now: float) -> list[tuple[MsgType, dict]]:
+        """Checks a firmware runs from its timer interrupt: watchdog expiry and the e-stop input."""
+        out = self._check_estop(now)
+        if self.armed and not self.status & BoardStatus.WATCHDOG_TRIPPED and now - self.last_command_t > self.watchdog_s:
+            out += self._latch(BoardStatus.WATCHDOG_TRIPPED | BoardStatus.FAULT_LATCHED, FaultCode.WATCHDOG, now)
+        return out
+
+    def _identify(self, v: dict, now: float):
+        major, minor = self.fw_version
+        return [(MsgType.IDENTIFY_REPLY, {
+            "seq": v["seq"], "fw_major": major, "fw_minor": minor, "board_id": self.board_id,
+            "channels": CHANNELS, "adc_bits": self.adc_bits, "dac_bits": self.dac_bits,
+        })]
+
+    def _configure(self, v: dict, now: float):
+        if v["watchdog_ms"] >= 1:
+            self.watchdog_s = v["watchdog_ms"] / 1000
+        ms = round(self.watchdog_s * 1000)
+        return [(MsgType.CONFIGURE_ACK, {"seq": v["seq"], "watchdog_ms": ms, "status": int(self.status)})]
+
+    def _command(self, v: dict, now: float):
+        self.armed = True
+        self.last_command_t = now
+        self.last_seq = v["seq"]
+        out = self._check_estop(now)
+        adc, rail = self.rig.adc(self.cylinders)  # sampled as the command is applied
+        dio_in = self.rig.dio_in(self.index)
+        if self.status & BoardStatus.FAULT_LATCHED:
+            self.dio_out = 0
+            dac = [self.zero_counts] * CHANNELS
+        else:
+            self.dio_out = v["dio_out"] & (DioOut.VALVE_ENABLE | DioOut.PUMP_ENABLE)
+            dac = [min(v["dac0"], self.dac_full_scale), min(v["dac1"], self.dac_full_scale)]
+            if not self.dio_out & DioOut.VALVE_ENABLE:
+                dac = [self.zero_counts] * CHANNELS  # the enable relay cuts the valve amplifier
+        self.rig.apply(self.cylinders, dac)
+        status = self.status | (BoardStatus.ADC_RAIL if rail else 0)
+        out.append((MsgType.FEEDBACK, {
+            "seq": v["seq"], "adc0": adc[0], "adc1": adc[1], "dio_in": dio_in,
+            "status": int(status), "time_100us": self._board_time(now),
+        }))
+        return out
+
+    def _clear_fault(self, v: dict, now: float):
+        if not self.rig.dio_in(self.index) & DioIn.ESTOP:
+            self.status = BoardStatus(0)
+            self.armed = False  # re-armed by the next command
+        return [(MsgType.CLEAR_FAULT_ACK, {"seq": v["seq"], "status": int(self.status)})]
+
+    def _check_estop(self, now: float):
+        if self.rig.dio_in(self.index) & DioIn.ESTOP and not self.status & BoardStatus.ESTOP_LATCHED:
+            return self._latch(BoardStatus.ESTOP_LATCHED | BoardStatus.FAULT_LATCHED, FaultCode.ESTOP, now)
+        return []
+
+    def _latch(self, bits: BoardStatus, code: FaultCode, now: float):
+        self.status |= bits
+        self.dio_out = 0
+        self.rig.apply(self.cylinders, [self.zero_counts] * CHANNELS)
+        log.warning("emulated_board_fault", board=self.board_id, cause=code.name.lower())
+        return [(MsgType.FAULT_REPORT, {
+            "seq": self.last_seq, "fault_code": int(code), "status": int(self.status),
+            "time_100us": self._board_time(now),
+        })]
+
+    def _board_time(self, now: float) -> int:
+        return int((now - self.boot_time) * 1e6 / BOARD_TIME_UNIT_US) & 0xFFFF
+
+
+class BoardEmulator:
+    """Three emulated boards on one transport, with optional fault injection."""
+
+    def __init__(self, cfg: RigConfig, plant, transport, clock=time.monotonic):
+        self.cfg = cfg
+        self.clock = clock
+        self.transport = transport
+        self.rig = EmulatedRig(cfg, plant, clock)
+        now = clock()
+        self.boards = {
+            b.id: BoardFirmware(b.id, i, b.cylinders, self.rig, cfg, now) for i, b in enumerate(cfg.boards.board)
+        }
+        assert len(self.boards) == N_BOARDS
+        self.faults = FaultInjector(cfg.boards.emulator.faults, cfg.boards.emulator.reply_delay_s)
+        self._delayed: list[tuple[float, int, MsgType, dict, str]] = []
+        self.commands_received = 0
+        self.max_loop_gap_s = 0.0
+        self.stalls = 0
+
+    def step(self, wait_s: float = IDLE_WAIT_S) -> None:
+        for board_id, msg in self.transport.receive(wait_s):
+            self._on_message(board_id, msg)
+        now = self.clock()
+        for board_id, fw in self.boards.items():
+            for reply in fw.poll(now):
+                self._emit(board_id, *reply, now)
+        self._timed_faults(now)
+        self._flush_delayed(now)
+        self.rig.sync(now)
+
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        end = None if duration_s is None else self.clock() + duration_s
+        last = self.clock()
+        while not (stop is not None and stop.is_set()) and (end is None or self.clock() < end):
+            self.step()
+            now = self.clock()
+            self._note_gap(now - last)
+            last = now
+
+    def _note_gap(self, gap_s: float) -> None:
+        """Loop iterations longer than a few ms mean the emulator itself was late (CPU starved)."""
+        self.max_loop_gap_s = max(self.max_loop_gap_s, gap_s)
+        if gap_s > STALL_S:
+            self.stalls += 1
+
+    def _on_message(self, board_id: int, msg: Message) -> None:
+        fw = self.boards.get(board_id)
+        if fw is None or self.faults.is_silent(board_id):
+            return
+        now = self.clock()
+        if msg.type == MsgType.COMMAND:
+            self.commands_received += 1
+            self.faults.start(now)
+        self.rig.sync(now)
+        for reply in fw.handle(msg, now):
+            self._emit(board_id, *reply, now)
+
+    def _emit(self, board_id: int, mtype: MsgType, values: dict, now: float) -> None:
+        action, send_at = self.faults.route(board_id, mtype, now)
+        if action == "drop":
+            return
+        if send_at > now:
+            self._delayed.append((send_at, board_id, mtype, values, action))
+            return
+        self.transport.send(board_id, mtype, values, action)
+
+    def _flush_delayed(self, now: float) -> None:
+        if not self._delayed:
+            return
+        due = [d for d in self._delayed if d[0] <= now]
+        self._delayed = [d for d in self._delayed if d[0] > now]
+        for _t, board_id, mtype, values, action in due:
+            self.transport.send(board_id, mtype, values, action)
+
+    def _timed_faults(self, now: float) -> None:
+        for kind, board_id in self.faults.due_events(now):
+            log.warning("emulator_fault_injected", kind=kind, board=board_id)
+            if kind == "reset" and board_id in self.boards:
+                for reply in self.boards[board_id].boot(now, latched=True):
+                    self._emit(board_id, *reply, now)
+            elif kind == "disconnect":
+                self.transport.disconnect(board_id)
+            elif kind == "estop":
+                self.rig.extra_dio_in |= DioIn.ESTOP
+
+
+class EmulatorThread:
+    """Run a BoardEmulator in a background thread (in-process tests, virtual CAN)."""
+
+    def __init__(self, emulator: BoardEmulator):
+        self.emulator = emulator
+        self.stop_event = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="board-emulator", daemon=True)
+        self.error: BaseException | None = None
+
+    def _run(self) -> None:
+        try:
+            self.emulator.run(self.stop_event)
+        except BaseException as exc:  # surfaced by stop() so a test sees it
+            self.error = exc
+
+    def __enter__(self):
+        self.thread.start()
+        return self.emulator
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        self.thread.join(timeout=5)
+        self.emulator.transport.close()
+        if self.error is not None:
+            raise self.error
+
+
+def make_plant(cfg: RigConfig):
+    """The plant named by [boards.emulator] plant."""
+    if cfg.boards.emulator.plant == "integrator":
+        from sim_backend.emulator_plant import IntegratorPlant
+
+        return IntegratorPlant(cfg, cfg.sim.seed)
+    from sim_backend.plant import Plant
+
+    return Plant(cfg, cfg.sim.seed)
