@@ -114,11 +114,19 @@ def check_arrays(t, ref, pos, u) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 
 def fit_span(layout: SignalLayout, n: int, rate_hz: float) -> tuple[int, int, int]:
-    """(start, score_from, end) of the OE span: up to 1 s of hold before the signal, up to 1 s after."""
+    """(start, score_from, end) of the OE span.
+
+    With two or more periods the first is discarded as the protocol says: the fit scores the later
+    periods (plus up to 1 s after the signal), simulating from 2 s before them so the model's state
+    has forgotten its start. With one period it starts at the preceding hold (up to 1 s).
+    """
+    end = min(n, layout.end + int(rate_hz))
+    if layout.periods >= 2:
+        score_from = layout.start + layout.period
+        return max(0, score_from - int(2 * rate_hz)), score_from, end
     hold = min(layout.start, int(rate_hz))
     start = layout.start - hold
     score_from = layout.start if hold >= int(0.3 * rate_hz) else start + int(0.5 * rate_hz)
-    end = min(n, layout.end + int(rate_hz))
     return start, score_from, end
 
 

@@ -49,23 +49,24 @@ def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt: float, d
         pending = [np.array(u_before[:, j], float) for j in range(d)]
     else:
         pending = [kp * (refs[0] - pos) for _ in range(d)]
+    both = np.stack([ex.table, re.table])  # (2, 4, B): gain, bias, decay, lag per mode
+    kref = kp * refs
     for k in range(n):
         y[k] = pos
-        pending.append(kp * (refs[k] - pos))
+        pending.append(kref[k] - kp * pos)
         u = pending.pop(0)
         out = vel > 0
-        if not vel.all():  # at rest: the direction follows the force
-            rest = vel == 0
-            out = out | (rest & (ex.a * u > ex.g_a))
-        gain = np.where(out, ex.gain, re.gain)
-        v_inf = gain * u - np.where(out, ex.bias, re.bias)
+        at_rest = not vel.all()
+        if at_rest:  # at rest: the direction follows the force
+            out = out | ((vel == 0) & (ex.a * u > ex.g_a))
+        gain, bias, decay, lag = np.where(out, both[0], both[1])
+        v_inf = gain * u - bias
         dv = vel - v_inf
-        v1 = v_inf + dv * np.where(out, ex.decay, re.decay)
-        dist = v_inf * dt + dv * np.where(out, ex.lag, re.lag)
-        crossing = v1 * vel < 0
-        if crossing.any():
-            v1, dist = _switch_inside_tick(crossing, out, vel, v_inf, ex, re, u, v1, dist, dt)
-        if not vel.all():
+        v1 = v_inf + dv * decay
+        dist = v_inf * dt + dv * lag
+        if (v1 * vel < 0).any():
+            v1, dist = _switch_inside_tick(v1 * vel < 0, out, vel, v_inf, ex, re, u, v1, dist, dt)
+        if at_rest:
             stalled = (vel == 0) & ~out & (re.a * u >= re.g_a)
             v1 = np.where(stalled, 0.0, v1)
             dist = np.where(stalled, 0.0, dist)
@@ -84,6 +85,7 @@ class Mode:
         self.bias = g / self.b
         self.decay = np.exp(-self.b * dt)
         self.lag = (1.0 - self.decay) / self.b
+        self.table = np.stack([self.gain, self.bias, self.decay, self.lag])
 
 
 def _switch_inside_tick(mask, out, vel, v_inf, ex, re, u, v1, dist, dt):

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 from scipy.optimize import least_squares
 
 from identification.loop_model import simulate_p_loop
@@ -79,7 +80,7 @@ def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> O
     """Least-squares fit of (c, 5) parameters starting from init (c, 5)."""
     cylinders = problem.ref.shape[0]
     measured = problem.pos[:, problem.score_from:]
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
 
     def evaluate(flat):
@@ -89,32 +90,27 @@ def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> O
             batch = np.repeat(theta, N_PARAMS + 1, axis=0).reshape(cylinders, N_PARAMS + 1, N_PARAMS)
             for j in range(N_PARAMS):
                 batch[:, j + 1, j] += steps[:, j]
-            sim = simulate(problem, batch.reshape(-1, N_PARAMS))[:, problem.score_from:]
-            sim = sim.reshape(cylinders, N_PARAMS + 1, -1)
+            whole = simulate(problem, batch.reshape(-1, N_PARAMS)).reshape(cylinders, N_PARAMS + 1, -1)
+            sim = whole[:, :, problem.score_from:]
             residual = sim[:, 0] - measured
             jac_blocks = (sim[:, 1:] - sim[:, :1]) / steps[:, :, None]  # (c, p, m)
             cache.clear()
-            cache[key] = (residual, jac_blocks)
+            cache[key] = (residual, jac_blocks, whole[:, 0])
         return cache[key]
 
     def fun(flat):
         return evaluate(flat)[0].ravel()
 
     def jac(flat):
-        blocks = evaluate(flat)[1]
-        m = blocks.shape[2]
-        full = np.zeros((cylinders * m, cylinders * N_PARAMS))
-        for c in range(cylinders):
-            full[c * m:(c + 1) * m, c * N_PARAMS:(c + 1) * N_PARAMS] = blocks[c].T
-        return full
+        # block diagonal and sparse: lsmr avoids dense LAPACK calls (slow when BLAS threads contend)
+        return sparse.block_diag([b.T for b in evaluate(flat)[1]], format="csr")
 
     x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9).ravel()
     result = least_squares(fun, x0, jac=jac, bounds=(np.tile(LOWER, cylinders), np.tile(UPPER, cylinders)),
-                           x_scale="jac", max_nfev=max_evaluations, xtol=1e-10, ftol=1e-12, gtol=1e-10)
-    residual, blocks = evaluate(result.x)
+                           x_scale="jac", tr_solver="lsmr", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
+    residual, blocks, model = evaluate(result.x)
     params = result.x.reshape(cylinders, N_PARAMS)
     stds = np.vstack([parameter_std(residual[c], blocks[c]) for c in range(cylinders)])
-    model = simulate(problem, params)
     return OeFit(params, stds, model, np.sqrt(np.mean(residual**2, axis=1)), int(result.nfev))
 
 
