@@ -1,0 +1,101 @@
+"""Per-log arrays the diagnosis works on (all cylinders at once), and their construction from run logs."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import UserError
+
+
+class DiagnosisInputError(UserError):
+    """A log given to `platformd diagnose` cannot be used: the message names the file and the problem."""
+
+
+@dataclass
+class LogArrays:
+    """One recorded run: positions, references and valve commands of C cylinders over N ticks (SI units)."""
+
+    name: str
+    rate_hz: float
+    ref: np.ndarray  # (C, N) m
+    pos: np.ndarray  # (C, N) m
+    u: np.ndarray  # (C, N) V, u[k] computed at tick k
+    command_delay_ticks: int = 1
+    controller: str = "unknown"
+    kp_v_per_m: float | None = None
+    cylinders: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.pos.shape[1]
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def duration_s(self) -> float:
+        return self.n * self.dt
+
+    def applied_u(self) -> np.ndarray:
+        """Command acting over [t_k, t_k+1): u[k - d] (docs/timing.md); before the first command, 0 V."""
+        d = self.command_delay_ticks
+        out = np.zeros_like(self.u)
+        out[:, d:] = self.u[:, : self.n - d] if d else self.u
+        return out
+
+    def split(self, fraction: float) -> tuple["LogArrays", "LogArrays"]:
+        """Time split: the first `fraction` of the ticks and the rest (the rest names itself as a split)."""
+        cut = int(round(self.n * fraction))
+        head = self._slice(0, cut, f"{self.name}[0:{cut}]")
+        tail = self._slice(cut, self.n, f"{self.name}[{cut}:{self.n}]")
+        return head, tail
+
+    def _slice(self, lo: int, hi: int, name: str) -> "LogArrays":
+        return LogArrays(name, self.rate_hz, self.ref[:, lo:hi], self.pos[:, lo:hi], self.u[:, lo:hi],
+                         self.command_delay_ticks, self.controller, self.kp_v_per_m, self.cylinders, self.metadata)
+
+
+def from_runlog(log, name: str) -> LogArrays:
+    """Build arrays from a runlog.reader.RunLog (run-log or CSV interchange file)."""
+    cylinders = tuple(int(c) for c in getattr(log, "cylinders", range(1, 7)))
+    ref = np.vstack([np.asarray(log.ref(c), float) for c in cylinders])
+    pos = np.vstack([np.asarray(log.pos(c), float) for c in cylinders])
+    u = np.vstack([np.asarray(log.u(c), float) for c in cylinders])
+    kp = getattr(log, "kp_v_per_m", None)
+    delay = getattr(log, "command_delay_ticks", 1)
+    arrays = LogArrays(name=name, rate_hz=float(log.rate_hz), ref=ref, pos=pos, u=u,
+                       command_delay_ticks=int(1 if delay is None else delay),
+                       controller=str(getattr(log, "controller", "unknown") or "unknown"),
+                       kp_v_per_m=float(kp) if kp else None, cylinders=cylinders,
+                       metadata=dict(getattr(log, "metadata", {}) or {}))
+    check_usable(arrays)
+    return arrays
+
+
+def read_arrays(path: str | Path) -> LogArrays:
+    """Read a run log or CSV interchange file through the project's reader."""
+    path = Path(path)
+    if not path.exists():
+        raise DiagnosisInputError(f"{path}: no such log file")
+    try:
+        from runlog.reader import read_log
+    except ImportError as exc:  # the reader belongs to the logs package
+        raise DiagnosisInputError(f"{path}: cannot read logs, runlog.reader is missing ({exc})") from None
+    return from_runlog(read_log(path), path.name)
+
+
+def check_usable(arrays: LogArrays) -> None:
+    """Refuse logs the diagnosis cannot judge, saying why."""
+    if arrays.n < 200:
+        raise DiagnosisInputError(f"{arrays.name}: only {arrays.n} ticks; the diagnosis needs at least 200 (2 s at 100 Hz)")
+    for label, values in (("pos", arrays.pos), ("u", arrays.u)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            c, k = np.argwhere(bad)[0]
+            raise DiagnosisInputError(f"{arrays.name}: {label}_{arrays.cylinders[c]} is not a number at row {k}")
+    if arrays.command_delay_ticks < 0 or arrays.command_delay_ticks > 10:
+        raise DiagnosisInputError(f"{arrays.name}: command_delay_ticks = {arrays.command_delay_ticks} is outside 0..10")

@@ -1,0 +1,198 @@
+"""The diagnosis itself: nominal refit, gap against each cylinder's noise floor, candidate ranking, held-out check."""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import structlog
+
+from identification.diagnosis.data import LogArrays
+from identification.diagnosis.fit import FitResult, fit
+from identification.diagnosis.model import CANDIDATES, Candidate, WindowSet, simulate
+from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
+
+log = structlog.get_logger("diagnosis")
+
+HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short enough not to drift
+FIT_STRIDE_S = 0.12
+EVAL_STRIDE_S = 0.05
+GAP_FACTOR = 1.6  # a cylinder whose nominal gap exceeds its floor by this factor has a real gap
+MIN_SHRINK = 0.25  # the chosen effect must remove this share of a cylinder's gap above its floor
+HOLDOUT_SPLIT = 0.7
+
+
+@dataclass
+class Settings:
+    horizon_s: float = HORIZON_S
+    fit_stride_s: float = FIT_STRIDE_S
+    eval_stride_s: float = EVAL_STRIDE_S
+    gap_factor: float = GAP_FACTOR
+    min_shrink: float = MIN_SHRINK
+    iterations: int = 12
+    progress: bool = True
+
+
+@dataclass
+class Diagnosis:
+    """Everything the report and diagnosis.json are written from."""
+
+    effect: str
+    cylinders: list[int]
+    direction: str
+    holdout_name: str
+    holdout_is_split: bool
+    cylinder_ids: tuple[int, ...]
+    nominal_theta: np.ndarray  # (C, 4) the model the user had (given or identified)
+    refit: FitResult  # nominal refit without effect on the fit data
+    fits: dict[str, FitResult]
+    floor: np.ndarray  # (C,) window noise floor, m
+    sigma: np.ndarray  # (C,) measurement noise, m
+    fit_gap: np.ndarray  # (C,) nominal refit gap on the fit data, m
+    holdout: dict = field(default_factory=dict)  # per model name -> (C,) RMS on held-out windows
+    ranking: list[dict] = field(default_factory=list)
+    location: dict = field(default_factory=dict)
+    per_cylinder: list[dict] = field(default_factory=list)
+    windows_holdout: WindowSet | None = None
+    holdout_logs: list[LogArrays] = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def progress(settings: Settings, message: str) -> None:
+    if settings.progress:
+        print(f"diagnose: {message}", file=sys.stderr, flush=True)
+
+
+def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None = None,
+             nominal: np.ndarray | None = None, settings: Settings | None = None) -> Diagnosis:
+    """Name the unmodelled effect behind the gap between logs and the nominal model, and check it held out."""
+    settings = settings or Settings()
+    started = time.perf_counter()
+    fit_logs, held_logs, held_name, is_split = split_logs(ident, runs, holdout)
+    horizon = max(5, int(round(settings.horizon_s * ident.rate_hz)))
+    ws_fit = build_windows(fit_logs, horizon, max(1, int(round(settings.fit_stride_s * ident.rate_hz))))
+    ws_held = build_windows(held_logs, horizon, max(1, int(round(settings.eval_stride_s * ident.rate_hz))))
+    progress(settings, f"{ws_fit.x0.shape[1]} fit windows, {ws_held.x0.shape[1]} held-out windows of {horizon} ticks")
+    start = nominal if nominal is not None else default_start(ws_fit.n_cyl)
+    refit = choose_direction_rule(ws_fit, ws_held, start, settings)
+    if nominal is None:
+        nominal = refit.theta.copy()
+    sigma = measurement_sigma(fit_logs)
+    floor = window_floor(sigma, refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt)
+    fits = {}
+    for name, candidate in CANDIDATES.items():
+        progress(settings, f"fitting {name} with the nominal parameters")
+        fits[name] = fit(ws_fit, refit.theta[:, :4], candidate, settings.iterations)
+    diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
+                     cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
+                     sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, holdout_logs=held_logs)
+    diag.holdout = holdout_gaps(ws_held, diag)
+    decide(diag, settings)
+    diag.timings["total_s"] = time.perf_counter() - started
+    log.info("diagnosis_done", effect=diag.effect, cylinders=diag.cylinders, seconds=round(diag.timings["total_s"], 2))
+    return diag
+
+
+def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarray, settings: Settings) -> FitResult:
+    """Refit the nominal under both direction rules and keep the one that fits better (sets both window sets)."""
+    results = {}
+    for rule in ("motion", "spool"):
+        ws_fit.direction_rule = rule
+        results[rule] = fit(ws_fit, start, None, settings.iterations)
+    best = min(results, key=lambda r: float(np.sum(results[r].rms**2)))
+    ws_fit.direction_rule = ws_held.direction_rule = best
+    progress(settings, f"direction rule '{best}' (nominal refit RMS {1e6 * np.sqrt(np.mean(results[best].rms**2)):.0f} um)")
+    return results[best]
+
+
+def default_start(n_cyl: int) -> np.ndarray:
+    """Table 3 of the paper at Kp = 25 V/m: a = wn^2 / Kp, b = 2 zeta wn."""
+    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2], (n_cyl, 1))
+
+
+def split_logs(ident, runs, holdout):
+    """Fit logs, held-out logs, the held-out name, and whether it is a time split of the last run."""
+    if holdout is not None:
+        return [ident, *runs], [holdout], holdout.name, False
+    *others, last = runs
+    head, tail = last.split(HOLDOUT_SPLIT)
+    return [ident, *others, head], [tail], f"time split of {last.name}: last {100 - 100 * HOLDOUT_SPLIT:.0f}%", True
+
+
+def holdout_gaps(ws: WindowSet, diag: Diagnosis) -> dict[str, np.ndarray]:
+    """RMS window error on the held-out data of the user's nominal, the refit nominal and every candidate."""
+    out = {"nominal": rms(ws, diag.nominal_theta, None), "refit": rms(ws, diag.refit.theta, None)}
+    for name, result in diag.fits.items():
+        out[name] = rms(ws, result.theta, result.candidate)
+    return out
+
+
+def rms(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
+    err = simulate(ws, theta, candidate) - ws.y
+    return np.sqrt(np.mean(err.reshape(err.shape[0], -1) ** 2, axis=1))
+
+
+def score(diag: Diagnosis, name: str, cyl_mask: np.ndarray) -> float:
+    """BIC-like gain of a candidate over the refit nominal on the fit data, summed over the masked cylinders."""
+    result = diag.fits[name]
+    n_eff = result.n_points / 10.0  # residuals along one window are strongly correlated
+    gain = n_eff * np.log(diag.refit.rms**2 / np.maximum(result.rms**2, 1e-30))
+    return float(np.sum((gain - result.candidate.k * np.log(n_eff))[cyl_mask]))
+
+
+def decide(diag: Diagnosis, settings: Settings) -> None:
+    """Choose effect, cylinders and direction; rank all candidates; fill location and per-cylinder gaps."""
+    gappy = diag.fit_gap > settings.gap_factor * diag.floor
+    diag.per_cylinder = per_cylinder_gaps(diag)
+    scores = {name: score(diag, name, gappy) for name in diag.fits} if gappy.any() else {n: 0.0 for n in diag.fits}
+    order = sorted(scores, key=scores.get, reverse=True)
+    best = order[0]
+    located = gappy & (closed_share(diag, best) >= settings.min_shrink)
+    if not gappy.any():
+        diag.effect = "none"
+    elif not located.any():
+        diag.effect = "unexplained"
+        diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[gappy]]
+    else:
+        diag.effect = best
+        diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[located]]
+    diag.ranking = ranking(diag, order, scores, located if located.any() else gappy)
+    diag.location = {"cylinders": diag.cylinders, "direction": "none", "band_hz": [0.0, 0.0], "regime": "none"}
+
+
+def closed_share(diag: Diagnosis, name: str) -> np.ndarray:
+    """Share of each cylinder's fit-data gap above its floor that the candidate removes."""
+    excess = np.maximum(diag.fit_gap**2 - diag.floor**2, 1e-30)
+    after = np.maximum(diag.fits[name].rms**2 - diag.floor**2, 0.0)
+    return 1.0 - after / excess
+
+
+def ranking(diag: Diagnosis, order: list[str], scores: dict, mask: np.ndarray) -> list[dict]:
+    top = max(scores.values())
+    weights = {n: np.exp(np.clip((scores[n] - top) / 2, -700, 0)) for n in order}
+    total = sum(weights.values())
+    before = float(np.sqrt(np.mean(diag.holdout["nominal"][mask] ** 2)))
+    rows = []
+    for name in order:
+        after = float(np.sqrt(np.mean(diag.holdout[name][mask] ** 2)))
+        cand = diag.fits[name].candidate
+        params = {p: [float(v) for v in diag.fits[name].theta[mask, 4 + i]] for i, p in enumerate(cand.params)}
+        rows.append({"effect": name, "cylinders": [int(c) for c in np.array(diag.cylinder_ids)[mask]], "params": params,
+                     "holdout_gap_after_rms_m": after, "shrink_pct": 100 * (1 - after / before) if before else 0.0,
+                     "weight": float(weights[name] / total), "score": scores[name]})
+    return rows
+
+
+def per_cylinder_gaps(diag: Diagnosis) -> list[dict]:
+    ws = diag.windows_holdout
+    err = simulate(ws, diag.nominal_theta, None) - ws.y
+    rows = []
+    for c, cyl in enumerate(diag.cylinder_ids):
+        expanding = ws.velocity[c] >= 0
+        e = err[c]
+        rows.append({"cylinder": int(cyl), "gap_rms_m": float(np.sqrt(np.mean(e**2))),
+                     "expansion_rms_m": float(np.sqrt(np.mean(e[expanding] ** 2))) if expanding.any() else 0.0,
+                     "retraction_rms_m": float(np.sqrt(np.mean(e[~expanding] ** 2))) if (~expanding).any() else 0.0})
+    return rows

@@ -1,0 +1,211 @@
+"""Nominal per-cylinder model plus one candidate effect, simulated over many short windows at once.
+
+Model of one cylinder (paper Eq. 16/19 in acceleration form), the parameter set chosen by the motion
+direction (by the spool sign while nearly at rest):  l'' = a_d u_eff - b_d l' (+ effect terms), a_d = wn_d^2 / Kp, b_d = 2 zeta_d wn_d.
+Windows restart from the measured state (position, velocity from a causal local fit) and are driven by the
+logged commands, so the prediction does not depend on the controller that produced them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction")
+NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0])
+NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0])
+SUBSTEPS = 2
+DIRECTION_SPEED = 0.001  # m/s: faster, the motion direction selects the parameter set; slower, the spool sign
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One effect of the vocabulary in its simple 1-DOF form: parameter names (SI), bounds, grid for the start."""
+
+    name: str
+    params: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    grid: tuple[tuple[float, ...], ...]  # start values tried per parameter
+    form: str  # equation shown in the report
+
+    @property
+    def k(self) -> int:
+        return len(self.params)
+
+
+CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
+    Candidate("friction", ("coulomb_m_per_s2",), (0.0,), (30.0,), ((0.1, 0.3, 0.8, 2.0, 5.0),),
+              "l'' = a u - b l' - Fc sign(l'), sticking while |a u| <= Fc (viscous part refit in b)"),
+    Candidate("deadband", ("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
+              ((0.02, 0.1, 0.3), (0.02, 0.1, 0.3)),
+              "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
+    Candidate("valve_dynamics", ("time_constant_s",), (0.0005,), (0.08,), ((0.003, 0.008, 0.02),),
+              "tau u_eff' + u_eff = u (first-order spool lag)"),
+    Candidate("delay", ("delay_s",), (0.0,), (0.1,), ((0.004, 0.01, 0.02),),
+              "u_eff(t) = u(t - T), fractional ticks by interpolation"),
+    Candidate("compressibility", ("time_constant_s",), (0.0005,), (0.06,), ((0.003, 0.008, 0.02),),
+              "tau w' + w = a u - b l', l'' = w (oil pressure lag acting on the whole force)"),
+    Candidate("saturation", ("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
+              ((0.3, 0.6, 1.0), (0.3, 0.6, 1.0)),
+              "u_eff = clip(u, -s_r, s_e)"),
+    Candidate("backlash", ("width_m",), (0.0,), (0.01,), ((0.0002, 0.0006, 0.0015),),
+              "measured position follows l with play of total width w"),
+    Candidate("load_bias", ("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, -0.3, 0.3, 1.0),),
+              "l'' = a u - b l' + g (constant load force / moving mass)"),
+)}
+EFFECT_NAMES = tuple(CANDIDATES)
+
+
+@dataclass
+class WindowSet:
+    """Short prediction windows cut from one or more logs, all cylinders at once."""
+
+    dt: float
+    horizon: int
+    index: np.ndarray  # (M, H) tick index into the concatenated series of the input applied at step h
+    segment_start: np.ndarray  # (Ntot,) first tick of the log each tick belongs to
+    u_applied: np.ndarray  # (C, Ntot) u[k-d] over the concatenated logs
+    x0: np.ndarray  # (C, M) start position estimate
+    v0: np.ndarray  # (C, M) start velocity estimate
+    y: np.ndarray  # (C, M, H) measured positions at the ends of the H ticks
+    velocity: np.ndarray  # (C, M, H) smoothed measured velocity there (for direction / regime)
+    log_of_window: np.ndarray  # (M,) which log a window comes from
+    v_series: np.ndarray  # (C, Ntot) smoothed measured velocity over the concatenated logs
+    last_direction: np.ndarray  # (C, Ntot) sign of the last clear motion (+1 expanding, -1 retracting)
+    direction_rule: str = "motion"
+
+    @property
+    def n_cyl(self) -> int:
+        return self.u_applied.shape[0]
+
+
+def effective_input(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
+    """Tick-averaged command that reaches the flow equation, (C, Ntot), after input-side effects."""
+    u = ws.u_applied
+    name = candidate.name if candidate else None
+    if name == "deadband":
+        we, wr = theta[:, 4:5], theta[:, 5:6]
+        return np.where(u > we, u - we, np.where(u < -wr, u + wr, 0.0))
+    if name == "saturation":
+        return np.clip(u, -theta[:, 5:6], theta[:, 4:5])
+    if name == "delay":
+        return delayed(u, theta[:, 4] / ws.dt, ws.segment_start)
+    if name == "valve_dynamics":
+        return lagged(u, theta[:, 4], ws.dt, ws.segment_start)
+    return u
+
+
+def delayed(u: np.ndarray, delay_ticks: np.ndarray, segment_start: np.ndarray) -> np.ndarray:
+    """Tick average of u(t - T) for a zero-order-held u: interpolation between the two ticks it spans."""
+    whole = np.floor(delay_ticks).astype(int)[:, None]
+    frac = (delay_ticks - np.floor(delay_ticks))[:, None]
+    k = np.arange(u.shape[1])[None, :]
+    i0 = np.maximum(k - whole, segment_start[None, :])
+    i1 = np.maximum(k - whole - 1, segment_start[None, :])
+    return (1 - frac) * np.take_along_axis(u, i0, 1) + frac * np.take_along_axis(u, i1, 1)
+
+
+def lagged(u: np.ndarray, tau: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
+    """Tick average of a first-order lag of a zero-order-held u (state restarted at each log start)."""
+    state = lagged_state(u, tau, dt, segment_start)
+    alpha = np.exp(-dt / np.maximum(tau, 1e-6))[:, None]
+    return u + (state - u) * (tau[:, None] / dt) * (1 - alpha)
+
+
+def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
+    """Predicted measured position at the end of each tick of every window, (C, M, H).
+
+    ws.direction_rule picks the parameter set: 'motion' (sign of l' beyond DIRECTION_SPEED, else of the
+    spool) or 'spool' (sign of the effective command); the diagnosis keeps whichever fits the data better.
+    """
+    rule = ws.direction_rule
+    u_eff = effective_input(ws, theta, candidate)[:, ws.index]  # (C, M, H)
+    ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
+    name = candidate.name if candidate else None
+    extra = theta[:, 4][:, None] if candidate is not None else None
+    ds = ws.dt / SUBSTEPS
+    decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
+    x, v = ws.x0.copy(), ws.v0.copy()
+    bias = extra if name == "load_bias" else 0.0
+    coulomb = extra if name == "friction" else None
+    tau_p = extra if name == "compressibility" else None
+    width = extra if name == "backlash" else None
+    if width is not None:
+        shown = x.copy()  # the play takes up the last clear motion: the rod leads the sensor by w/2
+        x = x + 0.5 * width * ws.last_direction[:, ws.index[:, 0]]
+    if tau_p is not None:
+        w = pressure_lag_start(ws, theta, u_eff_full=effective_input(ws, theta, None))
+        lag = np.exp(-ds / tau_p)
+    out = np.empty_like(ws.y)
+    for h in range(ws.horizon):
+        ue = u_eff[:, :, h]
+        gain = np.where(ue >= 0, ae, ar) * ue  # per-direction gain once per tick; damping per substep
+        gain_other = np.where(ue >= 0, ar, ae) * ue
+        for _ in range(SUBSTEPS):
+            if rule == "spool":
+                expanding, drive = ue >= 0, gain + bias
+            else:
+                expanding = np.where(np.abs(v) > DIRECTION_SPEED, v > 0, ue >= 0)
+                drive = np.where(expanding == (ue >= 0), gain, gain_other) + bias
+            b = np.where(expanding, be, br)
+            if tau_p is not None:
+                target = drive - b * v
+                w_new = target + (w - target) * lag
+                v_new = v + 0.5 * ds * (w + w_new)
+                x = x + 0.5 * ds * (v + v_new)
+                v, w = v_new, w_new
+                continue
+            decay = np.where(expanding, decay_e, decay_r)
+            if coulomb is not None:
+                x, v = friction_step(x, v, drive, b, decay, ds, coulomb)
+            else:
+                x, v = linear_step(x, v, drive, b, decay, ds)
+        if width is not None:
+            shown = np.clip(shown, x - 0.5 * width, x + 0.5 * width)
+            out[:, :, h] = shown
+        else:
+            out[:, :, h] = x
+    return out
+
+
+def pressure_lag_start(ws: WindowSet, theta: np.ndarray, u_eff_full: np.ndarray) -> np.ndarray:
+    """Lagged force state at each window start, filtered from the logged commands and measured velocity."""
+    ae, ar, be, br, tau = (theta[:, i][:, None] for i in range(5))
+    expanding = u_eff_full >= 0
+    if ws.direction_rule == "motion":
+        expanding = np.where(np.abs(ws.v_series) > DIRECTION_SPEED, ws.v_series > 0, expanding)
+    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series
+    return lagged_state(target, tau[:, 0], ws.dt, ws.segment_start)[:, ws.index[:, 0]]
+
+
+def lagged_state(signal: np.ndarray, tau: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
+    """State at the start of each tick of a first-order lag driven by a zero-order-held signal."""
+    out = np.empty_like(signal)
+    starts = np.flatnonzero(np.r_[True, segment_start[1:] != segment_start[:-1]])
+    ends = np.r_[starts[1:], signal.shape[1]]
+    for c in range(signal.shape[0]):
+        alpha = np.exp(-dt / max(tau[c], 1e-6))
+        for lo, hi in zip(starts, ends):
+            seg = signal[c, lo:hi]
+            out[c, lo:hi] = lfilter([0.0, 1 - alpha], [1.0, -alpha], seg, zi=[seg[0]])[0]
+    return out
+
+
+def linear_step(x, v, drive, b, decay, ds):
+    """Exact step of l'' = drive - b l' over ds with constant drive."""
+    v_inf = drive / b
+    x_new = x + v_inf * ds + (v - v_inf) * (1 - decay) / b
+    return x_new, v_inf + (v - v_inf) * decay
+
+
+def friction_step(x, v, drive, b, decay, ds, coulomb):
+    """Coulomb friction step: stick while the drive cannot break away, stop where velocity crosses zero."""
+    moving = np.abs(v) > 1e-9
+    direction = np.where(moving, np.sign(v), np.sign(drive))
+    stuck = ~moving & (np.abs(drive) <= coulomb)
+    x_new, v_new = linear_step(x, v, drive - coulomb * direction, b, decay, ds)
+    stopped = stuck | (moving & (v_new * direction < 0))
+    return np.where(stuck, x, x_new), np.where(stopped, 0.0, v_new)

@@ -1,0 +1,102 @@
+"""Cut logs into multi-step-ahead prediction windows restarted from measured states; the noise floor they imply."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from identification.diagnosis.data import LogArrays
+from identification.diagnosis.model import WindowSet
+
+START_HALF = 4  # start state: local cubic over the 9 ticks centred on the start (a causal fit is biased by jerk)
+START_ORDER = 3
+
+
+def start_filters(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weights giving position and velocity at the centre of 2 * START_HALF + 1 samples (local cubic fit)."""
+    tau = np.arange(-START_HALF, START_HALF + 1) * dt
+    pinv = np.linalg.pinv(np.vander(tau, START_ORDER + 1, increasing=True))
+    return pinv[0], pinv[1]
+
+
+def smoothed_velocity(pos: np.ndarray, dt: float) -> np.ndarray:
+    """Centred Savitzky-Golay velocity, for labelling direction and regime only."""
+    return savgol_filter(pos, 11, 2, deriv=1, delta=dt, axis=-1, mode="interp")
+
+
+def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet:
+    """Windows of `horizon` ticks every `stride` ticks in each log, never crossing a log boundary."""
+    dt = logs[0].dt
+    w_x, w_v = start_filters(dt)
+    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir")}
+    u_all, seg_start, offset = [], [], 0
+    for number, log in enumerate(logs):
+        starts = np.arange(START_HALF, log.n - horizon - 1, stride)
+        steps = np.arange(horizon)
+        history = starts[:, None] + np.arange(-START_HALF, START_HALF + 1)[None, :]
+        parts["x0"].append(log.pos[:, history] @ w_x)
+        parts["v0"].append(log.pos[:, history] @ w_v)
+        parts["index"].append(offset + starts[:, None] + steps[None, :])
+        parts["y"].append(log.pos[:, starts[:, None] + steps[None, :] + 1])
+        velocity = smoothed_velocity(log.pos, dt)
+        parts["vel"].append(velocity[:, starts[:, None] + steps[None, :] + 1])
+        parts["v_series"].append(velocity)
+        parts["last_dir"].append(last_clear_direction(velocity))
+        parts["log"].append(np.full(len(starts), number))
+        u_all.append(log.applied_u())
+        seg_start.append(np.full(log.n, offset))
+        offset += log.n
+    return WindowSet(dt=dt, horizon=horizon, index=np.concatenate(parts["index"]),
+                     segment_start=np.concatenate(seg_start), u_applied=np.concatenate(u_all, axis=1),
+                     x0=np.concatenate(parts["x0"], axis=1), v0=np.concatenate(parts["v0"], axis=1),
+                     y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
+                     log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
+                     last_direction=np.concatenate(parts["last_dir"], axis=1))
+
+
+def last_clear_direction(velocity: np.ndarray, threshold_m_per_s: float = 0.003) -> np.ndarray:
+    """Sign of the most recent velocity beyond the threshold, carried forward (0 before the first)."""
+    clear = np.abs(velocity) > threshold_m_per_s
+    ticks = np.arange(velocity.shape[1])[None, :]
+    last = np.maximum.accumulate(np.where(clear, ticks, -1), axis=1)
+    signs = np.take_along_axis(np.sign(velocity), np.maximum(last, 0), axis=1)
+    return np.where(last >= 0, signs, 0.0)
+
+
+def measurement_sigma(logs: list[LogArrays]) -> np.ndarray:
+    """Per-cylinder white measurement noise, m: robust third difference, never below the LVDT quantum / sqrt(12)."""
+    pos = np.concatenate([log.pos for log in logs], axis=1)
+    third = np.diff(pos, 3, axis=1)
+    mad = np.median(np.abs(third - np.median(third, axis=1, keepdims=True)), axis=1)
+    sigma_white = 1.4826 * mad / np.sqrt(20.0)
+    rms_third = np.sqrt(np.mean(third**2, axis=1)) / np.sqrt(20.0)
+    quantum = np.array([lvdt_quantum(row) for row in pos])
+    # a quantised, slowly moving signal has a zero MAD: fall back on the quantum, capped by the plain RMS
+    return np.maximum(sigma_white, np.minimum(quantum / np.sqrt(12.0), rms_third))
+
+
+def lvdt_quantum(pos: np.ndarray) -> float:
+    """Smallest step between distinct readings (the ADC quantum for quantised logs), m."""
+    steps = np.abs(np.diff(np.unique(np.round(pos, 9))))
+    steps = steps[steps > 1e-9]
+    return float(np.percentile(steps, 5)) if steps.size else 0.0
+
+
+def window_floor(sigma: np.ndarray, damping: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+    """RMS window error a perfect model would still show from measurement noise alone, per cylinder, m.
+
+    The prediction at step h is linear in the start samples: x0 + v0 (1 - exp(-b t_h)) / b, so the error
+    (target minus prediction) carries sigma^2 |delta_h - w_x - g_h w_v|^2 of noise, delta_h picking the target
+    sample where it lies inside the start window.
+    """
+    w_x, w_v = start_filters(dt)
+    t_h = (np.arange(horizon) + 1) * dt
+    span = 2 * START_HALF + 1
+    picks = np.zeros((horizon, span + horizon))
+    picks[np.arange(horizon), START_HALF + 1 + np.arange(horizon)] = 1.0
+    out = np.empty(len(sigma))
+    for c, (s, b) in enumerate(zip(sigma, damping)):
+        gain = (1 - np.exp(-b * t_h)) / b
+        weights = picks.copy()
+        weights[:, :span] -= w_x[None, :] + gain[:, None] * w_v[None, :]
+        out[c] = s * np.sqrt(np.mean(np.sum(weights**2, axis=1)))
+    return out
