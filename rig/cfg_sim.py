@@ -1,11 +1,166 @@
-"""Config schema of the [sim] section: plant physics, sensors, unmodelled effects (owned by sim_backend)."""
-from pydantic import Field
+"""Config schema of the [sim] section: plant physics, sensors, unmodelled effects, faults (owned by sim_backend)."""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
 
 from rig.base import Section
 
+Six = tuple[float, float, float, float, float, float]
+PerCylinder = float | tuple[float, ...]
+
+
+class HydraulicsSection(Section):
+    """Servo-valve and single-rod cylinder of Table 2 and Eqs. (5)-(15); the linearisation resistance R0 is ours."""
+
+    servo_amp_gain_ma_per_v: float = Field(10.0, gt=0, description="k_a, mA/V")
+    torque_motor_gain_m_per_ma: float = Field(4.064e-6, gt=0, description="k_t, spool m per mA")
+    area_a1_m2: float = Field(0.0013, gt=0, description="piston side area A1, m^2")
+    area_a2_m2: float = Field(0.000641, gt=0, description="rod side area A2, m^2")
+    flow_coeff_expansion: float = Field(0.8811, gt=0, description="K1e")
+    flow_coeff_retraction: float = Field(0.7462, gt=0, description="K1r")
+    pressure_coeff_expansion: float = Field(0.4494, gt=0, description="K2e")
+    pressure_coeff_retraction: float = Field(0.3806, gt=0, description="K2r")
+    flow_gain: float = Field(23.44, gt=0, description="k_i, (m^3/s) per m of spool")
+    resistance_r0: float = Field(8.10e8, gt=0, description="R0 of Eqs. (5)-(8), Pa s/m^3; 8.10e8 gives K*Ksv = 878.8 N/V expanding")
+    supply_pressure_pa: float = Field(14e6, gt=0, description="supply pressure Ps, Pa")
+    tank_pressure_pa: float = Field(0.0, ge=0, description="tank pressure Pt, Pa")
+    rod_mass_kg: Six = Field((0.0,) * 6, description="moving mass of each rod + oil column (M_A), kg")
+    rod_damping_expansion_n_s_per_m: Six = Field((640.0, 680.0, 680.0, 640.0, 615.0, 680.0), description="C_A expanding per cylinder, N s/m")
+    rod_damping_retraction_n_s_per_m: Six = Field((760.0, 790.0, 760.0, 735.0, 735.0, 790.0), description="C_A retracting per cylinder, N s/m")
+    direction_hysteresis_m_per_s: float = Field(0.001, ge=0, description="with the spool exactly at null, a speed beyond this selects the coefficient set by motion direction, m/s")
+    end_stop_stiffness_n_per_m: float = Field(1.0e7, gt=0, description="end stop contact stiffness, N/m")
+    end_stop_damping_n_s_per_m: float = Field(2.0e4, ge=0, description="end stop contact damping, N s/m")
+
+    @model_validator(mode="after")
+    def _supply_above_tank(self):
+        if self.supply_pressure_pa <= self.tank_pressure_pa:
+            raise ValueError("supply_pressure_pa must exceed tank_pressure_pa")
+        return self
+
+
+class SensorSection(Section):
+    """LVDT as the ADC sees it (resolution and range live in [cylinders])."""
+
+    noise_std_m: float = Field(0.0, ge=0, le=0.01, description="white Gaussian LVDT noise, standard deviation, m")
+
+
+class Effect(Section):
+    """An unmodelled effect: on for the listed cylinders (1-based), off when the list is empty.
+
+    Every numeric parameter is either one value for all listed cylinders or a list with one value per
+    listed cylinder (same order as `cylinders`).
+    """
+
+    cylinders: tuple[int, ...] = Field((), description="cylinders (1-6) this effect acts on; empty = off")
+
+    @model_validator(mode="after")
+    def _check_cylinders_and_lists(self):
+        for c in self.cylinders:
+            if not 1 <= c <= 6:
+                raise ValueError(f"cylinders: {c} is not a cylinder number 1-6")
+        if len(set(self.cylinders)) != len(self.cylinders):
+            raise ValueError(f"cylinders: {list(self.cylinders)} lists a cylinder twice")
+        for name in type(self).model_fields:
+            value = getattr(self, name)
+            if name != "cylinders" and isinstance(value, tuple) and len(value) != len(self.cylinders):
+                raise ValueError(f"{name}: {len(value)} values for {len(self.cylinders)} cylinders {list(self.cylinders)}")
+        return self
+
+    def per_cylinder(self, name: str) -> dict[int, float]:
+        """{cylinder index 0-5: value} of one parameter for the listed cylinders."""
+        value = getattr(self, name)
+        values = value if isinstance(value, tuple) else (value,) * len(self.cylinders)
+        return {c - 1: float(v) for c, v in zip(self.cylinders, values)}
+
+
+class FrictionEffect(Effect):
+    """Seal friction: Coulomb + viscous + Stribeck, with stiction (sticks until the static force is exceeded)."""
+
+    coulomb_n: PerCylinder = Field(150.0, ge=0, description="kinetic (Coulomb) friction force F_c, N")
+    static_n: PerCylinder = Field(250.0, ge=0, description="breakaway (static) friction force F_s >= F_c, N")
+    stribeck_velocity_m_per_s: PerCylinder = Field(0.01, gt=0, description="Stribeck velocity v_s, m/s")
+    viscous_n_s_per_m: PerCylinder = Field(0.0, ge=0, description="extra viscous friction, N s/m")
+
+
+class DeadbandEffect(Effect):
+    """Valve dead-band (spool overlap), asymmetric: no flow while -negative_v < spool < positive_v."""
+
+    positive_v: PerCylinder = Field(0.2, ge=0, description="overlap on the expanding side, volt equivalent of spool travel, V")
+    negative_v: PerCylinder = Field(0.2, ge=0, description="overlap on the retracting side, V")
+
+
+class ValveDynamicsEffect(Effect):
+    """Second-order servo-valve spool dynamics between the valve voltage and the spool."""
+
+    natural_frequency_rad_s: PerCylinder = Field(628.0, gt=0, description="spool natural frequency, rad/s (100 Hz valve)")
+    damping_ratio: PerCylinder = Field(0.7, gt=0, description="spool damping ratio")
+
+
+class DelayEffect(Effect):
+    """Transport delay between the DAC and the valve (fractional ticks allowed)."""
+
+    delay_s: PerCylinder = Field(0.005, ge=0, le=0.5, description="delay, s")
+
+
+class CompressibilityEffect(Effect):
+    """Oil compressibility: chamber pressures follow Eq. (5) instead of the algebraic Eq. (7)."""
+
+    bulk_modulus_pa: PerCylinder = Field(1.0e9, gt=0, description="effective bulk modulus beta_e (oil + hoses), Pa")
+    dead_volume_m3: PerCylinder = Field(5.0e-5, gt=0, description="oil volume of each chamber at its own stroke end, m^3")
+
+
+class SaturationEffect(Effect):
+    """Spool travel / flow saturation, per direction, as the largest effective valve input."""
+
+    expansion_v: PerCylinder = Field(5.0, gt=0, description="largest effective spool opening expanding, V equivalent")
+    retraction_v: PerCylinder = Field(5.0, gt=0, description="largest effective spool opening retracting, V equivalent")
+
+
+class BacklashEffect(Effect):
+    """Play in the LVDT linkage: the sensor core follows the rod only after the play is taken up."""
+
+    width_m: PerCylinder = Field(0.0005, ge=0, le=0.05, description="total play, m")
+
+
+class LoadBiasEffect(Effect):
+    """Unmodelled constant force on the rod (e.g. payload offset); positive pushes towards expansion."""
+
+    force_n: PerCylinder = Field(-100.0, description="constant force along the leg, N")
+
+
+class EffectsSection(Section):
+    """The sim-to-real vocabulary: every effect off unless its `cylinders` list is non-empty."""
+
+    friction: FrictionEffect = FrictionEffect()
+    deadband: DeadbandEffect = DeadbandEffect()
+    valve_dynamics: ValveDynamicsEffect = ValveDynamicsEffect()
+    delay: DelayEffect = DelayEffect()
+    compressibility: CompressibilityEffect = CompressibilityEffect()
+    saturation: SaturationEffect = SaturationEffect()
+    backlash: BacklashEffect = BacklashEffect()
+    load_bias: LoadBiasEffect = LoadBiasEffect()
+
+    def enabled(self) -> list[str]:
+        return [name for name in type(self).model_fields if getattr(self, name).cylinders]
+
+
+class FaultEntry(Section):
+    """A fault the sim backend injects at a given time (issue 9)."""
+
+    kind: Literal["estop", "wire_break", "frozen_sensor"] = Field(description="estop press, LVDT wire break, frozen LVDT reading")
+    at_s: float = Field(ge=0, description="sim time the fault starts, s")
+    duration_s: float = Field(0.0, ge=0, description="how long it lasts, s; 0 = until the end")
+    cylinder: int = Field(1, ge=1, le=6, description="affected cylinder (wire_break, frozen_sensor)")
+
 
 class SimSection(Section):
-    """Simulated plant: integration step, seed; physics and effects extend this model."""
+    """Simulated plant: integration step, seed, hydraulics, sensors, effects and injected faults."""
 
     seed: int = Field(0, description="random seed; runs are deterministic for a given seed")
-    dt_s: float = Field(0.001, gt=0, le=0.01, description="integration step, s")
+    dt_s: float = Field(0.001, gt=0, le=0.01, description="integration step, s (stiff effects may subdivide it)")
+    hydraulics: HydraulicsSection = HydraulicsSection()
+    sensor: SensorSection = SensorSection()
+    effects: EffectsSection = EffectsSection()
+    faults: tuple[FaultEntry, ...] = Field((), description="[[sim.faults]] entries")

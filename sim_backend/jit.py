@@ -1,0 +1,22 @@
+"""numba's njit when numba is installed, else a no-op decorator (same results, much slower)."""
+from __future__ import annotations
+
+try:
+    from numba import njit as _njit
+
+    def njit(fn=None, **kwargs):
+        kwargs.setdefault("cache", True)
+        kwargs.setdefault("fastmath", False)
+        if fn is None:
+            return lambda f: _njit(**kwargs)(f)
+        return _njit(**kwargs)(fn)
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+
+    def njit(fn=None, **kwargs):
+        if fn is None:
+            return lambda f: f
+        return fn
+
+    HAVE_NUMBA = False

@@ -1,0 +1,436 @@
+"""Compiled (numba) integrator of the full plant: 6-DOF rigid body + six servo cylinders + effects, RK4 sub-steps.
+
+State vector y (36,): pose q (6, from home), body velocity nu = (v_o, omega) in the base frame (6), spool
+position and rate in volt equivalents (6 + 6), chamber pressure deviations P1, P2 (6 + 6). Discrete
+state per leg: motion direction (+1 expanding / -1 retracting), friction slip sign, stuck flag, sensor
+(backlash) position. Parameters: `cp` (NPARAM, 6) per cylinder, `gp` (NGLOBAL,) global; the row names
+are the constants below. The equations are documented in docs/sim.md.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_backend.effects import backlash, compressibility, deadband, friction, saturation, valve_dynamics
+from sim_backend.jit import njit
+
+# per-cylinder parameter rows of cp
+K_E, K_R, C_E, C_R, CA_E, CA_R, M_A, F_MAX_E, F_MAX_R = 0, 1, 2, 3, 4, 5, 6, 7, 8
+FR_ON, FR_FC, FR_FS, FR_VS, FR_CV = 9, 10, 11, 12, 13
+DB_ON, DB_POS, DB_NEG = 14, 15, 16
+VD_ON, VD_WN, VD_Z = 17, 18, 19
+SAT_ON, SAT_E, SAT_R = 20, 21, 22
+CP_ON, CP_BETA, CP_V01, CP_V02 = 23, 24, 25, 26
+LB_F, BL_ON, BL_W = 27, 28, 29
+P1_LO, P1_HI, P2_LO, P2_HI, F_NULL = 30, 31, 32, 33, 34
+NPARAM = 35
+
+# global parameters of gp
+G_MASS, G_IX, G_IY, G_IZ, G_COM, G_GRAV, G_HOME, G_LMIN, G_LMAX = 0, 1, 2, 3, 4, 5, 6, 7, 8
+G_KSV, G_A1, G_A2, G_K1E, G_K2E, G_K1R, G_K2R, G_KI, G_R0 = 9, 10, 11, 12, 13, 14, 15, 16, 17
+G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON = 18, 19, 20, 21
+NGLOBAL = 22
+
+NSTATE = 36
+
+
+@njit
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit
+def rotation(alpha, beta, gamma):
+    """Bryant x-y-z rotation, the same as rig.kinematics.rotation."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cb * cg, -cb * sg, sb
+    R[1, 0], R[1, 1], R[1, 2] = ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb
+    R[2, 0], R[2, 1], R[2, 2] = sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb
+    return R
+
+
+@njit
+def legs(q, nu, gp, base, top):
+    """Leg unit vectors n (6,3), moment arms r = R p (6,3), lengths, speeds l' and speed-product accelerations."""
+    R = rotation(q[3], q[4], q[5])
+    n = np.empty((6, 3))
+    r = np.empty((6, 3))
+    length = np.empty(6)
+    speed = np.empty(6)
+    bias = np.empty(6)
+    w0, w1, w2 = nu[3], nu[4], nu[5]
+    for i in range(6):
+        for k in range(3):
+            r[i, k] = R[k, 0] * top[i, 0] + R[k, 1] * top[i, 1] + R[k, 2] * top[i, 2]
+        L0 = q[0] + r[i, 0] - base[i, 0]
+        L1 = q[1] + r[i, 1] - base[i, 1]
+        L2 = q[2] + gp[G_HOME] + r[i, 2] - base[i, 2]
+        ln = math.sqrt(L0 * L0 + L1 * L1 + L2 * L2)
+        length[i] = ln
+        n[i, 0], n[i, 1], n[i, 2] = L0 / ln, L1 / ln, L2 / ln
+        c0, c1, c2 = _cross(w0, w1, w2, r[i, 0], r[i, 1], r[i, 2])  # omega x r
+        d0, d1, d2 = nu[0] + c0, nu[1] + c1, nu[2] + c2  # L'
+        v = n[i, 0] * d0 + n[i, 1] * d1 + n[i, 2] * d2
+        speed[i] = v
+        e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x r)
+        bias[i] = (d0 * d0 + d1 * d1 + d2 * d2 - v * v) / ln + n[i, 0] * e0 + n[i, 1] * e1 + n[i, 2] * e2
+    return R, n, r, length, speed, bias
+
+
+@njit
+def body_matrices(R, nu, gp):
+    """Mass matrix M (6,6) of the top body in (v_o, omega), speed-product terms h (6,), gravity wrench w (6,)."""
+    m = gp[G_MASS]
+    rc = np.array([R[0, 2] * gp[G_COM], R[1, 2] * gp[G_COM], R[2, 2] * gp[G_COM]])
+    Ic = np.zeros((3, 3))
+    inertia = (gp[G_IX], gp[G_IY], gp[G_IZ])
+    for a in range(3):
+        for b in range(3):
+            s = 0.0
+            for k in range(3):
+                s += R[a, k] * inertia[k] * R[b, k]
+            Ic[a, b] = s
+    M = np.zeros((6, 6))
+    rr = rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2]
+    skew = np.array([[0.0, -rc[2], rc[1]], [rc[2], 0.0, -rc[0]], [-rc[1], rc[0], 0.0]])
+    for a in range(3):
+        M[a, a] = m
+        for b in range(3):
+            M[a, 3 + b] = -m * skew[a, b]
+            M[3 + a, b] = m * skew[a, b]
+            M[3 + a, 3 + b] = Ic[a, b] + m * ((rr if a == b else 0.0) - rc[a] * rc[b])
+    w0, w1, w2 = nu[3], nu[4], nu[5]
+    c0, c1, c2 = _cross(w0, w1, w2, rc[0], rc[1], rc[2])
+    e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x rc)
+    Iw0 = Ic[0, 0] * w0 + Ic[0, 1] * w1 + Ic[0, 2] * w2
+    Iw1 = Ic[1, 0] * w0 + Ic[1, 1] * w1 + Ic[1, 2] * w2
+    Iw2 = Ic[2, 0] * w0 + Ic[2, 1] * w1 + Ic[2, 2] * w2
+    g0, g1, g2 = _cross(w0, w1, w2, Iw0, Iw1, Iw2)
+    k0, k1, k2 = _cross(rc[0], rc[1], rc[2], e0, e1, e2)
+    h = np.array([m * e0, m * e1, m * e2, g0 + m * k0, g1 + m * k1, g2 + m * k2])
+    grav = -gp[G_GRAV] * m
+    t0, t1, t2 = _cross(rc[0], rc[1], rc[2], 0.0, 0.0, grav)
+    wrench = np.array([0.0, 0.0, grav, t0, t1, t2])
+    return M, h, wrench
+
+
+@njit
+def solve(A, b):
+    """Gaussian elimination with partial pivoting for a small dense system (b may be 2-D)."""
+    n = A.shape[0]
+    M = A.copy()
+    x = b.copy()
+    for col in range(n):
+        piv = col
+        for row in range(col + 1, n):
+            if abs(M[row, col]) > abs(M[piv, col]):
+                piv = row
+        if piv != col:
+            for k in range(n):
+                M[col, k], M[piv, k] = M[piv, k], M[col, k]
+            for k in range(x.shape[1]):
+                x[col, k], x[piv, k] = x[piv, k], x[col, k]
+        inv = 1.0 / M[col, col]
+        for row in range(col + 1, n):
+            f = M[row, col] * inv
+            if f != 0.0:
+                for k in range(col, n):
+                    M[row, k] -= f * M[col, k]
+                for k in range(x.shape[1]):
+                    x[row, k] -= f * x[col, k]
+    for col in range(n - 1, -1, -1):
+        for k in range(x.shape[1]):
+            s = x[col, k]
+            for j in range(col + 1, n):
+                s -= M[col, j] * x[j, k]
+            x[col, k] = s / M[col, col]
+    return x
+
+
+@njit
+def wrench_matrix(n, r):
+    """A (6,6): rows [n_i, r_i x n_i]; leg speeds l' = A nu, leg force wrench = A^T f."""
+    A = np.empty((6, 6))
+    for i in range(6):
+        A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
+        m0, m1, m2 = _cross(r[i, 0], r[i, 1], r[i, 2], n[i, 0], n[i, 1], n[i, 2])
+        A[i, 3], A[i, 4], A[i, 5] = m0, m1, m2
+    return A
+
+
+@njit
+def effective_spool(xs, cp, i):
+    x = xs
+    if cp[DB_ON, i] > 0.0:
+        x = deadband.apply(x, cp[DB_POS, i], cp[DB_NEG, i])
+    if cp[SAT_ON, i] > 0.0:
+        x = saturation.apply(x, cp[SAT_E, i], cp[SAT_R, i])
+    return x
+
+
+@njit
+def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam):
+    """dy = f(y) with the discrete state frozen; lam receives the holding force of each stuck leg."""
+    q = y[0:6]
+    nu = y[6:12]
+    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
+    force = np.zeros(6)
+    hyd_on = gp[G_HYD_ON] > 0.0
+    for i in range(6):
+        if cp[VD_ON, i] > 0.0:
+            xs = y[12 + i]
+            dy[12 + i] = y[18 + i]
+            dy[18 + i] = valve_dynamics.spool_acceleration(y[12 + i], y[18 + i], u[i], cp[VD_WN, i], cp[VD_Z, i])
+        else:
+            xs = u[i]
+            dy[12 + i] = 0.0
+            dy[18 + i] = 0.0
+        dy[24 + i] = 0.0
+        dy[30 + i] = 0.0
+        if not hyd_on:
+            continue
+        xe = effective_spool(xs, cp, i)
+        v = speed[i]
+        expanding = direction[i] > 0
+        if cp[CP_ON, i] > 0.0:
+            p1 = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
+            p2 = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
+            fh = cp[F_NULL, i] + p1 * gp[G_A1] - p2 * gp[G_A2]
+            k1 = gp[G_K1E] if expanding else gp[G_K1R]
+            k2 = gp[G_K2E] if expanding else gp[G_K2R]
+            stroke_pos = length[i] - gp[G_LMIN]
+            d1, d2 = compressibility.pressure_rates(
+                y[24 + i], y[30 + i], gp[G_KSV] * xe, v, stroke_pos, k1, k2, gp[G_KI], gp[G_R0],
+                gp[G_A1], gp[G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[G_LMAX] - gp[G_LMIN])
+            dy[24 + i] = d1
+            dy[30 + i] = d2
+        else:
+            if expanding:
+                fh = cp[F_NULL, i] + cp[K_E, i] * xe - cp[C_E, i] * v
+            else:
+                fh = cp[F_NULL, i] + cp[K_R, i] * xe - cp[C_R, i] * v
+            fh = min(max(fh, -cp[F_MAX_R, i]), cp[F_MAX_E, i])
+        f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + cp[LB_F, i]
+        if length[i] < gp[G_LMIN]:
+            f += gp[G_KSTOP] * (gp[G_LMIN] - length[i]) - gp[G_CSTOP] * min(v, 0.0)
+        elif length[i] > gp[G_LMAX]:
+            f -= gp[G_KSTOP] * (length[i] - gp[G_LMAX]) + gp[G_CSTOP] * max(v, 0.0)
+        if cp[FR_ON, i] > 0.0 and stuck[i] == 0:
+            f -= friction.slip_force(v, slip_sign[i], cp[FR_FC, i], cp[FR_FS, i], cp[FR_VS, i], cp[FR_CV, i])
+        force[i] = f
+    M, h, wrench = body_matrices(R, nu, gp)
+    A = wrench_matrix(n, r)
+    rhs = np.empty((6, 1))
+    for a in range(6):
+        s = wrench[a] - h[a]
+        for i in range(6):
+            s += A[i, a] * (force[i] - cp[M_A, i] * bias[i])
+        rhs[a, 0] = s
+        for b in range(6):
+            t = 0.0
+            for i in range(6):
+                t += A[i, a] * cp[M_A, i] * A[i, b]
+            M[a, b] += t
+    nu_dot = constrained_acceleration(M, rhs, A, bias, stuck, lam)
+    for a in range(6):
+        dy[6 + a] = nu_dot[a]
+    _pose_rates(q, nu, dy)
+
+
+@njit
+def constrained_acceleration(M, rhs, A, bias, stuck, lam):
+    """nu' with stuck legs held at zero leg acceleration; their holding forces go to lam."""
+    ns = 0
+    for i in range(6):
+        lam[i] = 0.0
+        if stuck[i] != 0:
+            ns += 1
+    if ns == 0:
+        return solve(M, rhs)[:, 0]
+    B = np.empty((6, ns + 1))
+    idx = np.empty(ns, np.int64)
+    j = 0
+    for i in range(6):
+        if stuck[i] != 0:
+            idx[j] = i
+            for a in range(6):
+                B[a, j] = A[i, a]
+            j += 1
+    for a in range(6):
+        B[a, ns] = rhs[a, 0]
+    X = solve(M, B)  # M^-1 [A_S^T, rhs]
+    S = np.empty((ns, ns))
+    t = np.empty((ns, 1))
+    for p in range(ns):
+        i = idx[p]
+        acc0 = 0.0
+        for a in range(6):
+            acc0 += A[i, a] * X[a, ns]
+        t[p, 0] = -bias[i] - acc0
+        for k in range(ns):
+            s = 0.0
+            for a in range(6):
+                s += A[i, a] * X[a, k]
+            S[p, k] = s
+    lam_s = solve(S, t)
+    out = np.empty(6)
+    for a in range(6):
+        s = X[a, ns]
+        for k in range(ns):
+            s += X[a, k] * lam_s[k, 0]
+        out[a] = s
+    for p in range(ns):
+        lam[idx[p]] = lam_s[p, 0]
+    return out
+
+
+@njit
+def _pose_rates(q, nu, dy):
+    """q' from nu: d' = v_o; Bryant angle rates from omega = T(alpha, beta) [alpha', beta', gamma']."""
+    ca, sa = math.cos(q[3]), math.sin(q[3])
+    cb, sb = math.cos(q[4]), math.sin(q[4])
+    dy[0], dy[1], dy[2] = nu[0], nu[1], nu[2]
+    gamma_dot = (-sa * nu[4] + ca * nu[5]) / cb
+    dy[4] = ca * nu[4] + sa * nu[5]
+    dy[5] = gamma_dot
+    dy[3] = nu[3] - sb * gamma_dot
+
+
+@njit
+def project_stuck(y, stuck, cp, gp, base, top):
+    """Remove the speed of stuck legs from nu (mass-orthogonal projection: an inelastic stop of those legs)."""
+    q = y[0:6]
+    nu = y[6:12].copy()
+    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
+    M, h, wrench = body_matrices(R, nu, gp)
+    A = wrench_matrix(n, r)
+    for a in range(6):
+        for b in range(6):
+            t = 0.0
+            for i in range(6):
+                t += A[i, a] * cp[M_A, i] * A[i, b]
+            M[a, b] += t
+    lam = np.zeros(6)
+    # The velocity change dnu solves M dnu = A_S^T mu with A_S (nu + dnu) = 0: the same algebra as
+    # constrained_acceleration with rhs = 0 and "bias" = current leg speeds.
+    rhs = np.zeros((6, 1))
+    dnu = constrained_acceleration(M, rhs, A, speed, stuck, lam)
+    for a in range(6):
+        y[6 + a] += dnu[a]
+
+
+@njit
+def update_discrete(y, direction, slip_sign, stuck, cp, gp, base, top, u):
+    """Direction of each cylinder's coefficient set, and friction break-away, at the start of a step."""
+    lam = np.zeros(6)
+    dy = np.empty(NSTATE)
+    _, _, _, _, speed, _ = legs(y[0:6], y[6:12], gp, base, top)
+    for i in range(6):
+        v = speed[i]
+        xs = y[12 + i] if cp[VD_ON, i] > 0.0 else u[i]
+        xe = effective_spool(xs, cp, i)
+        if xe > 0.0:
+            direction[i] = 1.0
+        elif xe < 0.0:
+            direction[i] = -1.0
+        elif abs(v) > gp[G_HYST]:
+            direction[i] = 1.0 if v > 0 else -1.0
+        if cp[FR_ON, i] > 0.0 and stuck[i] == 0:
+            slip_sign[i] = 1.0 if v > 0 else -1.0
+    if np.any(stuck != 0):
+        derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam)
+        for i in range(6):
+            if stuck[i] != 0 and abs(lam[i]) > cp[FR_FS, i]:
+                stuck[i] = 0
+                slip_sign[i] = -1.0 if lam[i] > 0 else 1.0
+
+
+@njit
+def advance(y, direction, slip_sign, stuck, sensor, u_steps, substeps, h, cp, gp, base, top):
+    """Integrate len(u_steps) steps of h*substeps each; u_steps (n, 6) holds the valve input of each step."""
+    k1 = np.empty(NSTATE)
+    k2 = np.empty(NSTATE)
+    k3 = np.empty(NSTATE)
+    k4 = np.empty(NSTATE)
+    tmp = np.empty(NSTATE)
+    lam = np.zeros(6)
+    for step in range(u_steps.shape[0]):
+        u = u_steps[step]
+        for _ in range(substeps):
+            update_discrete(y, direction, slip_sign, stuck, cp, gp, base, top, u)
+            derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, k1, lam)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + 0.5 * h * k1[j]
+            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k2, lam)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + 0.5 * h * k2[j]
+            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k3, lam)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + h * k3[j]
+            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k4, lam)
+            for j in range(NSTATE):
+                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            _after_step(y, slip_sign, stuck, sensor, cp, gp, base, top)
+
+
+@njit
+def _after_step(y, slip_sign, stuck, sensor, cp, gp, base, top):
+    """Stick legs whose slip ended, clamp pressures to supply/tank, move the sensor cores (backlash)."""
+    _, _, _, length, speed, _ = legs(y[0:6], y[6:12], gp, base, top)
+    newly = False
+    for i in range(6):
+        if cp[FR_ON, i] > 0.0 and stuck[i] == 0 and speed[i] * slip_sign[i] <= 0.0:
+            stuck[i] = 1
+            newly = True
+        if cp[CP_ON, i] > 0.0:
+            y[24 + i] = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
+            y[30 + i] = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
+        stroke_pos = length[i] - gp[G_LMIN]
+        if cp[BL_ON, i] > 0.0:
+            sensor[i] = backlash.play(sensor[i], stroke_pos, cp[BL_W, i])
+        else:
+            sensor[i] = stroke_pos
+    if newly:
+        project_stuck(y, stuck, cp, gp, base, top)
+
+
+@njit
+def static_leg_forces(q, gp, base, top):
+    """Leg forces (6,) holding the body at rest at pose q under gravity: A^T f = -w_gravity."""
+    nu = np.zeros(6)
+    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
+    M, h, wrench = body_matrices(R, nu, gp)
+    A = wrench_matrix(n, r)
+    AT = np.ascontiguousarray(A.T)
+    rhs = np.empty((6, 1))
+    for a in range(6):
+        rhs[a, 0] = -wrench[a]
+    return solve(AT, rhs)[:, 0]
+
+
+@njit
+def mechanical_energy(y, cp, gp, base, top):
+    """Kinetic energy of body and rods plus the body's potential energy (J)."""
+    q = y[0:6]
+    nu = y[6:12]
+    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
+    M, h, wrench = body_matrices(R, nu, gp)
+    e = 0.0
+    for a in range(6):
+        for b in range(6):
+            e += 0.5 * nu[a] * M[a, b] * nu[b]
+    for i in range(6):
+        e += 0.5 * cp[M_A, i] * speed[i] * speed[i]
+    z_com = q[2] + gp[G_HOME] + R[2, 2] * gp[G_COM]
+    return e + gp[G_MASS] * gp[G_GRAV] * z_com
+
+
+@njit
+def leg_state(y, gp, base, top):
+    """Stroke positions (6,) and speeds (6,)."""
+    _, _, _, length, speed, _ = legs(y[0:6], y[6:12], gp, base, top)
+    return length - gp[G_LMIN], speed

@@ -1,0 +1,258 @@
+"""The full simulated plant: 6-DOF platform + six servo-valve single-rod cylinders + effects + LVDT/ADC + DAC.
+
+    plant = Plant(cfg, seed=1)
+    plant.set_dac_counts(counts)   # (6,) valve DAC counts, held (zero-order hold)
+    plant.advance(0.01)            # integrate with the inputs held
+    plant.adc_counts()             # (6,) LVDT ADC counts at plant.t_s
+
+Physics and parameters: docs/sim.md. The integrator is sim_backend.kernel (numba, RK4).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hal.backend import N_BOARDS, DioIn
+from hal.calibration import Calibration
+from rig.config import RigConfig
+from rig.kinematics import Geometry, forward
+from sim_backend import kernel as K
+from sim_backend.effects.compressibility import hydraulic_frequency_rad_s
+from sim_backend.effects.delay import DelayLine
+
+GRAVITY_M_S2 = 9.81
+STEP_STABILITY = 1.0  # largest omega * h of the RK4 sub-step (well inside RK4's oscillatory limit 2.8)
+
+
+def derived_hydraulics(hyd) -> dict:
+    """K*Ksv (N/V) and hydraulic damping C (N s/m) per direction (Eqs. 10-15), null pressures and force limits."""
+    ksv = hyd.torque_motor_gain_m_per_ma * hyd.servo_amp_gain_ma_per_v
+    a1, a2, r0, ki = hyd.area_a1_m2, hyd.area_a2_m2, hyd.resistance_r0, hyd.flow_gain
+    out = {"ksv_m_per_v": ksv}
+    for name, k1, k2 in (("expansion", hyd.flow_coeff_expansion, hyd.pressure_coeff_expansion),
+                         ("retraction", hyd.flow_coeff_retraction, hyd.pressure_coeff_retraction)):
+        out[f"k_ksv_{name}_n_per_v"] = (k1**2 * a1 + k2**2 * a2) * r0 * ki * ksv
+        out[f"c_{name}_n_s_per_m"] = (k1 * a1**2 + k2 * a2**2) * r0
+    return out
+
+
+def null_point(hyd, null_force_n: np.ndarray) -> dict:
+    """Chamber pressures at the valve null holding `null_force_n`, pressure-deviation ranges and force limits."""
+    ps, pt, a1, a2 = hyd.supply_pressure_pa, hyd.tank_pressure_pa, hyd.area_a1_m2, hyd.area_a2_m2
+    p2n = np.full(6, 0.5 * (ps + pt))
+    p1n = (null_force_n + p2n * a2) / a1
+    return {"p1_null_pa": p1n, "p2_null_pa": p2n, "p1_range": (pt - p1n, ps - p1n), "p2_range": (pt - p2n, ps - p2n),
+            "force_max_expansion_n": (ps - p1n) * a1 - (pt - p2n) * a2,
+            "force_max_retraction_n": (ps - p2n) * a2 - (pt - p1n) * a1}
+
+
+class Plant:
+    """Full plant with the Plant interface (see module docstring); deterministic for a seed."""
+
+    def __init__(self, cfg: RigConfig, seed: int | None = None, hydraulics: bool = True):
+        self.cfg = cfg
+        self.cal = Calibration(cfg.cylinders)
+        self.geom = Geometry.from_config(cfg)
+        self.seed = cfg.sim.seed if seed is None else seed
+        self.hydraulics = derived_hydraulics(cfg.sim.hydraulics)
+        self.cp, self.gp = self._parameters(hydraulics)
+        self.base = np.ascontiguousarray(self.geom.base_joints, float)
+        self.top = np.ascontiguousarray(self.geom.top_joints, float)
+        self.substeps, self.h = self._substep()
+        self.board_cylinders = [tuple(c - 1 for c in b.cylinders) for b in cfg.boards.board]
+        self.estop = False
+        self.reset()
+
+    # ---- configuration -------------------------------------------------------------------
+    def _parameters(self, hydraulics_on: bool) -> tuple[np.ndarray, np.ndarray]:
+        cfg, hyd, eff, d = self.cfg, self.cfg.sim.hydraulics, self.cfg.sim.effects, self.hydraulics
+        cp = np.zeros((K.NPARAM, 6))
+        cp[K.K_E], cp[K.K_R] = d["k_ksv_expansion_n_per_v"], d["k_ksv_retraction_n_per_v"]
+        cp[K.C_E], cp[K.C_R] = d["c_expansion_n_s_per_m"], d["c_retraction_n_s_per_m"]
+        cp[K.CA_E], cp[K.CA_R] = hyd.rod_damping_expansion_n_s_per_m, hyd.rod_damping_retraction_n_s_per_m
+        cp[K.M_A] = hyd.rod_mass_kg
+        table = {
+            "friction": (K.FR_ON, {"coulomb_n": K.FR_FC, "static_n": K.FR_FS, "stribeck_velocity_m_per_s": K.FR_VS, "viscous_n_s_per_m": K.FR_CV}),
+            "deadband": (K.DB_ON, {"positive_v": K.DB_POS, "negative_v": K.DB_NEG}),
+            "valve_dynamics": (K.VD_ON, {"natural_frequency_rad_s": K.VD_WN, "damping_ratio": K.VD_Z}),
+            "saturation": (K.SAT_ON, {"expansion_v": K.SAT_E, "retraction_v": K.SAT_R}),
+            "compressibility": (K.CP_ON, {"bulk_modulus_pa": K.CP_BETA, "dead_volume_m3": K.CP_V01}),
+            "backlash": (K.BL_ON, {"width_m": K.BL_W}),
+            "load_bias": (None, {"force_n": K.LB_F}),
+        }
+        for name, (on_row, fields) in table.items():
+            effect = getattr(eff, name)
+            for field, row in fields.items():
+                for i, value in effect.per_cylinder(field).items():
+                    cp[row, i] = value
+                    if on_row is not None:
+                        cp[on_row, i] = 1.0
+        cp[K.CP_V02] = cp[K.CP_V01]
+        cp[K.FR_FS] = np.maximum(cp[K.FR_FS], cp[K.FR_FC])
+        gp = np.zeros(K.NGLOBAL)
+        pay = cfg.payload
+        gp[K.G_MASS], (gp[K.G_IX], gp[K.G_IY], gp[K.G_IZ]) = pay.mass_kg, pay.inertia_kg_m2
+        gp[K.G_COM], gp[K.G_GRAV], gp[K.G_HOME] = pay.com_height_m, GRAVITY_M_S2, self.geom.home_height_m
+        gp[K.G_LMIN], gp[K.G_LMAX] = self.geom.min_length_m, self.geom.max_length_m
+        gp[K.G_KSV], gp[K.G_A1], gp[K.G_A2] = d["ksv_m_per_v"], hyd.area_a1_m2, hyd.area_a2_m2
+        gp[K.G_K1E], gp[K.G_K2E] = hyd.flow_coeff_expansion, hyd.pressure_coeff_expansion
+        gp[K.G_K1R], gp[K.G_K2R] = hyd.flow_coeff_retraction, hyd.pressure_coeff_retraction
+        gp[K.G_KI], gp[K.G_R0], gp[K.G_HYST] = hyd.flow_gain, hyd.resistance_r0, hyd.direction_hysteresis_m_per_s
+        gp[K.G_KSTOP], gp[K.G_CSTOP] = hyd.end_stop_stiffness_n_per_m, hyd.end_stop_damping_n_s_per_m
+        gp[K.G_HYD_ON] = 1.0 if hydraulics_on else 0.0
+        # The valve null is linearised about the loaded operating point: at null the chamber pressures
+        # hold the platform's weight at home (see docs/sim.md); pose-dependent changes remain.
+        if hydraulics_on:
+            cp[K.F_NULL] = K.static_leg_forces(np.zeros(6), gp, self.geom.base_joints.astype(float), self.geom.top_joints.astype(float))
+        null = null_point(hyd, cp[K.F_NULL])
+        self.null = null
+        cp[K.F_MAX_E], cp[K.F_MAX_R] = null["force_max_expansion_n"], null["force_max_retraction_n"]
+        cp[K.P1_LO], cp[K.P1_HI] = null["p1_range"]
+        cp[K.P2_LO], cp[K.P2_HI] = null["p2_range"]
+        self.delay_s = np.zeros(6)
+        for i, value in eff.delay.per_cylinder("delay_s").items():
+            self.delay_s[i] = value
+        return cp, gp
+
+    def _substep(self) -> tuple[int, float]:
+        """Sub-steps per configured dt so the fastest enabled mode stays resolved by RK4."""
+        dt = self.cfg.sim.dt_s
+        light_kg = 50.0  # lower bound of the leg-space mass seen by one rod
+        hyd = self.cfg.sim.hydraulics
+        omegas = [math.sqrt(hyd.end_stop_stiffness_n_per_m / light_kg)]
+        omegas += list(self.cp[K.VD_WN][self.cp[K.VD_ON] > 0])
+        for i in np.flatnonzero(self.cp[K.CP_ON] > 0):
+            omegas.append(1.5 * hydraulic_frequency_rad_s(self.cp[K.CP_BETA, i], self.cp[K.CP_V01, i], self.cp[K.CP_V02, i],
+                                                          hyd.area_a1_m2, hyd.area_a2_m2, self.geom.stroke_m, light_kg))
+        n = max(1, math.ceil(dt * max(omegas) / STEP_STABILITY))
+        return n, dt / n
+
+    # ---- state -----------------------------------------------------------------------------
+    def reset(self, stroke_m=None) -> None:
+        """At rest at the given stroke positions (default mid-stroke), in static equilibrium under gravity."""
+        stroke = np.full(6, 0.5 * self.geom.stroke_m) if stroke_m is None else np.asarray(stroke_m, float).reshape(6)
+        pose = forward(self.geom, self.geom.min_length_m + stroke).pose
+        self.rng = np.random.default_rng(self.seed)
+        self.t = 0.0
+        self.y = np.zeros(K.NSTATE)
+        self.y[0:6] = pose
+        self.direction = np.ones(6)
+        self.slip_sign = np.ones(6)
+        self.stuck = (self.cp[K.FR_ON] > 0).astype(np.int64)
+        self.sensor = stroke.copy()
+        hold = self.holding_volts()
+        self.y[12:18] = hold
+        self._set_equilibrium_pressures(hold)
+        self.direction = np.where(hold >= 0, 1.0, -1.0)
+        self.u = hold.copy()
+        self.dac = self.cal.volts_to_counts(hold)
+        self.delay = DelayLine(self.delay_s, hold, 0.0) if np.any(self.delay_s > 0) else None
+        self._sample_t = None
+        self._sample = None
+
+    def static_leg_forces_n(self) -> np.ndarray:
+        """Leg forces (6,) that hold the platform at rest at its current pose under gravity."""
+        return K.static_leg_forces(self.y[0:6].copy(), self.gp, self.base, self.top)
+
+    def holding_volts(self) -> np.ndarray:
+        """Valve inputs (V) that hold the platform at rest at the current pose (without friction)."""
+        force = self.static_leg_forces_n() - self.cp[K.LB_F] - self.cp[K.F_NULL]
+        gain = np.where(force >= 0, self.cp[K.K_E], self.cp[K.K_R])
+        spool = force / gain
+        db = self.cp[K.DB_ON] > 0
+        spool = np.where(db & (spool > 0), spool + self.cp[K.DB_POS], spool)
+        spool = np.where(db & (spool < 0), spool - self.cp[K.DB_NEG], spool)
+        return spool
+
+    def _set_equilibrium_pressures(self, hold: np.ndarray) -> None:
+        g, cp = self.gp, self.cp
+        for i in range(6):
+            xe = K.effective_spool(float(hold[i]), cp, i)
+            expanding = xe >= 0
+            k1 = g[K.G_K1E] if expanding else g[K.G_K1R]
+            k2 = g[K.G_K2E] if expanding else g[K.G_K2R]
+            x_sv = g[K.G_KSV] * xe
+            self.y[24 + i] = k1**2 * g[K.G_R0] * g[K.G_KI] * x_sv
+            self.y[30 + i] = -(k2**2) * g[K.G_R0] * g[K.G_KI] * x_sv
+
+    @property
+    def t_s(self) -> float:
+        return self.t
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.y[0:6].copy()
+
+    def true_stroke_m(self) -> np.ndarray:
+        return K.leg_state(self.y, self.gp, self.base, self.top)[0]
+
+    def stroke_speed_m_per_s(self) -> np.ndarray:
+        return K.leg_state(self.y, self.gp, self.base, self.top)[1]
+
+    def energy_j(self) -> float:
+        return float(K.mechanical_energy(self.y, self.cp, self.gp, self.base, self.top))
+
+    def set_body_state(self, pose, body_velocity) -> None:
+        """Put the body at a pose (from home) with velocity (v_o, omega) in the base frame (for tests)."""
+        self.y[0:6] = pose
+        self.y[6:12] = body_velocity
+        self.stuck[:] = 0
+
+    # ---- inputs and sensors ----------------------------------------------------------------
+    def set_dac_counts(self, counts) -> None:
+        counts = np.asarray(counts, dtype=np.int64).reshape(6)
+        self.dac = counts
+        limit = self.cfg.cylinders.valve_limit_v
+        self.u = np.clip(self.cal.counts_to_volts(counts), -limit, limit)
+        if self.delay is not None:
+            self.delay.push(self.t, self.u)
+
+    def set_valve_volts(self, volts) -> None:
+        """Valve inputs in volts without DAC quantisation (model studies)."""
+        limit = self.cfg.cylinders.valve_limit_v
+        self.u = np.clip(np.asarray(volts, float).reshape(6), -limit, limit)
+        if self.delay is not None:
+            self.delay.push(self.t, self.u)
+
+    def advance(self, seconds: float) -> None:
+        """Integrate `seconds` with the inputs held (whole configured steps; a remainder uses one short step)."""
+        dt = self.cfg.sim.dt_s
+        n = int(math.floor(seconds / dt + 1e-9))
+        if n > 0:
+            self._run(n, dt)
+        rest = seconds - n * dt
+        if rest > 1e-12:
+            self._run(1, rest)
+
+    def _run(self, n: int, dt: float) -> None:
+        substeps = self.substeps if abs(dt - self.cfg.sim.dt_s) < 1e-15 else max(1, math.ceil(dt / self.h))
+        if self.delay is not None:
+            u_steps = self.delay.averages(self.t, dt, n)
+        else:
+            u_steps = self.u.reshape(1, 6).repeat(n, axis=0)
+        K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, np.ascontiguousarray(u_steps),
+                  substeps, dt / substeps, self.cp, self.gp, self.base, self.top)
+        self.t += n * dt
+
+    def measured_stroke_m(self) -> np.ndarray:
+        """What the LVDT reports now (backlash + noise), before the ADC; one draw per instant."""
+        if self._sample_t != self.t:
+            noise = self.cfg.sim.sensor.noise_std_m
+            self._sample = self.sensor + (self.rng.normal(0.0, noise, 6) if noise > 0 else 0.0)
+            self._sample_t = self.t
+        return self._sample
+
+    def adc_counts(self) -> np.ndarray:
+        return self.cal.m_to_counts(self.measured_stroke_m())
+
+    def dio_in(self) -> np.ndarray:
+        stroke = self.true_stroke_m()
+        at_end = (stroke <= 0.0) | (stroke >= self.geom.stroke_m)
+        out = np.full(N_BOARDS, int(DioIn.VALVE_POWER_OK), dtype=np.uint8)
+        for board, cylinders in enumerate(self.board_cylinders[:N_BOARDS]):
+            if any(at_end[c] for c in cylinders):
+                out[board] |= DioIn.LIMIT_SWITCH
+            if self.estop:
+                out[board] |= DioIn.ESTOP
+        return out
