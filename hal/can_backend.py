@@ -10,7 +10,7 @@ from hal.backend import N_BOARDS, BackendError
 from hal.board_set import BoardSetBackend
 from hal.dbc import load_dbc
 from hal.ports_file import wait_for_ports_file
-from hal.protocol import CAN_ID_BASE, Message, MsgType, can_id, split_can_id
+from hal.protocol import Message, MsgType, can_id, split_can_id
 
 
 SEND_TIMEOUT_S = 0.003
@@ -43,12 +43,11 @@ class CanBackend(BoardSetBackend):
             entry = wait_for_ports_file(self.boards.ports_file, "can", self.boards.open_timeout_s)
             self.channel = entry.get("channel", self.channel)
             interface = entry.get("interface", interface)
-        try:
+        try:  # no acceptance filter: error frames must come through; other ids are counted as foreign
             self.bus = can.Bus(
                 interface=interface,
                 channel=self.channel,
                 bitrate=bus_cfg.bitrate,
-                can_filters=[{"can_id": CAN_ID_BASE, "can_mask": 0x700, "extended": False}],
                 **bus_cfg.options,
             )
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
