@@ -118,8 +118,6 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
         backend.close()
         log_path = str(writer.close()) if writer is not None else None
     summary = build_summary(core, stats, clock, backend, log_path, achieved)
-    for fault in summary["faults"]:
-        log.error("supervisor.fault", **fault)
     if summary_path:
         Path(summary_path).write_text(json.dumps(summary, indent=2) + "\n")
     return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)

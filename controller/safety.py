@@ -5,9 +5,13 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
+import structlog
 
 from hal.backend import BoardStatus, DioIn, Feedback, LinkError
 from rig.config import RigConfig
+
+
+log = structlog.get_logger("controller.supervisor")
 
 
 class State(enum.IntEnum):
@@ -74,6 +78,7 @@ class Supervisor:
     def to(self, state: State, tick: int, cause: str) -> None:
         if state != self.state and self.state != State.FAULT:
             self.transitions.append((tick, self.state, state, cause))
+            log.info("supervisor.transition", tick=tick, src=self.state.name, dst=state.name, cause=cause)
             self.state = state
 
     def fault(self, tick: int, flag: FaultFlag, cause: str) -> None:
@@ -82,6 +87,7 @@ class Supervisor:
         self.faults.append(Fault(tick, flag, cause))
         self.flags |= flag
         self.transitions.append((tick, self.state, State.FAULT, cause))
+        log.error("supervisor.fault", tick=tick, src=self.state.name, fault=flag.name, cause=cause)
         self.state = State.FAULT
 
     def reset(self, tick: int, fb: Feedback) -> bool:
@@ -99,6 +105,7 @@ class Supervisor:
             return False
         self.flags = 0
         self.transitions.append((tick, State.FAULT, State.READY, "explicit reset"))
+        log.info("supervisor.transition", tick=tick, src="FAULT", dst="READY", cause="explicit reset")
         return True
 
     # -- per tick ------------------------------------------------------
