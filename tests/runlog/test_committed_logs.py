@@ -1,0 +1,50 @@
+"""CI against recorded logs: every committed log in tests/logs/ replays bit-exact; a changed gain is caught."""
+from pathlib import Path
+
+import can
+import pytest
+
+from controller.commands.replay import replay
+from hal.raw_capture import read_serial_capture
+from runlog.reader import read_log
+
+LOGS = Path(__file__).resolve().parents[1] / "logs"
+RUN_LOGS = sorted(LOGS.glob("*.arrows"))
+EXPECTED = {"sim-demo.arrows", "identify-tsp.arrows", "hil-serial.arrows", "hil-can.arrows"}
+
+
+def test_the_committed_logs_are_all_there_and_small():
+    assert EXPECTED <= {p.name for p in RUN_LOGS}
+    assert sum(p.stat().st_size for p in LOGS.iterdir()) < 2_000_000
+
+
+@pytest.mark.parametrize("path", RUN_LOGS, ids=lambda p: p.name)
+def test_committed_log_replays_bit_exact(path):
+    log = read_log(path)
+    assert log.n_ticks > 100 and not log.truncated
+    result = replay(log)
+    assert result.mismatches == 0, (
+        f"{path.name}: the controller no longer reproduces the recorded commands (first: {result.first}). "
+        "If the change is intended, re-record with scripts/rerecord_logs.py and commit the new logs.")
+    assert result.first_state_difference is None
+
+
+def test_changed_p_gain_fails_the_identify_replay():
+    log = read_log(LOGS / "identify-tsp.arrows")
+    assert log.controller == "p" and log.metadata["signal"]
+    assert replay(log, {"controller": {"kp_v_per_m": log.kp_v_per_m * 1.01}}).mismatches > 0
+
+
+def test_changed_smc_gain_fails_the_sim_replay():
+    log = read_log(LOGS / "sim-demo.arrows")
+    gains = log.metadata["config"]["controller"]["smc"]["cylinder"]
+    changed = [dict(c, c_per_s=c.get("c_per_s", 20.0) * 1.01) for c in gains] if isinstance(gains, list) else None
+    assert changed, "sim.toml is expected to list the six SMC cylinder tables"
+    assert replay(log, {"controller": {"smc": {"cylinder": changed}}}).mismatches > 0
+
+
+def test_raw_traffic_recordings_are_readable_by_standard_readers():
+    frames = list(can.LogReader(str(LOGS / "hil-can.blf")))
+    assert len(frames) > 300 and all(isinstance(m, can.Message) for m in frames[:10])
+    records = read_serial_capture(LOGS / "hil-serial.capture")
+    assert {r.direction for r in records} == {"tx", "rx"} and {r.board for r in records} == {1, 2, 3}
