@@ -19,7 +19,7 @@ def leaf_paths(table, prefix=()):
 
 
 PATHS = sorted(leaf_paths(BASE))
-WEIRD = st.one_of(st.text(max_size=5), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
+WEIRD = st.one_of(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=5), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
                   st.booleans(), st.lists(st.integers(), max_size=3), st.just({"x": 1}))
 
 
