@@ -132,7 +132,7 @@ def fit_span(layout: SignalLayout, n: int, rate_hz: float) -> tuple[int, int, in
 
 def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, method: str = DEFAULT_METHOD,
                     cylinders: list[int] | None = None, period_samples: int | None = None,
-                    lead_in_samples: int | None = None) -> list[CylinderEstimate]:
+                    lead_in_samples: int | None = None, window_s: float = 7.0) -> list[CylinderEstimate]:
     """Estimates for every column of (n, c) arrays; cylinders labels the columns (default 1..c)."""
     if method not in METHODS:
         raise EstimateError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -147,7 +147,7 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             layouts.append(find_layout(ref[:, col], period_samples, lead_in_samples))
         except LayoutError as exc:
             raise LayoutError(f"cylinder {label}: {exc}") from None
-    papers = [run_paper_pipeline(ref[:, c], pos[:, c], layouts[c], rate) for c in range(len(labels))]
+    papers = [run_paper_pipeline(ref[:, c], pos[:, c], layouts[c], rate, window_s) for c in range(len(labels))]
     init = np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0] for p in papers])
     if method == "scm":
         init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0] for p in papers])

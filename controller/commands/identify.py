@@ -1,0 +1,50 @@
+"""`platformd identify`: play the SCM test signal under P control and identify each cylinder, or estimate from a recorded log."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from controller.commands.common import config_from_args
+from rig.errors import UserError
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="rig.toml (required unless --from-log; with --from-log it supplies K Ksv and a fallback Kp)")
+    parser.add_argument("--from-log", metavar="LOG", help="estimate from a recorded run log or CSV log instead of running")
+    parser.add_argument("--cylinders", metavar="LIST", help="comma-separated cylinders, e.g. 1,3 (default: all six, or every excited one of the log)")
+    parser.add_argument("--out", metavar="DIR", help="output directory (default: ident-<timestamp>)")
+    parser.add_argument("--method", choices=("oe", "paper", "scm"), help="estimator (default: identification.method of the config, 'oe')")
+
+
+def parse_cylinders(text: str | None) -> tuple[int, ...] | None:
+    if not text:
+        return None
+    try:
+        values = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise UserError(f"--cylinders: expected comma-separated cylinder numbers 1-6, got {text!r}") from None
+    if not values or any(c < 1 or c > 6 for c in values) or len(set(values)) != len(values):
+        raise UserError(f"--cylinders: each of 1-6 at most once, got {text!r}")
+    return values
+
+
+def default_out() -> Path:
+    import time
+
+    return Path(time.strftime("ident-%Y%m%d-%H%M%S"))
+
+
+def run(args) -> int:
+    from identification.session import identify_from_log, run_identify
+
+    cylinders = parse_cylinders(args.cylinders)
+    out = Path(args.out) if args.out else default_out()
+    if args.from_log:
+        cfg = config_from_args(args) if args.config else None
+        method = args.method or (cfg.identification.method if cfg else "oe")
+        identify_from_log(args.from_log, out, cfg, method, cylinders)
+        return 0
+    if not args.config:
+        raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")
+    cfg = config_from_args(args)
+    run_identify(cfg, cylinders or (1, 2, 3, 4, 5, 6), out, args.method or cfg.identification.method)
+    return 0
