@@ -155,6 +155,22 @@ class FaultEntry(Section):
     cylinder: int = Field(1, ge=1, le=6, description="affected cylinder (wire_break, frozen_sensor)")
 
 
+class NominalSection(Section):
+    """The paper's per-cylinder model (Eqs. 16/19) for sim_backend.nominal: Table 3 (wn, zeta) per direction."""
+
+    expansion_wn_rad_s: Six = Field((15.4, 15.2, 15.2, 15.4, 15.6, 15.2), description="closed-loop wn expanding (Kp of [controller]), rad/s")
+    expansion_zeta: Six = Field((0.7,) * 6, description="closed-loop damping ratio expanding")
+    retraction_wn_rad_s: Six = Field((13.2, 13.0, 13.2, 13.4, 13.4, 13.0), description="closed-loop wn retracting, rad/s")
+    retraction_zeta: Six = Field((0.8,) * 6, description="closed-loop damping ratio retracting")
+
+    @model_validator(mode="after")
+    def _positive(self):
+        for name in type(self).model_fields:
+            if any(v <= 0 for v in getattr(self, name)):
+                raise ValueError(f"{name}: every value must be > 0")
+        return self
+
+
 class SimSection(Section):
     """Simulated plant: integration step, seed, hydraulics, sensors, effects and injected faults."""
 
@@ -163,4 +179,5 @@ class SimSection(Section):
     hydraulics: HydraulicsSection = HydraulicsSection()
     sensor: SensorSection = SensorSection()
     effects: EffectsSection = EffectsSection()
+    nominal: NominalSection = NominalSection()
     faults: tuple[FaultEntry, ...] = Field((), description="[[sim.faults]] entries")
