@@ -35,6 +35,9 @@ class ReplayResult:
 
 
 def run(args) -> int:
+    from controller.job import configure_logging
+
+    configure_logging("warning")  # the re-run's supervisor events repeat the original run's; stdout stays for results
     log = read_log(args.log)
     result = replay(log, parse_overrides(args.set))
     if args.json:
