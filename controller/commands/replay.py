@@ -12,6 +12,8 @@ from runlog.reader import LogError, RunLog, read_log
 from runlog.schema import SEGMENTS
 
 SHOWN_MISMATCHES = 10
+P_LAW_TOLERANCE_V = 1e-9
+VALVE_LIMIT_V = 10.0  # the schema's largest valve_limit_v
 
 
 def add_arguments(parser) -> None:
@@ -89,8 +91,7 @@ def replay(log: RunLog, overrides: dict | None = None) -> ReplayResult:
     from controller.safety import State
 
     if log.source_format != "arrow":
-        raise LogError(log.path, "replay needs a platformd run log (.arrows): a CSV lacks the board feedback "
-                       "(links, digital inputs, status) the supervisor acts on")
+        return replay_p_law(log)
     cfg = config_of(log, overrides)
     reference, how = main_reference(cfg, log)
     core = ControlCore(cfg, reference, log.controller)
@@ -111,6 +112,26 @@ def replay(log: RunLog, overrides: dict | None = None) -> ReplayResult:
         if result.first_state_difference is None and int(core.state) != recorded_state:
             result.first_state_difference = {"tick": tick, "expected": State(recorded_state).name, "got": core.state.name}
         previous_state = recorded_state
+    return result
+
+
+def replay_p_law(log: RunLog) -> ReplayResult:
+    """A CSV has no board feedback to re-run the supervisor on: check u_k = Kp (ref_k - pos_k) (Eq. 19) where u_k != 0.
+
+    Rows with u = 0 are where the loop was not driving (before start, after stop); the command is compared
+    to P_LAW_TOLERANCE_V because another tool may round differently.
+    """
+    if log.controller != "p" or log.kp_v_per_m is None:
+        raise LogError(log.path, f"a CSV can only be replayed for the P controller (controller: p, kp_v_per_m); "
+                       f"this one says controller: {log.controller}. Replay the .arrows run log instead")
+    result = ReplayResult(ticks=log.n_ticks, mismatches=0, reference="the CSV rows (P law check, Eq. 19)")
+    for c in log.cylinders:
+        expected = log.u(c)
+        got = np.clip(-log.kp_v_per_m * (log.pos(c) - log.ref(c)), -VALVE_LIMIT_V, VALVE_LIMIT_V)
+        bad = np.flatnonzero((expected != 0) & (np.abs(expected - got) > P_LAW_TOLERANCE_V))
+        result.mismatches += len(bad)
+        for k in bad[: max(0, SHOWN_MISMATCHES - len(result.first))]:
+            result.first.append({"tick": int(k), "cylinder": c, "expected": float(expected[k]), "got": float(got[k])})
     return result
 
 

@@ -111,3 +111,24 @@ def test_run_stopped_by_a_signal_replays(tmp_path):
     assert log.n_ticks > 150 and np.any(np.diff(log.column("segment")) > 0)
     result = replay(log)
     assert result.mismatches == 0 and result.first_state_difference is None, (result.first, states[145:155])
+
+
+def p_law_csv(path, kp_logged, kp_used=25.0, controller="p"):
+    t = np.arange(50) / 100.0
+    ref = 0.15 + 0.01 * np.sin(2 * np.pi * t)
+    pos = 0.15 + 0.01 * np.sin(2 * np.pi * t - 0.3)
+    u = kp_used * (ref - pos)
+    u[:3] = 0.0  # not driving yet
+    rows = [",".join(map(repr, r)) for r in zip(t.tolist(), ref.tolist(), pos.tolist(), u.tolist())]
+    path.write_text(f"# controller: {controller}\n# kp_v_per_m: {kp_logged}\nt,ref_4,pos_4,u_4\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_csv_replay_checks_the_p_law(tmp_path, capsys):
+    assert replay(read_log(p_law_csv(tmp_path / "ok.csv", 25.0))).mismatches == 0
+    wrong = replay(read_log(p_law_csv(tmp_path / "wrong.csv", 26.0)))
+    assert wrong.mismatches == 47 and wrong.first[0] == {"tick": 3, "cylinder": 4, "expected": wrong.first[0]["expected"],
+                                                         "got": wrong.first[0]["got"]}
+    assert main(["replay", str(tmp_path / "wrong.csv"), "--json"]) == 1
+    assert main(["replay", str(p_law_csv(tmp_path / "smc.csv", 25.0, controller="smc"))]) == 2
+    assert "only be replayed for the P controller" in capsys.readouterr().err
