@@ -2,10 +2,9 @@
 
 For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g) of identification.loop_model are
 fitted with scipy.optimize.least_squares so that the simulated closed loop, driven by the recorded
-reference with the log's Kp and command delay, reproduces the measured positions. All cylinders
-are fitted in one problem whose Jacobian is block diagonal; every residual evaluation simulates the
-base parameters and the forward-difference perturbations in one batch (the loop costs the same
-for 6 or 36 trajectories), so the Jacobian comes at no extra cost. Uncertainties: the Gauss-Newton
+reference with the log's Kp and command delay, reproduces the measured positions. Every residual
+evaluation simulates the base parameters and the forward-difference perturbations in one compiled
+batch (identification.loop_jit), so the Jacobian comes with it. Uncertainties: the Gauss-Newton
 covariance s^2 (J^T J)^-1 per cylinder with s^2 from the residuals, inflated by the residuals'
 correlation time (1 + 2 sum of their autocorrelation), since closed-loop filtered sensor noise is
 not white.
@@ -15,10 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import sparse
 from scipy.optimize import least_squares
 
-from identification.loop_model import simulate_p_loop
+from identification.loop_jit import simulate_p_loop_fast as simulate_p_loop
 
 N_PARAMS = 5
 LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0])
@@ -77,41 +75,39 @@ def simulate(problem: OeProblem, params: np.ndarray) -> np.ndarray:
 
 
 def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> OeFit:
-    """Least-squares fit of (c, 5) parameters starting from init (c, 5)."""
-    cylinders = problem.ref.shape[0]
-    measured = problem.pos[:, problem.score_from:]
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
+    """Least-squares fit of (c, 5) parameters starting from init (c, 5), one small problem per cylinder."""
+    fits = [fit_one(problem, c, init[c], max_evaluations) for c in range(problem.ref.shape[0])]
+    params = np.vstack([f[0] for f in fits])
+    return OeFit(params, np.vstack([f[1] for f in fits]), np.vstack([f[2] for f in fits]),
+                 np.array([f[3] for f in fits]), sum(f[4] for f in fits))
 
-    def evaluate(flat):
-        key = flat.tobytes()
+
+def fit_one(problem: OeProblem, c: int, init: np.ndarray, max_evaluations: int):
+    """(params, stds, model, rms, evaluations) of cylinder column c."""
+    one = OeProblem(problem.ref[c:c + 1], problem.pos[c:c + 1],
+                    None if problem.u_before is None else problem.u_before[c:c + 1],
+                    problem.kp, problem.dt, problem.delay, problem.score_from)
+    measured = one.pos[0, one.score_from:]
+    steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def evaluate(theta):
+        key = theta.tobytes()
         if key not in cache:
-            theta = flat.reshape(cylinders, N_PARAMS)
-            batch = np.repeat(theta, N_PARAMS + 1, axis=0).reshape(cylinders, N_PARAMS + 1, N_PARAMS)
-            for j in range(N_PARAMS):
-                batch[:, j + 1, j] += steps[:, j]
-            whole = simulate(problem, batch.reshape(-1, N_PARAMS)).reshape(cylinders, N_PARAMS + 1, -1)
-            sim = whole[:, :, problem.score_from:]
-            residual = sim[:, 0] - measured
-            jac_blocks = (sim[:, 1:] - sim[:, :1]) / steps[:, :, None]  # (c, p, m)
+            # the base and the forward-difference perturbations in one batch
+            batch = np.repeat(theta[None, :], N_PARAMS + 1, axis=0)
+            batch[1:] += np.diag(steps)
+            whole = simulate(one, batch)
+            sim = whole[:, one.score_from:]
             cache.clear()
-            cache[key] = (residual, jac_blocks, whole[:, 0])
+            cache[key] = (sim[0] - measured, ((sim[1:] - sim[:1]) / steps[:, None]).T, whole[0])
         return cache[key]
 
-    def fun(flat):
-        return evaluate(flat)[0].ravel()
-
-    def jac(flat):
-        # block diagonal and sparse: lsmr avoids dense LAPACK calls (slow when BLAS threads contend)
-        return sparse.block_diag([b.T for b in evaluate(flat)[1]], format="csr")
-
-    x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9).ravel()
-    result = least_squares(fun, x0, jac=jac, bounds=(np.tile(LOWER, cylinders), np.tile(UPPER, cylinders)),
-                           x_scale="jac", tr_solver="lsmr", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
-    residual, blocks, model = evaluate(result.x)
-    params = result.x.reshape(cylinders, N_PARAMS)
-    stds = np.vstack([parameter_std(residual[c], blocks[c]) for c in range(cylinders)])
-    return OeFit(params, stds, model, np.sqrt(np.mean(residual**2, axis=1)), int(result.nfev))
+    x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9)
+    result = least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1], bounds=(LOWER, UPPER),
+                           x_scale="jac", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
+    residual, jac, model = evaluate(result.x)
+    return result.x, parameter_std(residual, jac.T), model, float(np.sqrt(np.mean(residual**2))), int(result.nfev)
 
 
 def parameter_std(residual: np.ndarray, jac_rows: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ from identification.compress import PulseResponse
 WN_GRID = np.arange(4.0, 40.01, 0.5)
 ZETA_GRID = np.arange(0.2, 1.501, 0.05)
 BODE_MAX_HZ = 6.0
+BODE_POINTS = 60
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,10 @@ def model_pulse(pulse: PulseResponse, wn: float, zeta: float) -> np.ndarray:
 def bode_fit(pulse: PulseResponse) -> tuple[float, float, float]:
     """Grid search of (wn, zeta, gain) minimising log-magnitude and phase misfit on the excited bins below BODE_MAX_HZ."""
     measured = pulse.windowed_response()
-    use = pulse.excited & (pulse.freqs_hz <= BODE_MAX_HZ) & (np.abs(measured) > 0)
+    use = np.flatnonzero(pulse.excited & (pulse.freqs_hz <= BODE_MAX_HZ) & (np.abs(measured) > 0))
+    # about BODE_POINTS log-spaced bins: a Bode plot weighs each decade alike
+    picks = np.unique(np.searchsorted(pulse.freqs_hz[use], np.geomspace(pulse.freqs_hz[use[0]], pulse.freqs_hz[use[-1]], BODE_POINTS)))
+    use = use[np.clip(picks, 0, len(use) - 1)]
     f = pulse.freqs_hz[use]
     meas = measured[use]
     wn, zeta = np.meshgrid(WN_GRID, ZETA_GRID, indexing="ij")

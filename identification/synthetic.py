@@ -11,10 +11,12 @@ import numpy as np
 
 def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retraction: tuple[float, float], kp: float,
                          rate_hz: float = 100.0, delay_ticks: int = 1, noise_m: float = 5e-5, adc_lsb_m: float = 0.33 / 4096,
-                         substeps: int = 10, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                         substeps: int = 10, seed: int = 0, continuous: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Measured positions and commands (both (n, c)) of P-controlled cylinders following ref (n, c) in m.
 
     expansion / retraction: (wn rad/s, zeta) of Eq. 19 per direction (the same for every column).
+    continuous=True is the paper's own simulation setting: the P law acts on the true position at
+    every sub-step without delay (reference interpolated), so Eq. (20) holds exactly.
     """
     ref = np.atleast_2d(np.asarray(ref, float).T).T
     n, cols = ref.shape
@@ -36,7 +38,10 @@ def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retrac
         commands[k] = kp * (ref[k] - reading)
         queue.append(commands[k])
         u = queue.pop(0)
-        for _ in range(substeps):
+        ref_next = ref[min(k + 1, n - 1)]
+        for step in range(substeps):
+            if continuous:
+                u = kp * (ref[k] + (ref_next - ref[k]) * step / substeps - pos)
             sign = np.where(vel > 0, 1, np.where(vel < 0, -1, np.sign(u)))
             out = sign > 0
             a_s = np.where(out, a[1], a[-1])
