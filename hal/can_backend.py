@@ -83,26 +83,31 @@ class CanBackend(BoardSetBackend):
         return True
 
     def _receive(self, deadline: float) -> list[tuple[int, Message, float]]:
+        """At most one protocol frame per call: the caller loops until its replies are in or the deadline.
+
+        No zero-timeout drain after a frame: some interfaces (slcan) block for their serial timeout on
+        an empty read, which would add that much latency to every reply.
+        """
         if self.bus is None:
             return []
-        out = []
-        timeout = max(0.0, deadline - time.perf_counter())
         while True:
+            timeout = deadline - time.perf_counter()
+            if timeout <= 0:
+                return []
             try:
                 frame = self.bus.recv(timeout=timeout)
             except (can.CanError, OSError) as exc:
                 for i in range(N_BOARDS):
                     self._mark_disconnected(i, str(exc))
-                return out
+                return []
             if frame is None:
-                return out
+                return []
             t_rx = time.perf_counter()
             if self.recorder is not None:
                 self.recorder.on_message_received(frame)
             decoded = self._decode(frame)
             if decoded is not None:
-                out.append((*decoded, t_rx))
-            timeout = 0.0  # got something: take what else is queued, then return
+                return [(*decoded, t_rx)]
 
     def _decode(self, frame: can.Message) -> tuple[int, Message] | None:
         if frame.is_error_frame:

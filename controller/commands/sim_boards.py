@@ -11,12 +11,19 @@ from controller.commands.common import add_config_argument
 from rig.config import RigConfig, load_config, merge_tables, parse_config
 from rig.errors import UserError
 
+EMULATOR_CPU = 0
+EMULATOR_PRIORITY = 40  # the host loop uses 50
+
 
 def add_arguments(parser) -> None:
     add_config_argument(parser)
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
     parser.add_argument("--ports-file", metavar="PATH", help="write the device paths here (default: boards.ports_file)")
     parser.add_argument("--plant", choices=("sim", "integrator"), help="override boards.emulator.plant")
+    parser.add_argument(
+        "--no-realtime", action="store_true",
+        help="do not try SCHED_FIFO on CPU 0 (by default tried, best effort, like the boards' own hardware)",
+    )
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="config override in TOML syntax, e.g. boards.emulator.faults.drop_rate=0.01 (repeatable)",
@@ -39,9 +46,14 @@ def run(args) -> int:
     if ports_file:
         write_ports_file(ports_file, entry)
     started = time.monotonic()
+    achieved = _enter_realtime() if not args.no_realtime else {}
     try:
         emulator.run(stop, args.duration)
     finally:
+        if achieved:
+            from controller.realtime import leave_realtime
+
+            leave_realtime()
         if ports_file:
             remove_ports_file(ports_file)
         transport.close()
@@ -51,6 +63,13 @@ def run(args) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _enter_realtime() -> dict:
+    """Below the host loop's priority and on the first CPU (the host pins itself to the last one)."""
+    from controller.realtime import enter_realtime
+
+    return enter_realtime(cpu=EMULATOR_CPU, priority=EMULATOR_PRIORITY)
 
 
 def _config(args) -> RigConfig:
