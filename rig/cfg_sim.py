@@ -1,13 +1,15 @@
 """Config schema of the [sim] section: plant physics, sensors, unmodelled effects, faults (owned by sim_backend)."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
 from rig.base import Section
 
 Six = tuple[float, float, float, float, float, float]
+NonNeg = Annotated[float, Field(ge=0)]
+NonNegSix = tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg]
 PerCylinder = float | tuple[float, ...]
 
 
@@ -26,9 +28,9 @@ class HydraulicsSection(Section):
     resistance_r0: float = Field(8.10e8, gt=0, description="R0 of Eqs. (5)-(8), Pa s/m^3; 8.10e8 gives K*Ksv = 878.8 N/V expanding")
     supply_pressure_pa: float = Field(14e6, gt=0, description="supply pressure Ps, Pa")
     tank_pressure_pa: float = Field(0.0, ge=0, description="tank pressure Pt, Pa")
-    rod_mass_kg: Six = Field((0.0,) * 6, description="moving mass of each rod + oil column (M_A), kg")
-    rod_damping_expansion_n_s_per_m: Six = Field((640.0, 680.0, 680.0, 640.0, 615.0, 680.0), description="C_A expanding per cylinder, N s/m")
-    rod_damping_retraction_n_s_per_m: Six = Field((760.0, 790.0, 760.0, 735.0, 735.0, 790.0), description="C_A retracting per cylinder, N s/m")
+    rod_mass_kg: NonNegSix = Field((31.2, 36.3, 36.9, 31.8, 30.8, 39.9), description="moving mass of each rod + oil column (M_A), kg")
+    rod_damping_expansion_n_s_per_m: NonNegSix = Field((667.4, 666.0, 654.5, 650.4, 618.7, 630.4), description="C_A expanding per cylinder, N s/m")
+    rod_damping_retraction_n_s_per_m: NonNegSix = Field((775.8, 786.6, 735.1, 724.7, 736.1, 751.3), description="C_A retracting per cylinder, N s/m")
     direction_hysteresis_m_per_s: float = Field(0.001, ge=0, description="with the spool exactly at null, a speed beyond this selects the coefficient set by motion direction, m/s")
     end_stop_stiffness_n_per_m: float = Field(1.0e7, gt=0, description="end stop contact stiffness, N/m")
     end_stop_damping_n_s_per_m: float = Field(2.0e4, ge=0, description="end stop contact damping, N s/m")
