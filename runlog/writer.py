@@ -137,10 +137,12 @@ class RunLogWriter:
 
     def _receive(self, timeout: float) -> tuple[int, int] | None:
         """One message from the writer, or None if none arrived within `timeout`; EOF -> failure noted."""
-        if not select.select([self._sock], [], [], timeout)[0]:
+        if timeout > 0 and not select.select([self._sock], [], [], timeout)[0]:
             return None
         try:
-            data = self._sock.recv(MESSAGE_MAX)
+            data = self._sock.recv(MESSAGE_MAX)  # non-blocking socket: no select() on the loop's path
+        except BlockingIOError:
+            return None
         except OSError as exc:
             data, reason = b"", str(exc)
         else:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import mmap
+import os
 import signal
 import socket
 import struct
@@ -24,6 +25,7 @@ READY, FREED, DONE, FAILED = 1, 2, 3, 4  # writer -> loop kinds; FAILED is follo
 CTL_SLOT, CTL_ROWS = 0, 1  # shared control words: slot being filled and its row count (crash recovery)
 CTL_BYTES = 16
 METADATA_KEY = b"platformd"
+NICENESS = 10
 
 
 def shared_size(shape: tuple[int, int, int]) -> int:
@@ -54,6 +56,7 @@ def block_batch(block: np.ndarray, schema: pa.Schema) -> pa.RecordBatch:
 
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the loop, which then closes the log properly
+    _yield_to_the_loop()
     path, shm_fd, sock_fd = argv[0], int(argv[1]), int(argv[2])
     shape = tuple(int(v) for v in argv[3:6])
     sock = socket.socket(fileno=sock_fd)
@@ -74,6 +77,18 @@ def main(argv: list[str]) -> int:
         return 1
     _send(sock, DONE, 0)
     return 0
+
+
+def _yield_to_the_loop() -> None:
+    """SCHED_BATCH (no wake-up preemption) and a lower priority: a full block must not preempt the loop."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.nice(NICENESS)
+    except OSError:
+        pass
 
 
 def _serve(sock, stream, schema, slots, ctl) -> None:
