@@ -1,0 +1,174 @@
+"""Identification accuracy and speed: the paper's Table 1 experiment, then all six cylinders of the full simulated platform.
+
+Table 1: models 1-3 (true (wn, zeta) per direction from tables.json) as the nominal direction-
+dependent plant under the sampled 100 Hz P loop (Kp 25 V/m, one tick of command delay), LVDT noise
+and 12-bit ADC quantisation, excited by the configured TSP. Columns: true, the paper's published
+estimates, this project's paper method, plain SCM, the default 'oe' estimator; and the paper method
+in the paper's own setting (continuous P loop, no delay) to show the reproduction itself.
+Platform: `platformd identify` on config/sim.toml (six cylinders, 250 kg), 'oe' estimates against
+the sim's calibration [sim.nominal] (Table 3), and the estimation time for the 6 x 2 directions.
+Last line: one JSON object.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from identification.estimate import identify_record  # noqa: E402
+from identification.session import arrays_from_log, build_reference  # noqa: E402
+from identification.synthetic import simulate_nominal_rig  # noqa: E402
+from rig.config import load_config  # noqa: E402
+
+TABLES = Path("/work/shared/paper/tables.json")
+NOISE_M = 5e-5
+GOAL_WN_PCT, GOAL_ZETA_PCT = 0.5, 1.0
+
+
+def table1_models() -> dict:
+    if TABLES.exists():
+        return json.loads(TABLES.read_text())["table1_models"]
+    # transcription of the paper's Table 1 when the shared file is not on this machine
+    return {"1": {"true": {"expansion": [14.0, 0.60], "retraction": [14.0, 0.60]}, "paper": {"expansion": [15.0, 0.60], "retraction": [15.0, 0.60]}, "plain_scm": [13.8, 0.50]},
+            "2": {"true": {"expansion": [15.0, 0.58], "retraction": [13.0, 0.66]}, "paper": {"expansion": [16.0, 0.60], "retraction": [13.5, 0.65]}, "plain_scm": [14.0, 0.55]},
+            "3": {"true": {"expansion": [16.5, 0.65], "retraction": [14.0, 0.72]}, "paper": {"expansion": [16.5, 0.60], "retraction": [14.5, 0.70]}, "plain_scm": [14.6, 0.65]}}
+
+
+def err_pct(value, true) -> float:
+    return 100.0 * (value - true) / true
+
+
+def run_table1(cfg) -> tuple[list[dict], dict]:
+    reference = build_reference(cfg, (1,))
+    ref = reference.stroke_m[:, :1]
+    t = np.arange(len(ref)) / cfg.controller.rate_hz
+    lsb = (cfg.cylinders.lvdt_m_at_full_scale - cfg.cylinders.lvdt_m_at_zero_counts) / 2**cfg.cylinders.adc_bits
+    kp = cfg.controller.kp_v_per_m
+    rows, worst = [], {}
+    for name, model in ((k, v) for k, v in table1_models().items() if k.isdigit()):
+        true = model["true"]
+        print(f"model {name}: simulating the sampled and the continuous loop ...", file=sys.stderr, flush=True)
+        pos, u = simulate_nominal_rig(ref, tuple(true["expansion"]), tuple(true["retraction"]), kp, cfg.controller.rate_hz,
+                                      1, NOISE_M, lsb, seed=int(name))
+        cont, _ = simulate_nominal_rig(ref, tuple(true["expansion"]), tuple(true["retraction"]), kp, cfg.controller.rate_hz,
+                                       1, NOISE_M, lsb, seed=int(name), continuous=True)
+        oe = identify_record(t, ref, pos, u, kp, 1, "oe", [1], reference.period_samples)[0]
+        paper = oe.paper
+        paper_cont = identify_record(t, ref, cont, None, kp, 1, "paper", [1], reference.period_samples)[0].paper
+        for d in ("expansion", "retraction"):
+            wn_t, z_t = true[d]
+            got = {"paper_published": tuple(model["paper"][d]), "paper": (getattr(paper, d).wn, getattr(paper, d).zeta),
+                   "scm_published": tuple(model["plain_scm"]), "scm": (paper.whole.wn, paper.whole.zeta),
+                   "oe": (getattr(oe, d).wn, getattr(oe, d).zeta),
+                   "paper_continuous_loop": (getattr(paper_cont, d).wn, getattr(paper_cont, d).zeta)}
+            row = {"model": int(name), "direction": d, "true": (wn_t, z_t),
+                   "oe_std": (getattr(oe, d).wn_std, getattr(oe, d).zeta_std)}
+            for key, (wn, z) in got.items():
+                row[key] = (wn, z)
+                e_wn, e_z = abs(err_pct(wn, wn_t)), abs(err_pct(z, z_t))
+                w = worst.setdefault(key, [0.0, 0.0])
+                w[0], w[1] = max(w[0], e_wn), max(w[1], e_z)
+            rows.append(row)
+    return rows, worst
+
+
+def print_table1(rows, worst) -> None:
+    keys = ("paper_published", "paper", "scm_published", "scm", "oe", "paper_continuous_loop")
+    heads = ("paper (published)", "paper method", "SCM (published)", "plain SCM", "oe (default)", "paper method, cont. loop")
+    print("Table 1 on the nominal model (sampled 100 Hz P loop, 1 tick delay, LVDT noise 50 um, 12-bit ADC)")
+    print("cells: wn zeta (error % of wn / zeta)")
+    print(f"{'model':<6}{'dir':<11}{'true':>11}" + "".join(f"{h:>29}" for h in heads))
+    for r in rows:
+        cells = "".join(f"{r[k][0]:6.2f} {r[k][1]:5.3f} ({err_pct(r[k][0], r['true'][0]):+5.1f}/{err_pct(r[k][1], r['true'][1]):+5.1f})".rjust(29)
+                        for k in keys)
+        print(f"{r['model']:<6}{r['direction']:<11}{r['true'][0]:>6.2f} {r['true'][1]:.2f}" + cells)
+    print("worst |error| % (wn, zeta): " + "; ".join(f"{h}: {worst[k][0]:.2f}, {worst[k][1]:.2f}" for k, h in zip(keys, heads)))
+    print("oe std (wn, zeta): " + "; ".join(f"m{r['model']} {r['direction'][:3]} {r['oe_std'][0]:.4f}, {r['oe_std'][1]:.5f}" for r in rows))
+
+
+def quiet_loop_events() -> None:
+    """Keep the loop's once-a-second stats events out of the bench table (warnings still show)."""
+    import logging
+
+    import structlog
+
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+
+
+def run_platform(cfg_path: Path) -> dict:
+    from identification.session import run_identify
+
+    cfg = load_config(cfg_path)
+    quiet_loop_events()
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(sys.stderr):
+        out = Path(tmp)
+        print("platform: identify run on the full simulated platform (all six cylinders) ...", file=sys.stderr, flush=True)
+        run_identify(cfg, (1, 2, 3, 4, 5, 6), out, "oe")
+        log = next((out / "log").glob("*.arrows"))
+        arrays = arrays_from_log(log, cfg, None)
+        timings = []
+        for _ in range(3):
+            started = time.perf_counter()
+            est = identify_record(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.delay, "oe",
+                                  arrays.cylinders, arrays.period, arrays.lead_in)
+            timings.append(time.perf_counter() - started)
+    nominal = cfg.sim.nominal
+    per = []
+    for e in est:
+        i = e.cylinder - 1
+        cal = {"expansion": (nominal.expansion_wn_rad_s[i], nominal.expansion_zeta[i]),
+               "retraction": (nominal.retraction_wn_rad_s[i], nominal.retraction_zeta[i])}
+        per.append({"cylinder": e.cylinder, "fit_rms_m": e.fit_rms_m,
+                    **{d: {"wn": getattr(e, d).wn, "zeta": getattr(e, d).zeta, "cal_wn": cal[d][0], "cal_zeta": cal[d][1],
+                           "wn_err_pct": err_pct(getattr(e, d).wn, cal[d][0]), "zeta_err_pct": err_pct(getattr(e, d).zeta, cal[d][1])}
+                       for d in ("expansion", "retraction")}})
+    return {"cylinders": per, "log_seconds": float(arrays.t[-1] - arrays.t[0]), "estimate_s_first": timings[0],
+            "estimate_s_best": min(timings)}
+
+
+def print_platform(p: dict) -> None:
+    print(f"\nFull simulated platform (config/sim.toml, 250 kg, all six cylinders excited together), oe vs [sim.nominal] (Table 3)")
+    print(f"{'cyl':<5}{'dir':<11}{'wn':>8}{'cal':>7}{'err%':>8}{'zeta':>8}{'cal':>6}{'err%':>8}{'fit rms mm':>12}")
+    for c in p["cylinders"]:
+        for d in ("expansion", "retraction"):
+            x = c[d]
+            print(f"{c['cylinder']:<5}{d:<11}{x['wn']:>8.2f}{x['cal_wn']:>7.1f}{x['wn_err_pct']:>+8.1f}{x['zeta']:>8.3f}"
+                  f"{x['cal_zeta']:>6.2f}{x['zeta_err_pct']:>+8.1f}{c['fit_rms_m'] * 1e3:>12.4f}")
+    print(f"estimation of 6 cylinders x 2 directions from a {p['log_seconds']:.0f} s log: first of 3 calls {p["estimate_s_first"]:.2f} s, "
+          f"best of 3 {p['estimate_s_best']:.2f} s (goal < 2 s)")
+
+
+def main() -> int:
+    cfg_path = ROOT / "config" / "sim.toml"
+    cfg = load_config(cfg_path)
+    rows, worst = run_table1(cfg)
+    print_table1(rows, worst)
+    platform = run_platform(cfg_path)
+    print_platform(platform)
+    goal = worst["oe"][0] <= GOAL_WN_PCT and worst["oe"][1] <= GOAL_ZETA_PCT
+    summary = {
+        "bench": "identification",
+        "table1_worst_err_pct": {k: {"wn": round(v[0], 3), "zeta": round(v[1], 3)} for k, v in worst.items()},
+        "oe_goal_met": bool(goal),
+        "platform_max_abs_err_pct_vs_table3": {
+            "wn": round(max(abs(c[d]["wn_err_pct"]) for c in platform["cylinders"] for d in ("expansion", "retraction")), 2),
+            "zeta": round(max(abs(c[d]["zeta_err_pct"]) for c in platform["cylinders"] for d in ("expansion", "retraction")), 2)},
+        "platform_fit_rms_mm_max": round(max(c["fit_rms_m"] for c in platform["cylinders"]) * 1e3, 4),
+        "estimate_6x2_s": round(platform["estimate_s_best"], 3),
+        "estimate_6x2_first_call_s": round(platform["estimate_s_first"], 3),
+        "speed_goal_met": platform["estimate_s_first"] < 2.0,
+    }
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
