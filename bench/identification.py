@@ -142,7 +142,7 @@ def print_platform(p: dict) -> None:
             x = c[d]
             print(f"{c['cylinder']:<5}{d:<11}{x['wn']:>8.2f}{x['cal_wn']:>7.1f}{x['wn_err_pct']:>+8.1f}{x['zeta']:>8.3f}"
                   f"{x['cal_zeta']:>6.2f}{x['zeta_err_pct']:>+8.1f}{c['fit_rms_m'] * 1e3:>12.4f}")
-    print(f"estimation of 6 cylinders x 2 directions from a {p['log_seconds']:.0f} s log: first of 3 calls {p["estimate_s_first"]:.2f} s, "
+    print(f"estimation of 6 cylinders x 2 directions from a {p['log_seconds']:.0f} s log: first of 3 calls {p['estimate_s_first']:.2f} s, "
           f"best of 3 {p['estimate_s_best']:.2f} s (goal < 2 s)")
 
 
