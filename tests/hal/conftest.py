@@ -1,5 +1,6 @@
 """Fixtures for the HAL tests: in-process emulated boards on ptys or a virtual CAN bus."""
 import itertools
+import sys
 
 import can
 import pytest
@@ -14,10 +15,20 @@ _channels = itertools.count()
 
 
 def _config(transport: str, extra: dict | None, board_ports=None):
-    table = {"boards": {"transport": transport, "emulator": {"plant": "integrator"}}}
+    # generous reply timeout: emulator and host share one process (and the GIL) on a busy machine
+    table = {"boards": {"transport": transport, "reply_timeout_s": 0.009, "emulator": {"plant": "integrator"}}}
     if board_ports:
         table["boards"]["board"] = [{"id": b, "cylinders": list(c), "port": board_ports[b]} for b, c in BOARDS]
     return parse_config("", "<test>", merge_tables(table, extra or {}))
+
+
+@pytest.fixture(autouse=True)
+def quick_gil_handoff():
+    """Emulator thread and host share the GIL: hand it over every 0.5 ms instead of 5 ms."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(before)
 
 
 @pytest.fixture
