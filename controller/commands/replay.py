@@ -21,6 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help='print {"ticks": .., "mismatches": ..} as one JSON line')
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value before replaying (e.g. controller.kp_v_per_m=30); repeatable")
+    parser.add_argument("--raw", metavar="FILE", help="also check the log against the run's raw traffic "
+                        "(serial capture or CAN .blf/.asc), decoded by the HAL")
 
 
 @dataclass
@@ -42,11 +44,28 @@ def run(args) -> int:
     configure_logging("warning")  # the re-run's supervisor events repeat the original run's; stdout stays for results
     log = read_log(args.log)
     result = replay(log, parse_overrides(args.set))
+    raw = None
+    if args.raw:
+        from runlog.raw_traffic import check_raw_traffic
+
+        raw = check_raw_traffic(log, args.raw)
     if args.json:
-        print_json({"ticks": result.ticks, "mismatches": result.mismatches})
+        summary = {"ticks": result.ticks, "mismatches": result.mismatches}
+        if raw is not None:
+            summary.update(raw_frames=raw.frames, raw_mismatches=raw.mismatches)
+        print_json(summary)
     else:
         print_report(log, result)
-    return 1 if result.mismatches else 0
+        if raw is not None:
+            print_raw_report(args.raw, raw)
+    return 1 if result.mismatches or (raw is not None and raw.mismatches) else 0
+
+
+def print_raw_report(path: str, raw, stream=sys.stdout) -> None:
+    stream.write(f"raw traffic {path}: {raw.frames} feedback frames, {raw.compared} logged replies compared, "
+                 f"{raw.mismatches} mismatches\n")
+    for m in raw.first:
+        stream.write(f"  {m}\n")
 
 
 def print_report(log: RunLog, result: ReplayResult, stream=sys.stdout) -> None:

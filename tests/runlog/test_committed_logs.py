@@ -1,4 +1,5 @@
 """CI against recorded logs: every committed log in tests/logs/ replays bit-exact; a changed gain is caught."""
+import json
 from pathlib import Path
 
 import can
@@ -48,3 +49,19 @@ def test_raw_traffic_recordings_are_readable_by_standard_readers():
     assert len(frames) > 300 and all(isinstance(m, can.Message) for m in frames[:10])
     records = read_serial_capture(LOGS / "hil-serial.capture")
     assert {r.direction for r in records} == {"tx", "rx"} and {r.board for r in records} == {1, 2, 3}
+
+
+@pytest.mark.parametrize("log_name, raw_name", [("hil-serial.arrows", "hil-serial.capture"), ("hil-can.arrows", "hil-can.blf")])
+def test_hil_logs_match_their_raw_traffic_decoded_by_the_hal(log_name, raw_name, capsys):
+    from controller.cli import main
+
+    assert main(["replay", str(LOGS / log_name), "--raw", str(LOGS / raw_name), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["mismatches"] == 0 and summary["raw_mismatches"] == 0 and summary["raw_frames"] > 600
+
+
+def test_raw_traffic_of_another_run_does_not_match():
+    from runlog.raw_traffic import check_raw_traffic
+
+    check = check_raw_traffic(read_log(LOGS / "hil-serial.arrows"), LOGS / "hil-can.blf")
+    assert check.mismatches > check.compared // 2
