@@ -144,11 +144,10 @@ def identify_reference(spec: SignalSpec, start_stroke_m: np.ndarray, mid_stroke_
     hold_n = int(round(lead_in_s * spec.rate_hz))
     tail_n = int(round(tail_s * spec.rate_hz))
     one = test_period(spec)
-    # first period fades in (it is discarded); later periods are exact repeats
-    fade_n = min(len(one) // 8, int(spec.rate_hz))
-    first = one.copy()
-    first[:fade_n] *= 0.5 - 0.5 * np.cos(np.linspace(0, np.pi, fade_n))
-    signal = np.concatenate([first] + [one] * (periods - 1))
+    # a faded-in cyclic prefix (the period's tail) leads into the first period, so every period is an exact repeat
+    prefix_n = min(len(one) // 8, int(spec.rate_hz))
+    prefix = one[len(one) - prefix_n:] * (0.5 - 0.5 * np.cos(np.linspace(0, np.pi, prefix_n)))
+    signal = np.concatenate([prefix] + [one] * periods)
     total = ramp_n + hold_n + len(signal) + tail_n
     out = np.empty((total, len(start)))
     for col in range(len(start)):
@@ -157,4 +156,4 @@ def identify_reference(spec: SignalSpec, start_stroke_m: np.ndarray, mid_stroke_
         if col + 1 in cylinders:
             body[hold_n:hold_n + len(signal)] += signal
         out[:, col] = np.concatenate([ramp, body])
-    return IdentifyReference(out, spec.length_samples, ramp_n + hold_n, periods, tuple(cylinders))
+    return IdentifyReference(out, spec.length_samples, ramp_n + hold_n + prefix_n, periods, tuple(cylinders))

@@ -42,8 +42,11 @@ def test_reference_holds_then_repeats_exactly_on_selected_cylinders():
     ref = identify_reference(SPEC, np.full(6, mid), mid, (1, 3), periods=3, lead_in_s=1.0, ramp_speed_m_per_s=0.05)
     s, n = ref.lead_in_samples, ref.period_samples
     col = ref.stroke_m[:, 0]
-    assert np.allclose(ref.stroke_m[:s, :], mid)
+    prefix = 100  # faded-in cyclic prefix before the first period
+    assert np.allclose(ref.stroke_m[:s - prefix, :], mid)
+    assert np.array_equal(col[s:s + n], col[s + n:s + 2 * n])
     assert np.array_equal(col[s + n:s + 2 * n], col[s + 2 * n:s + 3 * n])
+    assert np.max(np.abs(np.diff(col))) * SPEC.rate_hz < SPEC.velocity_limit_m_per_s
     assert np.allclose(ref.stroke_m[:, 1], mid) and np.allclose(ref.stroke_m[:, 3:], mid)
     assert np.array_equal(ref.stroke_m[:, 0], ref.stroke_m[:, 2])
 
