@@ -9,6 +9,7 @@ import numpy as np
 import structlog
 
 from identification.diagnosis.data import LogArrays
+from identification.diagnosis import locate
 from identification.diagnosis.fit import FitResult, fit
 from identification.diagnosis.model import CANDIDATES, Candidate, WindowSet, simulate
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
@@ -55,7 +56,16 @@ class Diagnosis:
     location: dict = field(default_factory=dict)
     per_cylinder: list[dict] = field(default_factory=list)
     windows_holdout: WindowSet | None = None
+    windows_fit: WindowSet | None = None
     holdout_logs: list[LogArrays] = field(default_factory=list)
+    fit_logs: list[LogArrays] = field(default_factory=list)
+    floor_holdout: np.ndarray | None = None
+    located_mask: np.ndarray | None = None
+    summary: dict = field(default_factory=dict)
+    residuals: locate.Residuals | None = None
+    spectra: tuple = ()
+    regime_ratios: dict = field(default_factory=dict)
+    segments: list[dict] = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
@@ -87,9 +97,14 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
         fits[name] = fit(ws_fit, refit.theta[:, :4], candidate, settings.iterations)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
-                     sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, holdout_logs=held_logs)
+                     sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
+                     holdout_logs=held_logs, fit_logs=fit_logs)
+    diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt)
     diag.holdout = holdout_gaps(ws_held, diag)
     decide(diag, settings)
+    progress(settings, "locating the gap in direction, band, regime and time")
+    locate_gap(diag)
+    diag.summary = summary(diag)
     diag.timings["total_s"] = time.perf_counter() - started
     log.info("diagnosis_done", effect=diag.effect, cylinders=diag.cylinders, seconds=round(diag.timings["total_s"], 2))
     return diag
@@ -143,7 +158,7 @@ def score(diag: Diagnosis, name: str, cyl_mask: np.ndarray) -> float:
 
 
 def decide(diag: Diagnosis, settings: Settings) -> None:
-    """Choose effect, cylinders and direction; rank all candidates; fill location and per-cylinder gaps."""
+    """Choose effect and cylinders; rank all candidates; per-cylinder gaps on the held-out data."""
     gappy = diag.fit_gap > settings.gap_factor * diag.floor
     diag.per_cylinder = per_cylinder_gaps(diag)
     scores = {name: score(diag, name, gappy) for name in diag.fits} if gappy.any() else {n: 0.0 for n in diag.fits}
@@ -151,15 +166,53 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     best = order[0]
     located = gappy & (closed_share(diag, best) >= settings.min_shrink)
     if not gappy.any():
-        diag.effect = "none"
+        diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():
-        diag.effect = "unexplained"
-        diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[gappy]]
+        diag.effect, mask = "unexplained", gappy
     else:
-        diag.effect = best
-        diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[located]]
-    diag.ranking = ranking(diag, order, scores, located if located.any() else gappy)
-    diag.location = {"cylinders": diag.cylinders, "direction": "none", "band_hz": [0.0, 0.0], "regime": "none"}
+        diag.effect, mask = best, located
+    diag.located_mask = mask
+    diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[mask]]
+    diag.ranking = ranking(diag, order, scores, mask if mask.any() else np.ones_like(mask))
+
+
+def locate_gap(diag: Diagnosis) -> None:
+    """Direction, band, regime and segments of the gap on the fit data (located cylinders, else all)."""
+    mask = diag.located_mask if diag.located_mask.any() else np.ones_like(diag.located_mask)
+    chosen = diag.fits.get(diag.effect)
+    after_theta = chosen.theta if chosen else diag.refit.theta
+    candidate = chosen.candidate if chosen else None
+    res = locate.dense_residuals(diag.fit_logs, diag.windows_fit.direction_rule, diag.refit.theta, after_theta,
+                                 candidate, mask)
+    band_hz, f, p_before, p_after = locate.band(res, explained=chosen is not None)
+    regime, ratios = locate.regime(res, band_hz)
+    diag.residuals, diag.spectra, diag.regime_ratios = res, (f, p_before, p_after), ratios
+    diag.segments = locate.segments(res, [log.name for log in diag.fit_logs])
+    if diag.effect == "none":
+        diag.location = {"cylinders": [], "direction": "none", "band_hz": [0.0, 0.0], "regime": "none"}
+        return
+    direction = locate.direction(res) if chosen else "both"
+    diag.direction = direction
+    diag.location = {"cylinders": diag.cylinders, "direction": direction, "band_hz": band_hz, "regime": regime}
+
+
+def summary(diag: Diagnosis) -> dict:
+    """diagnosis.json, keys as fixed by issue #8; gap figures over the located cylinders on the held-out data."""
+    mask = diag.located_mask if diag.located_mask.any() else np.ones_like(diag.located_mask)
+    before = float(np.sqrt(np.mean(diag.holdout["nominal"][mask] ** 2)))
+    after = float(np.sqrt(np.mean(diag.holdout[diag.effect][mask] ** 2))) if diag.effect in diag.fits else before
+    return {
+        "effect": diag.effect,
+        "location": diag.location,
+        "gap_before_rms_m": before,
+        "gap_after_rms_m": after,
+        "shrink_pct": 100.0 * (1.0 - after / before) if before > 0 else 0.0,
+        "noise_floor_rms_m": float(np.sqrt(np.mean(diag.floor_holdout[mask] ** 2))),
+        "holdout": diag.holdout_name,
+        "ranking": [{k: row[k] for k in ("effect", "cylinders", "params", "holdout_gap_after_rms_m", "shrink_pct", "weight")}
+                    for row in diag.ranking],
+        "per_cylinder": diag.per_cylinder,
+    }
 
 
 def closed_share(diag: Diagnosis, name: str) -> np.ndarray:

@@ -1,0 +1,61 @@
+"""`platformd diagnose`: locate and explain the sim-to-real gap from recorded logs (issue #8)."""
+from __future__ import annotations
+
+import sys
+import time
+
+from identification.diagnosis import nominal as nominal_source
+from identification.diagnosis.data import read_arrays
+from identification.diagnosis.engine import Settings, diagnose
+from identification.diagnosis.report import write_outputs
+from rig.errors import UserError
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--ident", required=True, metavar="IDENT_LOG", help="identification run (SCM signal under P control)")
+    parser.add_argument("--real", required=True, metavar="RUN_LOG", help="run on another trajectory, recorded on the rig")
+    parser.add_argument("--holdout", metavar="HOLDOUT_LOG", help="run never fitted, for the before/after check "
+                        "(default: the last 30%% of RUN_LOG)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--model", metavar="identification.json", help="nominal model from an identification result")
+    source.add_argument("--config", metavar="SIM_CONFIG", help="nominal model of a sim config (also scales sim_patch.toml)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory (diagnosis.json, report.html, sim_patch.toml)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args) -> int:
+    started = time.perf_counter()
+    ident, real = read_arrays(args.ident), read_arrays(args.real)
+    holdout = read_arrays(args.holdout) if args.holdout else None
+    check_compatible([ident, real] + ([holdout] if holdout else []))
+    k_ksv = (878.8, 630.3)
+    if args.model:
+        rows, note = nominal_source.from_identification_json(args.model, ident.cylinders), f"nominal from {args.model}"
+    elif args.config:
+        from rig.config import load_config
+
+        cfg = load_config(args.config)
+        k_ksv = (cfg.cylinders.k_ksv_expansion_n_per_v, cfg.cylinders.k_ksv_retraction_n_per_v)
+        rows, note = nominal_source.from_config(cfg, ident.cylinders), f"nominal of sim config {args.config}"
+    else:
+        rows, note = nominal_source.from_ident_log(ident)
+    if not args.quiet:
+        print(f"diagnose: {note}", file=sys.stderr)
+    diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet))
+    diag.notes.append(note)
+    paths = write_outputs(diag, args.out, k_ksv)
+    s = diag.summary
+    print(f"effect {s['effect']} on cylinders {s['location']['cylinders']} ({s['location']['direction']}, "
+          f"{s['location']['regime']}); held-out gap {1e6 * s['gap_before_rms_m']:.0f} -> {1e6 * s['gap_after_rms_m']:.0f} um "
+          f"({s['shrink_pct']:.0f}% shrink, floor {1e6 * s['noise_floor_rms_m']:.0f} um) in {time.perf_counter() - started:.1f} s")
+    print(f"wrote {paths['json']}, {paths['html']}, {paths['patch']}")
+    return 0
+
+
+def check_compatible(logs) -> None:
+    first = logs[0]
+    for log in logs[1:]:
+        if abs(log.rate_hz - first.rate_hz) > 1e-6:
+            raise UserError(f"{log.name}: rate {log.rate_hz} Hz differs from {first.name} ({first.rate_hz} Hz)")
+        if log.cylinders != first.cylinders:
+            raise UserError(f"{log.name}: cylinders {list(log.cylinders)} differ from {first.name} ({list(first.cylinders)})")

@@ -1,0 +1,68 @@
+"""sim_patch.toml: the chosen effect with its fitted parameters in the [sim.effects.<name>] schema of the sim config."""
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_K_KSV = (878.8, 630.3)  # N/V expanding, retracting: rig.toml [cylinders] defaults (Eq. 16)
+VALVE_DAMPING = 0.7
+DEAD_VOLUME_M3 = 5.0e-5
+R0_PA_S_PER_M3 = 8.10e8
+
+
+def moving_mass_kg(theta_row: np.ndarray, k_ksv: tuple[float, float]) -> float:
+    """M_TL of Eq. 16 from the fitted drive gains: a_d = K Ksv_d / M_TL (mean of both directions)."""
+    return float(np.mean([k_ksv[0] / theta_row[0], k_ksv[1] / theta_row[1]]))
+
+
+def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tuple[float, float],
+                 r0: float = R0_PA_S_PER_M3) -> dict:
+    """Sim-schema parameters per listed cylinder from fitted rows (a_e, a_r, b_e, b_r, effect...)."""
+    masses = [moving_mass_kg(r, k_ksv) for r in rows]
+    p = rows[:, 4:]
+    table: dict = {"cylinders": list(cylinders)}
+    if effect == "friction":
+        force = [float(m * fc) for m, fc in zip(masses, p[:, 0])]
+        table.update(coulomb_n=force, static_n=force)
+    elif effect == "deadband":
+        table.update(positive_v=p[:, 0].tolist(), negative_v=p[:, 1].tolist())
+    elif effect == "valve_dynamics":
+        # a second-order spool with the same low-frequency lag as the fitted first-order one: 2 zeta / wn = tau
+        table.update(natural_frequency_rad_s=(2 * VALVE_DAMPING / p[:, 0]).tolist(),
+                     damping_ratio=[VALVE_DAMPING] * len(cylinders))
+    elif effect == "delay":
+        table.update(delay_s=p[:, 0].tolist())
+    elif effect == "compressibility":
+        # pressure time constant V R0 / beta of the linearised chamber (Eqs. 5-8) at the default dead volume
+        table.update(bulk_modulus_pa=(DEAD_VOLUME_M3 * r0 / p[:, 0]).tolist(), dead_volume_m3=[DEAD_VOLUME_M3] * len(cylinders))
+    elif effect == "saturation":
+        table.update(expansion_v=p[:, 0].tolist(), retraction_v=p[:, 1].tolist())
+    elif effect == "backlash":
+        table.update(width_m=p[:, 0].tolist())
+    elif effect == "load_bias":
+        table.update(force_n=[float(m * g) for m, g in zip(masses, p[:, 0])])
+    return table
+
+
+def patch_dict(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv=DEFAULT_K_KSV) -> dict:
+    """{'sim': {'effects': {effect: table}}}, ready for rig.config.merge_tables; empty for none/unexplained."""
+    if not cylinders or effect in ("none", "unexplained"):
+        return {}
+    return {"sim": {"effects": {effect: effect_table(effect, cylinders, rows, k_ksv)}}}
+
+
+def to_toml(patch: dict, header: str) -> str:
+    """TOML text of a patch (tables of scalars and lists only)."""
+    lines = [f"# {line}" for line in header.splitlines()]
+    for name, table in patch.get("sim", {}).get("effects", {}).items():
+        lines.append(f"\n[sim.effects.{name}]")
+        for key, value in table.items():
+            lines.append(f"{key} = {toml_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def toml_value(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return repr(float(value))
