@@ -12,6 +12,7 @@ from runlog.metadata import COMMAND_DELAY_TICKS, CONTROLLERS
 
 LOG_SUFFIXES = (".arrows", ".csv")
 METADATA_KEY = b"platformd"
+END_OF_STREAM = b"\xff\xff\xff\xff\x00\x00\x00\x00"  # Arrow IPC continuation marker + zero length
 
 
 class LogError(UserError):
@@ -35,7 +36,7 @@ class RunLog:
     data: dict[str, np.ndarray]
     metadata: dict = field(default_factory=dict)
     source_format: str = "arrow"  # 'arrow' (run log) or 'csv' (interchange)
-    truncated: bool = False  # the run was killed: the file ends inside a record batch
+    truncated: bool = False  # the run was killed: no end-of-stream marker (rows up to the kill are all there)
 
     @property
     def columns(self) -> list[str]:
@@ -110,10 +111,12 @@ def read_log(path: str | Path) -> RunLog:
 
 
 def newest_log(directory: Path) -> Path:
-    candidates = [p for p in directory.iterdir() if p.is_file() and p.suffix in LOG_SUFFIXES]
-    if not candidates:
-        raise LogError(directory, f"no run log in this directory (looked for {', '.join('*' + s for s in LOG_SUFFIXES)})")
-    return max(candidates, key=lambda p: (p.stat().st_mtime, p.name))
+    """The newest run log (.arrows) in the directory; the newest CSV only if there is no run log."""
+    for suffix in LOG_SUFFIXES:
+        candidates = [p for p in directory.iterdir() if p.is_file() and p.suffix == suffix]
+        if candidates:
+            return max(candidates, key=lambda p: (p.stat().st_mtime, p.name))
+    raise LogError(directory, f"no run log in this directory (looked for {', '.join('*' + s for s in LOG_SUFFIXES)})")
 
 
 def is_csv(path: Path) -> bool:
@@ -133,12 +136,23 @@ def read_arrow_log(path: Path) -> RunLog:
             reader = pa.ipc.open_stream(source)
             batches, truncated = _complete_batches(reader)
             schema = reader.schema
+        truncated = truncated or not _ends_with_end_of_stream(path)
     except (pa.ArrowInvalid, OSError) as exc:
         raise LogError(path, f"not a readable run log (Arrow IPC stream): {exc}") from None
     metadata = _schema_metadata(path, schema)
     table = pa.Table.from_batches(batches, schema=schema)
     data = {name: table.column(name).to_numpy().astype(np.float64, copy=False) for name in schema.names}
     return RunLog(path=path, data=data, metadata=metadata, source_format="arrow", truncated=truncated)
+
+
+def _ends_with_end_of_stream(path: Path) -> bool:
+    """A log closed properly ends with the IPC end-of-stream marker; a killed run's log does not."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        if f.tell() < len(END_OF_STREAM):
+            return False
+        f.seek(-len(END_OF_STREAM), 2)
+        return f.read() == END_OF_STREAM
 
 
 def _complete_batches(reader) -> tuple[list, bool]:

@@ -69,8 +69,8 @@ def main(argv: list[str]) -> int:
         sink = pa.OSFile(path, "wb")  # unbuffered: each batch reaches the OS as soon as it is written
         stream = pa.ipc.new_stream(sink, schema, options=write_options())
         _send(sock, READY, 0)
-        _serve(sock, stream, schema, slots, ctl)
-        stream.close()
+        if _serve(sock, stream, schema, slots, ctl):
+            stream.close()  # the end-of-stream marker says the run closed its log
         sink.close()
     except Exception as exc:  # report any failure to the loop, which raises it at close
         _send(sock, FAILED, 0, f"{type(exc).__name__}: {exc}".encode())
@@ -91,7 +91,8 @@ def _yield_to_the_loop() -> None:
         pass
 
 
-def _serve(sock, stream, schema, slots, ctl) -> None:
+def _serve(sock, stream, schema, slots, ctl) -> bool:
+    """Write blocks until the loop says FINISH (True) or its process dies (False)."""
     last_slot = None
     while True:
         try:
@@ -100,10 +101,10 @@ def _serve(sock, stream, schema, slots, ctl) -> None:
             data = b""
         if not data:  # the loop's process died: save the block it was filling
             _save_partial_block(stream, schema, slots, ctl, last_slot)
-            return
+            return False
         slot, n_rows = MSG.unpack(data)
         if slot == FINISH:
-            return
+            return True
         if n_rows:
             stream.write_batch(block_batch(slots[slot][:n_rows], schema))
         last_slot = slot

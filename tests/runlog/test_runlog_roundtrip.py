@@ -65,6 +65,8 @@ def test_directory_reads_its_newest_log(tmp_path):
     assert old != new
     os.utime(old, (1, 1))
     assert read_log(tmp_path).path == new and read_log(tmp_path).n_ticks == 5
+    (tmp_path / "exported.csv").write_text("t,ref_1,pos_1,u_1\n0,0,0,0\n0.01,0,0,0\n")
+    assert read_log(tmp_path).path == new  # a run log wins over a newer CSV export beside it
 
 
 def test_unknown_column_and_bad_files_are_user_errors(tmp_path):

@@ -67,6 +67,7 @@ def test_loop_killed_writer_saves_every_row(tmp_path):
     appended = kill_after(proc, 180)
     assert wait_gone(writer_pid), "the writer process must exit when the loop dies"
     log = read_log(path)
+    assert log.truncated  # no end-of-stream marker: the run did not close its log
     assert appended <= log.n_ticks <= appended + 1  # +1: killed between append() and the print
     assert np.array_equal(log.column("tick"), np.arange(log.n_ticks))
 
