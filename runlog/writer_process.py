@@ -89,6 +89,10 @@ def _yield_to_the_loop() -> None:
         os.nice(NICENESS)
     except OSError:
         pass
+    try:  # a loop pinned to one CPU before opening the log must not pin its writer to the same CPU
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):
+        pass
 
 
 def _serve(sock, stream, schema, slots, ctl) -> bool:
