@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from sim_backend.effects import backlash, compressibility, deadband, friction, saturation, valve_dynamics
+from sim_backend.effects import backlash, compressibility, deadband, delay, friction, saturation, valve_dynamics
 from sim_backend.jit import njit
 
 # per-cylinder parameter rows of cp
@@ -54,14 +54,14 @@ def rotation(alpha, beta, gamma):
 
 
 @njit
-def legs(q, nu, gp, base, top):
-    """Leg unit vectors n (6,3), moment arms r = R p (6,3), lengths, speeds l' and speed-product accelerations."""
-    R = rotation(q[3], q[4], q[5])
-    n = np.empty((6, 3))
-    r = np.empty((6, 3))
-    length = np.empty(6)
-    speed = np.empty(6)
-    bias = np.empty(6)
+def legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias):
+    """Fill leg unit vectors n (6,3), moment arms r = R p (6,3), lengths, speeds l' and speed-product accelerations."""
+    ca, sa = math.cos(q[3]), math.sin(q[3])
+    cb, sb = math.cos(q[4]), math.sin(q[4])
+    cg, sg = math.cos(q[5]), math.sin(q[5])
+    R[0, 0], R[0, 1], R[0, 2] = cb * cg, -cb * sg, sb
+    R[1, 0], R[1, 1], R[1, 2] = ca * sg + sa * sb * cg, ca * cg - sa * sb * sg, -sa * cb
+    R[2, 0], R[2, 1], R[2, 2] = sa * sg - ca * sb * cg, sa * cg + ca * sb * sg, ca * cb
     w0, w1, w2 = nu[3], nu[4], nu[5]
     for i in range(6):
         for k in range(3):
@@ -78,52 +78,74 @@ def legs(q, nu, gp, base, top):
         speed[i] = v
         e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x r)
         bias[i] = (d0 * d0 + d1 * d1 + d2 * d2 - v * v) / ln + n[i, 0] * e0 + n[i, 1] * e1 + n[i, 2] * e2
+
+
+@njit
+def legs(q, nu, gp, base, top):
+    """Leg unit vectors n (6,3), moment arms r = R p (6,3), lengths, speeds l' and speed-product accelerations."""
+    R = np.empty((3, 3))
+    n = np.empty((6, 3))
+    r = np.empty((6, 3))
+    length = np.empty(6)
+    speed = np.empty(6)
+    bias = np.empty(6)
+    legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
     return R, n, r, length, speed, bias
+
+
+@njit
+def body_into(R, nu, gp, M, h, wrench):
+    """Fill the top body's mass matrix M (6,6) in (v_o, omega), speed-product terms h (6,), gravity wrench (6,)."""
+    m = gp[G_MASS]
+    hc = gp[G_COM]
+    rc0, rc1, rc2 = R[0, 2] * hc, R[1, 2] * hc, R[2, 2] * hc
+    i0, i1, i2 = gp[G_IX], gp[G_IY], gp[G_IZ]
+    rr = rc0 * rc0 + rc1 * rc1 + rc2 * rc2
+    rc = (rc0, rc1, rc2)
+    for a in range(3):
+        for b in range(3):
+            M[a, b] = m if a == b else 0.0
+            M[3 + a, 3 + b] = (R[a, 0] * i0 * R[b, 0] + R[a, 1] * i1 * R[b, 1] + R[a, 2] * i2 * R[b, 2]
+                               + m * ((rr if a == b else 0.0) - rc[a] * rc[b]))
+    # m [rc]x in the lower-left block, its transpose (-m [rc]x) upper-right
+    M[3, 0], M[3, 1], M[3, 2] = 0.0, -m * rc2, m * rc1
+    M[4, 0], M[4, 1], M[4, 2] = m * rc2, 0.0, -m * rc0
+    M[5, 0], M[5, 1], M[5, 2] = -m * rc1, m * rc0, 0.0
+    for a in range(3):
+        for b in range(3):
+            M[a, 3 + b] = M[3 + b, a]
+    w0, w1, w2 = nu[3], nu[4], nu[5]
+    c0, c1, c2 = _cross(w0, w1, w2, rc0, rc1, rc2)
+    e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x rc)
+    # I_c omega with I_c = R diag(I) R^T
+    p0 = R[0, 0] * w0 + R[1, 0] * w1 + R[2, 0] * w2
+    p1 = R[0, 1] * w0 + R[1, 1] * w1 + R[2, 1] * w2
+    p2 = R[0, 2] * w0 + R[1, 2] * w1 + R[2, 2] * w2
+    Iw0 = R[0, 0] * i0 * p0 + R[0, 1] * i1 * p1 + R[0, 2] * i2 * p2
+    Iw1 = R[1, 0] * i0 * p0 + R[1, 1] * i1 * p1 + R[1, 2] * i2 * p2
+    Iw2 = R[2, 0] * i0 * p0 + R[2, 1] * i1 * p1 + R[2, 2] * i2 * p2
+    g0, g1, g2 = _cross(w0, w1, w2, Iw0, Iw1, Iw2)
+    k0, k1, k2 = _cross(rc0, rc1, rc2, e0, e1, e2)
+    h[0], h[1], h[2], h[3], h[4], h[5] = m * e0, m * e1, m * e2, g0 + m * k0, g1 + m * k1, g2 + m * k2
+    grav = -gp[G_GRAV] * m
+    t0, t1, t2 = _cross(rc0, rc1, rc2, 0.0, 0.0, grav)
+    wrench[0], wrench[1], wrench[2], wrench[3], wrench[4], wrench[5] = 0.0, 0.0, grav, t0, t1, t2
 
 
 @njit
 def body_matrices(R, nu, gp):
     """Mass matrix M (6,6) of the top body in (v_o, omega), speed-product terms h (6,), gravity wrench w (6,)."""
-    m = gp[G_MASS]
-    rc = np.array([R[0, 2] * gp[G_COM], R[1, 2] * gp[G_COM], R[2, 2] * gp[G_COM]])
-    Ic = np.zeros((3, 3))
-    inertia = (gp[G_IX], gp[G_IY], gp[G_IZ])
-    for a in range(3):
-        for b in range(3):
-            s = 0.0
-            for k in range(3):
-                s += R[a, k] * inertia[k] * R[b, k]
-            Ic[a, b] = s
-    M = np.zeros((6, 6))
-    rr = rc[0] * rc[0] + rc[1] * rc[1] + rc[2] * rc[2]
-    skew = np.array([[0.0, -rc[2], rc[1]], [rc[2], 0.0, -rc[0]], [-rc[1], rc[0], 0.0]])
-    for a in range(3):
-        M[a, a] = m
-        for b in range(3):
-            M[a, 3 + b] = -m * skew[a, b]
-            M[3 + a, b] = m * skew[a, b]
-            M[3 + a, 3 + b] = Ic[a, b] + m * ((rr if a == b else 0.0) - rc[a] * rc[b])
-    w0, w1, w2 = nu[3], nu[4], nu[5]
-    c0, c1, c2 = _cross(w0, w1, w2, rc[0], rc[1], rc[2])
-    e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x rc)
-    Iw0 = Ic[0, 0] * w0 + Ic[0, 1] * w1 + Ic[0, 2] * w2
-    Iw1 = Ic[1, 0] * w0 + Ic[1, 1] * w1 + Ic[1, 2] * w2
-    Iw2 = Ic[2, 0] * w0 + Ic[2, 1] * w1 + Ic[2, 2] * w2
-    g0, g1, g2 = _cross(w0, w1, w2, Iw0, Iw1, Iw2)
-    k0, k1, k2 = _cross(rc[0], rc[1], rc[2], e0, e1, e2)
-    h = np.array([m * e0, m * e1, m * e2, g0 + m * k0, g1 + m * k1, g2 + m * k2])
-    grav = -gp[G_GRAV] * m
-    t0, t1, t2 = _cross(rc[0], rc[1], rc[2], 0.0, 0.0, grav)
-    wrench = np.array([0.0, 0.0, grav, t0, t1, t2])
+    M = np.empty((6, 6))
+    h = np.empty(6)
+    wrench = np.empty(6)
+    body_into(R, nu, gp, M, h, wrench)
     return M, h, wrench
 
 
 @njit
-def solve(A, b):
-    """Gaussian elimination with partial pivoting for a small dense system (b may be 2-D)."""
-    n = A.shape[0]
-    M = A.copy()
-    x = b.copy()
+def solve_inplace(M, x):
+    """Gaussian elimination with partial pivoting; M is destroyed, x (n, k) becomes the solution."""
+    n = M.shape[0]
     for col in range(n):
         piv = col
         for row in range(col + 1, n):
@@ -148,6 +170,13 @@ def solve(A, b):
             for j in range(col + 1, n):
                 s -= M[col, j] * x[j, k]
             x[col, k] = s / M[col, col]
+
+
+@njit
+def solve(A, b):
+    """Solution of A x = b (b (n, k)) for a small dense system; A and b are left unchanged."""
+    x = b.copy()
+    solve_inplace(A.copy(), x)
     return x
 
 
@@ -172,15 +201,29 @@ def effective_spool(xs, cp, i):
     return x
 
 
+def workspace():
+    """Scratch arrays of one derivative evaluation (allocated once per advance call)."""
+    return (np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 3)), np.empty(6), np.empty(6), np.empty(6),
+            np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty((6, 7)),
+            np.empty((6, 6)), np.empty((6, 1)), np.empty(6, np.int64))
+
+
+workspace_jit = njit(workspace)
+
+
 @njit
-def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam):
-    """dy = f(y) with the discrete state frozen; lam receives the holding force of each stuck leg."""
+def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws):
+    """dy = f(y) with the discrete state frozen; lam receives the holding force of each stuck leg.
+
+    Leaves the leg lengths and speeds at y in ws[3] and ws[4].
+    """
+    R, n, r, length, speed, bias, M, h, wrench, A, force, rhs, S, t, idx = ws
     q = y[0:6]
     nu = y[6:12]
-    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
-    force = np.zeros(6)
+    legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
     hyd_on = gp[G_HYD_ON] > 0.0
     for i in range(6):
+        force[i] = 0.0
         if cp[VD_ON, i] > 0.0:
             xs = y[12 + i]
             dy[12 + i] = y[18 + i]
@@ -222,22 +265,55 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam):
         if cp[FR_ON, i] > 0.0 and stuck[i] == 0:
             f -= friction.slip_force(v, slip_sign[i], cp[FR_FC, i], cp[FR_FS, i], cp[FR_VS, i], cp[FR_CV, i])
         force[i] = f
-    M, h, wrench = body_matrices(R, nu, gp)
-    A = wrench_matrix(n, r)
-    rhs = np.empty((6, 1))
+    body_into(R, nu, gp, M, h, wrench)
+    for i in range(6):
+        A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
+        A[i, 3], A[i, 4], A[i, 5] = _cross(r[i, 0], r[i, 1], r[i, 2], n[i, 0], n[i, 1], n[i, 2])
+    ns = 0
+    for i in range(6):
+        lam[i] = 0.0
+        if stuck[i] != 0:
+            idx[ns] = i
+            ns += 1
     for a in range(6):
         s = wrench[a] - h[a]
         for i in range(6):
             s += A[i, a] * (force[i] - cp[M_A, i] * bias[i])
-        rhs[a, 0] = s
-        for b in range(6):
-            t = 0.0
+        rhs[a, ns] = s
+        for b in range(a, 6):
+            t_ab = 0.0
             for i in range(6):
-                t += A[i, a] * cp[M_A, i] * A[i, b]
-            M[a, b] += t
-    nu_dot = constrained_acceleration(M, rhs, A, bias, stuck, lam)
+                t_ab += A[i, a] * cp[M_A, i] * A[i, b]
+            M[a, b] += t_ab
+            if b != a:
+                M[b, a] += t_ab
+        for p in range(ns):
+            rhs[a, p] = A[idx[p], a]
+    X = rhs[:, : ns + 1]
+    solve_inplace(M, X)  # X = M^-1 [A_S^T, rhs]
+    if ns > 0:
+        # holding forces lam_S: A_S (nu'_0 + X_S lam_S) + bias_S = 0
+        Ss = S[:ns, :ns]
+        ts = t[:ns]
+        for p in range(ns):
+            i = idx[p]
+            acc0 = 0.0
+            for a in range(6):
+                acc0 += A[i, a] * X[a, ns]
+            ts[p, 0] = -bias[i] - acc0
+            for k in range(ns):
+                s = 0.0
+                for a in range(6):
+                    s += A[i, a] * X[a, k]
+                Ss[p, k] = s
+        solve_inplace(Ss, ts)
+        for p in range(ns):
+            lam[idx[p]] = ts[p, 0]
     for a in range(6):
-        dy[6 + a] = nu_dot[a]
+        s = X[a, ns]
+        for k in range(ns):
+            s += X[a, k] * t[k, 0]
+        dy[6 + a] = s
     _pose_rates(q, nu, dy)
 
 
@@ -324,78 +400,98 @@ def project_stuck(y, stuck, cp, gp, base, top):
 
 
 @njit
-def update_discrete(y, direction, slip_sign, stuck, cp, gp, base, top, u):
-    """Direction of each cylinder's coefficient set, and friction break-away, at the start of a step."""
-    lam = np.zeros(6)
-    dy = np.empty(NSTATE)
-    _, _, _, _, speed, _ = legs(y[0:6], y[6:12], gp, base, top)
+def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
+    """Start-of-step events: slips that ended stick, stuck legs whose holding force exceeds F_s break
+    away, and each cylinder's coefficient set follows its spool sign (speed decides at exact null).
+    Returns (changed, project): the discrete state changed / newly stuck legs need their speed removed."""
+    changed = False
+    project = False
+    was_stuck = stuck.copy()
     for i in range(6):
-        v = speed[i]
-        xs = y[12 + i] if cp[VD_ON, i] > 0.0 else u[i]
-        xe = effective_spool(xs, cp, i)
-        if xe > 0.0:
-            direction[i] = 1.0
-        elif xe < 0.0:
-            direction[i] = -1.0
-        elif abs(v) > gp[G_HYST]:
-            direction[i] = 1.0 if v > 0 else -1.0
-        if cp[FR_ON, i] > 0.0 and stuck[i] == 0:
-            slip_sign[i] = 1.0 if v > 0 else -1.0
-    if np.any(stuck != 0):
-        derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam)
-        for i in range(6):
-            if stuck[i] != 0 and abs(lam[i]) > cp[FR_FS, i]:
+        if cp[FR_ON, i] > 0.0:
+            if was_stuck[i] == 0 and speed[i] * slip_sign[i] <= 0.0:
+                stuck[i] = 1
+                changed = True
+                project = True
+            elif was_stuck[i] != 0 and abs(lam[i]) > cp[FR_FS, i]:
                 stuck[i] = 0
                 slip_sign[i] = -1.0 if lam[i] > 0 else 1.0
+                changed = True
+        xs = y[12 + i] if cp[VD_ON, i] > 0.0 else u[i]
+        xe = effective_spool(xs, cp, i)
+        new_dir = direction[i]
+        if xe > 0.0:
+            new_dir = 1.0
+        elif xe < 0.0:
+            new_dir = -1.0
+        elif abs(speed[i]) > gp[G_HYST]:
+            new_dir = 1.0 if speed[i] > 0 else -1.0
+        if new_dir != direction[i]:
+            direction[i] = new_dir
+            changed = True
+    return changed, project
 
 
 @njit
-def advance(y, direction, slip_sign, stuck, sensor, u_steps, substeps, h, cp, gp, base, top):
-    """Integrate len(u_steps) steps of h*substeps each; u_steps (n, 6) holds the valve input of each step."""
+def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, delay_steps, cp, gp, base, top):
+    """Integrate n_steps RK4 steps of h with the valve input u (6,) held at the DAC.
+
+    hist (m, 6) / head (1,) is the ring buffer of past DAC inputs per step for the transport delay of
+    delay_steps (6,) steps (fractional allowed); delay_steps all 0 skips it.
+    """
     k1 = np.empty(NSTATE)
     k2 = np.empty(NSTATE)
     k3 = np.empty(NSTATE)
     k4 = np.empty(NSTATE)
     tmp = np.empty(NSTATE)
     lam = np.zeros(6)
-    for step in range(u_steps.shape[0]):
-        u = u_steps[step]
-        for _ in range(substeps):
-            update_discrete(y, direction, slip_sign, stuck, cp, gp, base, top, u)
-            derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, k1, lam)
-            for j in range(NSTATE):
-                tmp[j] = y[j] + 0.5 * h * k1[j]
-            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k2, lam)
-            for j in range(NSTATE):
-                tmp[j] = y[j] + 0.5 * h * k2[j]
-            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k3, lam)
-            for j in range(NSTATE):
-                tmp[j] = y[j] + h * k3[j]
-            derivative(tmp, u, direction, slip_sign, stuck, cp, gp, base, top, k4, lam)
-            for j in range(NSTATE):
-                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            _after_step(y, slip_sign, stuck, sensor, cp, gp, base, top)
+    lam_tmp = np.zeros(6)
+    ws = workspace_jit()
+    length, speed = ws[3], ws[4]
+    uv = u.copy()
+    use_delay = False
+    for i in range(6):
+        if delay_steps[i] > 0.0:
+            use_delay = True
+    for _ in range(n_steps):
+        if use_delay:
+            delay.push_and_read(hist, head, u, delay_steps, uv)
+        derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
+        changed, project = discrete_events(y, uv, direction, slip_sign, stuck, speed, lam, cp, gp)
+        if changed:
+            if project:
+                project_stuck(y, stuck, cp, gp, base, top)
+            derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
+        _move_sensor(sensor, length, cp, gp)
+        for j in range(NSTATE):
+            tmp[j] = y[j] + 0.5 * h * k1[j]
+        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k2, lam_tmp, ws)
+        for j in range(NSTATE):
+            tmp[j] = y[j] + 0.5 * h * k2[j]
+        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k3, lam_tmp, ws)
+        for j in range(NSTATE):
+            tmp[j] = y[j] + h * k3[j]
+        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k4, lam_tmp, ws)
+        for j in range(NSTATE):
+            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        for i in range(6):
+            if cp[CP_ON, i] > 0.0:
+                y[24 + i] = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
+                y[30 + i] = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
+    R, n, r, _, _, bias = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
+    legs_into(y[0:6], y[6:12], gp, base, top, R, n, r, length, speed, bias)
+    _move_sensor(sensor, length, cp, gp)
 
 
 @njit
-def _after_step(y, slip_sign, stuck, sensor, cp, gp, base, top):
-    """Stick legs whose slip ended, clamp pressures to supply/tank, move the sensor cores (backlash)."""
-    _, _, _, length, speed, _ = legs(y[0:6], y[6:12], gp, base, top)
-    newly = False
+def _move_sensor(sensor, length, cp, gp):
+    """LVDT core positions (stroke, m) after the rods moved to `length` (backlash: play operator)."""
     for i in range(6):
-        if cp[FR_ON, i] > 0.0 and stuck[i] == 0 and speed[i] * slip_sign[i] <= 0.0:
-            stuck[i] = 1
-            newly = True
-        if cp[CP_ON, i] > 0.0:
-            y[24 + i] = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
-            y[30 + i] = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
         stroke_pos = length[i] - gp[G_LMIN]
         if cp[BL_ON, i] > 0.0:
             sensor[i] = backlash.play(sensor[i], stroke_pos, cp[BL_W, i])
         else:
             sensor[i] = stroke_pos
-    if newly:
-        project_stuck(y, stuck, cp, gp, base, top)
 
 
 @njit

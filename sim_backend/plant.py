@@ -19,7 +19,7 @@ from rig.config import RigConfig
 from rig.kinematics import Geometry, forward
 from sim_backend import kernel as K
 from sim_backend.effects.compressibility import hydraulic_frequency_rad_s
-from sim_backend.effects.delay import DelayLine
+from sim_backend.effects.delay import make_history
 
 GRAVITY_M_S2 = 9.81
 STEP_STABILITY = 1.0  # largest omega * h of the RK4 sub-step (well inside RK4's oscillatory limit 2.8)
@@ -147,7 +147,8 @@ class Plant:
         self.direction = np.where(hold >= 0, 1.0, -1.0)
         self.u = hold.copy()
         self.dac = self.cal.volts_to_counts(hold)
-        self.delay = DelayLine(self.delay_s, hold, 0.0) if np.any(self.delay_s > 0) else None
+        self.delay_steps = self.delay_s / self.h
+        self.hist, self.head = make_history(self.delay_steps, hold)
         self._sample_t = None
         self._sample = None
 
@@ -205,35 +206,23 @@ class Plant:
         self.dac = counts
         limit = self.cfg.cylinders.valve_limit_v
         self.u = np.clip(self.cal.counts_to_volts(counts), -limit, limit)
-        if self.delay is not None:
-            self.delay.push(self.t, self.u)
 
     def set_valve_volts(self, volts) -> None:
         """Valve inputs in volts without DAC quantisation (model studies)."""
         limit = self.cfg.cylinders.valve_limit_v
         self.u = np.clip(np.asarray(volts, float).reshape(6), -limit, limit)
-        if self.delay is not None:
-            self.delay.push(self.t, self.u)
 
     def advance(self, seconds: float) -> None:
-        """Integrate `seconds` with the inputs held (whole configured steps; a remainder uses one short step)."""
-        dt = self.cfg.sim.dt_s
-        n = int(math.floor(seconds / dt + 1e-9))
+        """Integrate `seconds` with the inputs held, in RK4 steps of h (a remainder uses one shorter step)."""
+        n = int(math.floor(seconds / self.h + 1e-9))
         if n > 0:
-            self._run(n, dt)
-        rest = seconds - n * dt
-        if rest > 1e-12:
-            self._run(1, rest)
-
-    def _run(self, n: int, dt: float) -> None:
-        substeps = self.substeps if abs(dt - self.cfg.sim.dt_s) < 1e-15 else max(1, math.ceil(dt / self.h))
-        if self.delay is not None:
-            u_steps = self.delay.averages(self.t, dt, n)
-        else:
-            u_steps = self.u.reshape(1, 6).repeat(n, axis=0)
-        K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, np.ascontiguousarray(u_steps),
-                  substeps, dt / substeps, self.cp, self.gp, self.base, self.top)
-        self.t += n * dt
+            K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, n, self.h,
+                      self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
+        rest = seconds - n * self.h
+        if rest > 1e-12:  # the delay line counts it as a whole step
+            K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, 1, rest,
+                      self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
+        self.t += seconds
 
     def measured_stroke_m(self) -> np.ndarray:
         """What the LVDT reports now (backlash + noise), before the ADC; one draw per instant."""

@@ -1,41 +1,35 @@
 """delay: transport delay tau between DAC and valve; u_valve(t) = u_dac(t - tau), any tau (fractional ticks).
 
-The plant keeps the history of the held DAC input (piecewise constant) and feeds each integration step
-the exact average of the delayed input over that step, so sub-step delays shift the response too.
+The kernel keeps a ring buffer of the DAC input of each integration step h and feeds the valve the
+exact mean of the delayed (piecewise-constant) input over the step: with D = tau / h = m + f,
+u_valve = (1 - f) u[k - m] + f u[k - m - 1].
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from sim_backend.jit import njit
 
-class DelayLine:
-    """History of a piecewise-constant (6,) input; averages of the delayed input over sub-steps."""
 
-    def __init__(self, delay_s: np.ndarray, u0: np.ndarray, t0: float):
-        self.delay_s = np.asarray(delay_s, float)
-        self.times = [t0 - float(self.delay_s.max()) - 1.0]
-        self.values = [np.array(u0, float)]
+def make_history(delay_steps: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ring buffer (m, 6) filled with u0 and its head index (1,)."""
+    size = int(math.floor(float(np.max(delay_steps)))) + 2
+    return np.tile(np.asarray(u0, float), (size, 1)), np.zeros(1, np.int64)
 
-    def push(self, t: float, u: np.ndarray) -> None:
-        if t <= self.times[-1]:
-            self.values[-1] = np.array(u, float)
-        else:
-            self.times.append(t)
-            self.values.append(np.array(u, float))
 
-    def averages(self, t0: float, h: float, n: int) -> np.ndarray:
-        """(n, 6) mean of the delayed input over [t0 + j h, t0 + (j+1) h]."""
-        times = np.array(self.times)
-        values = np.array(self.values)  # (m, 6)
-        widths = np.diff(np.append(times, np.inf))[:-1, None]
-        cumulative = np.vstack([np.zeros((1, 6)), np.cumsum(values[:-1] * widths, axis=0)])  # integral at event times
-        edges = t0 + h * np.arange(n + 1)[:, None] - self.delay_s[None, :]  # (n+1, 6)
-        idx = np.clip(np.searchsorted(times, edges, side="right") - 1, 0, None)
-        cols = np.arange(6)[None, :]
-        integral = cumulative[idx, cols] + values[idx, cols] * (edges - times[idx])
-        self._prune(t0 - float(self.delay_s.max()))
-        return np.diff(integral, axis=0) / h
-
-    def _prune(self, t_keep: float) -> None:
-        while len(self.times) > 2 and self.times[1] <= t_keep:
-            del self.times[0], self.values[0]
+@njit
+def push_and_read(hist, head, u, delay_steps, out):
+    """Store this step's DAC input and write the delayed valve input of each cylinder to out."""
+    size = hist.shape[0]
+    head[0] = (head[0] + 1) % size
+    for i in range(6):
+        hist[head[0], i] = u[i]
+    for i in range(6):
+        d = delay_steps[i]
+        m = int(math.floor(d))
+        f = d - m
+        a = hist[(head[0] - m) % size, i]
+        b = hist[(head[0] - m - 1) % size, i]
+        out[i] = (1.0 - f) * a + f * b
