@@ -124,6 +124,35 @@ def _wanted_columns(path: Path, names: list[str], line: int) -> list[str]:
 
 def _numeric_rows(path: Path, lines: list[str], first_index: int, names: list[str], wanted: list[str]):
     """The wanted columns as a float64 array (rows x wanted) and the file line number of each row."""
+    fast = _fast_numeric_rows(path, lines, first_index, names, wanted)
+    return fast if fast is not None else _checked_numeric_rows(path, lines, first_index, names, wanted)
+
+
+def _fast_numeric_rows(path: Path, lines: list[str], first_index: int, names: list[str], wanted: list[str]):
+    """pyarrow's CSV parser for clean files; None when anything is off, so the line-by-line parser can say where."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    n_rows = len(lines) - first_index
+    while n_rows and not lines[first_index + n_rows - 1].strip():
+        n_rows -= 1
+    if n_rows < 2 or any(not line.strip() for line in lines[first_index:first_index + n_rows]):
+        return None
+    try:
+        table = pacsv.read_csv(path, read_options=pacsv.ReadOptions(column_names=names, skip_rows=first_index),
+                               convert_options=pacsv.ConvertOptions(include_columns=wanted,
+                                                                    column_types={w: pa.float64() for w in wanted}))
+    except (pa.ArrowInvalid, OSError):
+        return None
+    if table.num_rows != n_rows or any(table.column(w).null_count for w in wanted):
+        return None
+    values = np.column_stack([table.column(w).to_numpy() for w in wanted])
+    if not np.isfinite(values).all():
+        return None
+    return values, list(range(first_index + 1, first_index + 1 + n_rows))
+
+
+def _checked_numeric_rows(path: Path, lines: list[str], first_index: int, names: list[str], wanted: list[str]):
     positions = [names.index(name) for name in wanted]
     rows, row_lines = [], []
     for index in range(first_index, len(lines)):
