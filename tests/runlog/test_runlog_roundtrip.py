@@ -105,3 +105,19 @@ def test_append_is_cheap(tmp_path):
     elapsed = time.perf_counter() - start
     writer.close()
     assert elapsed < 1.0
+
+
+def test_export_to_parquet_keeps_every_column_and_the_metadata(tmp_path, capsys):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from controller.cli import main
+
+    rows = random_rows(120)
+    path = write_log(tmp_path / "runs", rows, signal="scm")
+    assert main(["export", str(path), "--parquet", str(tmp_path / "out.parquet")]) == 0
+    table = pq.read_table(tmp_path / "out.parquet")
+    assert table.column_names == TICK_COLUMNS
+    assert np.array_equal(table.column("s_4").to_numpy(), rows[:, COLUMN_INDEX["s_4"]])
+    assert json.loads(table.schema.metadata[b"platformd"])["signal"] == "scm"
