@@ -99,7 +99,10 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
             raise IdentifyError(f"{log.path}: no ref/pos columns for cylinder(s) {missing} (log has {available})")
         chosen = list(cylinders)
     else:
-        chosen = [c for c in available if np.ptp(log.ref(c)) > 1e-5]
+        rows = main_rows(log)
+        stated = log.metadata.get("identify_cylinders")
+        moving = [c for c in available if np.ptp(log.ref(c)[rows]) > 1e-4]
+        chosen = [c for c in stated if c in available] if isinstance(stated, list) and stated else moving
         if not chosen:
             raise IdentifyError(f"{log.path}: no cylinder's reference moves: not an identification run")
     if log.controller not in ("p", "unknown"):

@@ -1,0 +1,77 @@
+"""`platformd identify`: --from-log on a CSV another tool wrote, end to end on the sim, bad input -> exit 2."""
+import json
+
+import numpy as np
+import pytest
+
+from controller.cli import main
+from identification.signals import SignalSpec, multisine_period, smooth_ramp
+from identification.synthetic import simulate_nominal_rig
+
+DIRECTION_KEYS = {"wn", "zeta", "M_TL", "C_TL", "wn_std", "zeta_std"}
+
+
+def foreign_csv(path, period=1500, periods=3):
+    """Another tool's log: odd multisine of its own length and scale, no period/lead-in stated, cylinders 2 and 5, extra column."""
+    spec = SignalSpec(length_samples=period, amplitude_m=0.012, kind="multisine", seed=5, band_hz=(0.2, 8.0))
+    one = multisine_period(spec)
+    lead = np.concatenate([smooth_ramp(0.10, 0.14, 200), np.full(150, 0.14)])
+    ref = np.concatenate([lead, 0.14 + np.tile(one, periods), np.full(100, 0.14)])
+    truth = {2: ((15.0, 0.58), (13.0, 0.66)), 5: ((16.5, 0.65), (14.0, 0.72))}
+    cols = {}
+    for c, (e, r) in truth.items():
+        pos, u = simulate_nominal_rig(ref[:, None], e, r, 30.0, noise_m=4e-5, seed=c)
+        cols[c] = (ref, pos[:, 0], u[:, 0])
+    t = np.arange(len(ref)) / 100.0
+    lines = ["# format: platform-log-csv/1", "# rate_hz: 100", "# controller: p", "# kp_v_per_m: 30", "# signal: odd-multisine",
+             "t,ref_2,pos_2,u_2,temperature,ref_5,pos_5,u_5"]
+    for k in range(len(t)):
+        lines.append(",".join(f"{v:.9g}" for v in (t[k], *[x[k] for x in cols[2]], 40.0, *[x[k] for x in cols[5]])))
+    path.write_text("\n".join(lines) + "\n")
+    return truth
+
+
+def test_from_log_on_a_foreign_csv(tmp_path, capsys):
+    truth = foreign_csv(tmp_path / "other.csv")
+    out = tmp_path / "ident"
+    assert main(["identify", "--from-log", str(tmp_path / "other.csv"), "--out", str(out)]) == 0
+    doc = json.loads((out / "identification.json").read_text())
+    assert doc["kp_v_per_m"] == 30 and doc["method"] == "oe"
+    assert [c["cylinder"] for c in doc["cylinders"]] == [2, 5]
+    for entry in doc["cylinders"]:
+        assert set(entry) == {"cylinder", "expansion", "retraction", "fit_rms_m"}
+        for d, (wn, zeta) in zip(("expansion", "retraction"), truth[entry["cylinder"]]):
+            assert set(entry[d]) == DIRECTION_KEYS
+            assert entry[d]["wn"] == pytest.approx(wn, rel=0.005)
+            assert entry[d]["zeta"] == pytest.approx(zeta, rel=0.01)
+    assert (out / "report.html").exists() and len(list(out.glob("fig*.png"))) == 7
+    assert "estimating cylinders 2,5" in capsys.readouterr().err
+
+
+def test_identify_end_to_end_on_the_sim(tmp_path):
+    config = tmp_path / "short.toml"
+    config.write_text('name = "sim"\n[boards]\ntransport = "sim"\n[identification]\nlength_samples = 1024\nperiods = 2\n'
+                      f'[logging]\ndir = "{tmp_path}/runs"\n')
+    out = tmp_path / "ident"
+    assert main(["identify", "--config", str(config), "--cylinders", "1,3", "--out", str(out), "--method", "paper"]) == 0
+    doc = json.loads((out / "identification.json").read_text())
+    assert doc["method"] == "paper" and [c["cylinder"] for c in doc["cylinders"]] == [1, 3]
+    for entry in doc["cylinders"]:
+        for d in ("expansion", "retraction"):
+            assert 5 < entry[d]["wn"] < 40 and 0.1 < entry[d]["zeta"] < 2 and entry[d]["M_TL"] > 0
+    assert list((out / "log").iterdir()), "the run log is kept beside the result"
+    # the recorded log re-estimates with the default estimator
+    again = tmp_path / "again"
+    assert main(["identify", "--from-log", str(out / "log"), "--out", str(again), "--config", str(config)]) == 0
+    assert json.loads((again / "identification.json").read_text())["method"] == "oe"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["identify", "--from-log", "/nonexistent/log.csv", "--out", "x"], "no such file"),
+    (["identify", "--config", "config/sim.toml", "--cylinders", "1,7"], "--cylinders"),
+    (["identify", "--out", "x"], "--config"),
+])
+def test_bad_input_exits_2(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path) if argv[1] != "--config" else None
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
