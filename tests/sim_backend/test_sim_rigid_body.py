@@ -1,0 +1,89 @@
+"""Rigid-body physics of the full plant: energy of a free undamped motion, static leg forces under gravity."""
+import numpy as np
+import pytest
+
+from rig.config import RigConfig
+from rig.kinematics import Geometry, jacobian, rotation
+from sim_backend.plant import GRAVITY_M_S2, Plant
+
+OFFSET_COM = {"payload": {"com_height_m": 0.3, "inertia_kg_m2": (45.0, 70.0, 90.0)}}
+
+
+def free_plant(dt_s: float) -> Plant:
+    cfg = RigConfig.model_validate({**OFFSET_COM, "sim": {"dt_s": dt_s}})
+    plant = Plant(cfg, hydraulics=False)
+    pose = np.array([0.01, -0.02, 0.03, 0.05, -0.04, 0.1])
+    velocity = np.array([0.05, -0.03, 0.08, 0.6, -0.4, 0.9])  # v_o (m/s) and omega (rad/s), base frame
+    plant.set_body_state(pose, velocity)
+    return plant
+
+
+def energy_drift(dt_s: float, seconds: float = 0.5) -> float:
+    plant = free_plant(dt_s)
+    e0 = plant.energy_j()
+    drift = 0.0
+    for _ in range(int(round(seconds / 0.01))):
+        plant.advance(0.01)
+        drift = max(drift, abs(plant.energy_j() - e0))
+    return drift
+
+
+def potential_energy(cfg: RigConfig, geom: Geometry, pose: np.ndarray) -> float:
+    R = rotation(pose[3], pose[4], pose[5])
+    return cfg.payload.mass_kg * GRAVITY_M_S2 * (pose[2] + geom.home_height_m + R[2, 2] * cfg.payload.com_height_m)
+
+
+def test_free_motion_conserves_energy_within_integration_error():
+    plant = free_plant(0.001)
+    geom = Geometry.from_config(plant.cfg)
+    total0, pe0 = plant.energy_j(), potential_energy(plant.cfg, geom, plant.pose)
+    plant.advance(0.5)
+    exchanged = abs(potential_energy(plant.cfg, geom, plant.pose) - pe0)
+    assert exchanged > 100.0  # it falls and tumbles: energy moves between potential and kinetic
+    assert abs(plant.energy_j() - total0) < 1e-6 * exchanged
+    coarse, fine = energy_drift(0.002), energy_drift(0.001)
+    # an integration error, not a modelling one: it shrinks like h^4 (RK4), at least 8x for h/2
+    assert fine < coarse / 8
+
+
+def generalized_gravity(cfg: RigConfig, geom: Geometry, pose: np.ndarray) -> np.ndarray:
+    """dV/dq of V = m g z_com(q), by central differences (independent of the plant's Newton-Euler code)."""
+    m, h = cfg.payload.mass_kg, cfg.payload.com_height_m
+
+    def potential(q):
+        R = rotation(q[3], q[4], q[5])
+        return m * GRAVITY_M_S2 * (q[2] + geom.home_height_m + R[2, 2] * h)
+
+    grad = np.zeros(6)
+    for k in range(6):
+        step = np.zeros(6)
+        step[k] = 1e-6
+        grad[k] = (potential(pose + step) - potential(pose - step)) / 2e-6
+    return grad
+
+
+@pytest.mark.parametrize("stroke", [None, (0.10, 0.20, 0.13, 0.18, 0.16, 0.09)])
+def test_static_leg_forces_equal_inverse_jacobian_transpose_of_gravity(stroke):
+    cfg = RigConfig.model_validate(OFFSET_COM)
+    plant = Plant(cfg)
+    plant.reset(stroke)
+    geom = Geometry.from_config(cfg)
+    J = jacobian(geom, plant.pose)
+    expected = np.linalg.solve(J.T, generalized_gravity(cfg, geom, plant.pose))
+    np.testing.assert_allclose(plant.static_leg_forces_n(), expected, rtol=1e-6, atol=1e-3)
+    assert np.all(expected > 100)  # the legs carry the weight
+
+
+def test_reset_is_static_equilibrium_under_gravity():
+    cfg = RigConfig.model_validate(OFFSET_COM)
+    plant = Plant(cfg)
+    stroke = np.array([0.10, 0.20, 0.13, 0.18, 0.16, 0.09])
+    plant.reset(stroke)
+    np.testing.assert_allclose(plant.true_stroke_m(), stroke, atol=1e-9)
+    plant.advance(1.0)  # holding inputs, no command change
+    np.testing.assert_allclose(plant.true_stroke_m(), stroke, atol=1e-6)
+    # without the holding input the same plant moves: the equilibrium is not trivial
+    plant.reset(stroke)
+    plant.set_valve_volts(np.zeros(6))
+    plant.advance(0.2)
+    assert np.max(np.abs(plant.true_stroke_m() - stroke)) > 1e-4
