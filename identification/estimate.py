@@ -73,8 +73,10 @@ class CylinderEstimate:
     layout: SignalLayout
     bias_m_per_s2: float = 0.0
     paper: PaperPipeline | None = None
-    span: slice = field(default_factory=lambda: slice(0))
+    span: slice = field(default_factory=lambda: slice(0))  # rows simulated by the model
     model_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    window_rows: slice = field(default_factory=lambda: slice(0))  # rows of the analysed period
+    span_steps: float | np.ndarray = 0.01  # row durations over span (s)
 
 
 def eq21(kp_v_per_m: float, k_ksv_n_per_v: float, wn: float, zeta: float) -> tuple[float, float]:
@@ -108,9 +110,39 @@ def check_arrays(t, ref, pos, u) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     if len(t) < 16 or np.any(steps <= 0):
         raise EstimateError("t must be increasing and hold at least 16 samples")
     dt = float(np.median(steps))
-    if np.max(np.abs(steps - dt)) > 0.05 * dt:
-        raise EstimateError(f"t is not at a constant rate (steps {steps.min():.6f}..{steps.max():.6f} s)")
+    multiples = steps / dt
+    if np.max(np.abs(multiples - np.rint(multiples))) > 0.05:
+        raise EstimateError(f"t is not on a constant-rate tick grid (steps {steps.min():.6f}..{steps.max():.6f} s)")
     return t, ref, pos, u, dt
+
+
+@dataclass(frozen=True)
+class TickGrid:
+    """Rows of a record on the loop's tick grid; a real-time run may have skipped ticks (no row)."""
+
+    ticks: np.ndarray  # tick index of each row, from 0
+    dt: float
+
+    @property
+    def complete(self) -> bool:
+        return int(self.ticks[-1]) == len(self.ticks) - 1
+
+    def regular(self, x: np.ndarray) -> np.ndarray:
+        """Columns of x (rows, c) on every tick, linear in time across skipped ticks."""
+        if self.complete:
+            return x
+        every = np.arange(int(self.ticks[-1]) + 1)
+        return np.column_stack([np.interp(every, self.ticks, x[:, j]) for j in range(x.shape[1])])
+
+    def row(self, tick: int) -> int:
+        """The first row at or after a tick."""
+        return int(np.searchsorted(self.ticks, tick))
+
+    def row_steps(self) -> np.ndarray | float:
+        """Duration of each row until the next (s); a scalar when no tick was skipped."""
+        if self.complete:
+            return self.dt
+        return np.append(np.diff(self.ticks), 1) * self.dt
 
 
 def fit_span(layout: SignalLayout, n: int, rate_hz: float) -> tuple[int, int, int]:
@@ -140,6 +172,9 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         raise EstimateError(f"kp_v_per_m = {kp}: the P gain of the identification run must be positive")
     t, ref, pos, u, dt = check_arrays(t, ref, pos, u)
     rate = 1.0 / dt
+    grid = TickGrid(np.rint((t - t[0]) / dt).astype(np.int64), dt)
+    ref_raw, pos_raw = ref, pos
+    ref, pos = grid.regular(ref_raw), grid.regular(pos_raw)
     labels = list(cylinders) if cylinders is not None else list(range(1, ref.shape[1] + 1))
     layouts = []
     for col, label in enumerate(labels):
@@ -153,10 +188,13 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0] for p in papers])
     groups: dict[tuple[int, int, int], list[int]] = {}
     for c, lay in enumerate(layouts):
-        groups.setdefault(fit_span(lay, len(t), rate), []).append(c)
+        groups.setdefault(fit_span(lay, len(ref), rate), []).append(c)
     out: list[CylinderEstimate | None] = [None] * len(labels)
-    for (start, score_from, end), cols in groups.items():
-        problem = problem_from_record(ref[:, cols], pos[:, cols], None if u is None else u[:, cols], kp, dt,
+    for span_ticks, cols in groups.items():
+        start, score_from, end = (grid.row(k) for k in span_ticks)
+        steps = grid.row_steps()
+        steps = steps if np.isscalar(steps) else steps[start:end]
+        problem = problem_from_record(ref_raw[:, cols], pos_raw[:, cols], None if u is None else u[:, cols], kp, steps,
                                       command_delay_ticks, start, score_from, end)
         if method == "oe":
             fit = fit_oe(problem, init[cols])
@@ -166,8 +204,11 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             model = simulate(problem, params)
             rms = np.sqrt(np.mean((model - problem.pos)[:, problem.score_from:] ** 2, axis=1))
         for i, c in enumerate(cols):
-            out[c] = make_estimate(labels[c], method, params[i], None if stds is None else stds[i], float(rms[i]),
-                                   layouts[c], papers[c], slice(start, end), model[i])
+            est = make_estimate(labels[c], method, params[i], None if stds is None else stds[i], float(rms[i]),
+                                layouts[c], papers[c], slice(start, end), model[i])
+            w = layouts[c].window
+            est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
+            out[c] = est
     return out
 
 

@@ -67,7 +67,7 @@ def _simulate(ref, params, kp, dt, delay, y0, u_before):
         for k in range(n):
             y[i, k] = pos
             pending[k + delay] = kp * (ref[i, k] - pos)
-            pos, vel = _tick(pos, vel, pending[k], a_e, b_e, a_r, b_r, g, dt)
+            pos, vel = _tick(pos, vel, pending[k], a_e, b_e, a_r, b_r, g, dt[k])
     return y
 
 
@@ -77,7 +77,7 @@ if HAVE_NUMBA:
     _simulate = njit(cache=True)(_simulate)
 
 
-def simulate_p_loop_fast(ref: np.ndarray, params: np.ndarray, kp: float, dt: float, delay_ticks: int,
+def simulate_p_loop_fast(ref: np.ndarray, params: np.ndarray, kp: float, dt, delay_ticks: int,
                          y0: np.ndarray, u_before: np.ndarray | None = None) -> np.ndarray:
     """Same contract as identification.loop_model.simulate_p_loop."""
     params = np.ascontiguousarray(np.atleast_2d(params), dtype=float)
@@ -92,4 +92,5 @@ def simulate_p_loop_fast(ref: np.ndarray, params: np.ndarray, kp: float, dt: flo
         from identification.loop_model import simulate_p_loop
 
         return simulate_p_loop(ref, params, kp, dt, d, y0, u_before[:, :d] if d else None)
-    return _simulate(ref, params, float(kp), float(dt), d, y0, u_before)
+    steps = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, float), (ref.shape[1],)))
+    return _simulate(ref, params, float(kp), steps, d, y0, u_before)

@@ -27,18 +27,21 @@ def _settle(v_inf, v0, b, tau):
     return v1, dist
 
 
-def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt: float, delay_ticks: int,
+def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt, delay_ticks: int,
                     y0: np.ndarray, u_before: np.ndarray | None = None) -> np.ndarray:
     """Sampled positions y (B, n) of the P loop driven by ref (B, n) or (n,).
 
     params (B, 5): wn_e, zeta_e, wn_r, zeta_r, g. y0 (B,): position at tick 0 (velocity 0).
     u_before (B, d): the commands applied over ticks 0..d-1 (computed before the record); default
-    Kp (ref_0 - y0).
+    Kp (ref_0 - y0). dt: the tick (s), or per-row steps (n,) when the loop skipped ticks (the
+    command of a row is then held until the row after next, whatever the time between them).
     """
     params = np.atleast_2d(np.asarray(params, float))
     batch = params.shape[0]
     ref = np.broadcast_to(ref, (batch, ref.shape[-1])) if ref.ndim == 1 else ref
     n = ref.shape[1]
+    steps = np.broadcast_to(np.asarray(dt, float), (n,))
+    dt = float(steps[0])
     ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 4], kp, dt)
     y = np.empty((n, batch))
     refs = np.ascontiguousarray(ref.T)
@@ -52,6 +55,10 @@ def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt: float, d
     both = np.stack([ex.table, re.table])  # (2, 4, B): gain, bias, decay, lag per mode
     kref = kp * refs
     for k in range(n):
+        if steps[k] != dt:  # a skipped tick: this row lasts longer
+            dt = float(steps[k])
+            ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 4], kp, dt)
+            both = np.stack([ex.table, re.table])
         y[k] = pos
         pending.append(kref[k] - kp * pos)
         u = pending.pop(0)

@@ -32,7 +32,7 @@ class OeProblem:
     pos: np.ndarray  # (c, n) measured positions over the simulated span
     u_before: np.ndarray | None  # (c, d) commands applied over the first d ticks
     kp: float
-    dt: float
+    dt: float | np.ndarray  # tick, or per-row durations when the loop skipped ticks
     delay: int
     score_from: int  # index into the span
 

@@ -35,7 +35,7 @@ def fig_response(est, ref, pos, t, out: Path) -> str:
     """Fig. 4: the reference (test signal) and the measured response over the analysed period."""
     fig, axes = _grid(len(est), "Fig. 4: response to the test signal (analysed period)")
     for ax, e in zip(axes, est):
-        w = e.layout.window
+        w = e.window_rows
         c = e.cylinder
         ax.plot(t[w], ref[c][w] * 1e3, lw=0.7, label="reference")
         ax.plot(t[w], pos[c][w] * 1e3, lw=0.7, label="measured")
@@ -87,7 +87,7 @@ def model_response(e: CylinderEstimate, ref, pos, params, kp, dt, delay) -> tupl
     span = e.span
     r = ref[e.cylinder][span]
     y0 = np.array([pos[e.cylinder][span][0]])
-    y = simulate_p_loop(r[None, :], np.asarray(params, float)[None, :], kp, dt, delay, y0)[0]
+    y = simulate_p_loop(r[None, :], np.asarray(params, float)[None, :], kp, e.span_steps, delay, y0)[0]
     return span, y
 
 
@@ -102,7 +102,7 @@ def fig_model(est, ref, pos, t, kp, dt, delay, out: Path, which: str) -> str:
             whole = e.paper.whole
             params = [whole.wn, whole.zeta, whole.wn, whole.zeta, 0.0]
         span, y = model_response(e, ref, pos, params, kp, dt, delay)
-        w = e.layout.window
+        w = e.window_rows
         sel = slice(w.start - span.start, w.stop - span.start)
         measured = pos[e.cylinder][w]
         rms = float(np.sqrt(np.mean((y[sel] - measured) ** 2)))

@@ -101,3 +101,20 @@ def test_bad_arrays_are_user_errors(record):
         identify_arrays(t, ref, pos, u, KP, method="magic")
     with pytest.raises(EstimateError, match="same length"):
         identify_arrays(t, ref[:-1], pos, u, KP)
+
+
+def test_rows_of_skipped_ticks_are_handled(record):
+    """A real-time run that skipped ticks logs fewer rows; the command of a row is then held longer."""
+    t, ref, pos, u = record
+    rng = np.random.default_rng(4)
+    keep = np.ones(len(t), bool)
+    keep[rng.choice(np.arange(100, len(t) - 100), 40, replace=False)] = False
+    rows = np.flatnonzero(keep)
+    steps = np.append(np.diff(t[rows]), 0.01)
+    truth = [16.5, 0.65, 14.0, 0.72, 0.0]
+    model = simulate_p_loop_fast(ref[rows], [truth], KP, steps, 1, [ref[0]])[0]
+    measured = model + 3e-5 * rng.standard_normal(len(rows))
+    est = identify_arrays(t[rows], ref[rows], measured, None, KP, 1, period_samples=2048)
+    assert est.expansion.wn == pytest.approx(16.5, rel=2e-3) and est.retraction.zeta == pytest.approx(0.72, rel=5e-3)
+    with pytest.raises(EstimateError, match="tick grid"):
+        identify_arrays(np.sort(rng.uniform(0, 40, len(t))), ref, pos, u, KP)
