@@ -6,6 +6,7 @@ import sys
 from dataclasses import dataclass, field
 
 import numpy as np
+import structlog
 
 from controller.commands.common import print_json
 from runlog.reader import LogError, RunLog, read_log
@@ -21,8 +22,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help='print {"ticks": .., "mismatches": ..} as one JSON line')
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value before replaying (e.g. controller.kp_v_per_m=30); repeatable")
-    parser.add_argument("--raw", metavar="FILE", help="also check the log against the run's raw traffic "
-                        "(serial capture or CAN .blf/.asc), decoded by the HAL")
+    parser.add_argument("--raw", metavar="FILE", help="also check the run's raw traffic (serial capture or CAN "
+                        ".blf/.asc): the log against the decoded replies, and the loop with its HAL re-run on the "
+                        "recording, every frame it sends compared byte for byte")
 
 
 @dataclass
@@ -32,6 +34,7 @@ class ReplayResult:
     first: list[dict] = field(default_factory=list)  # the first mismatches: tick, cylinder, expected, got
     first_state_difference: dict | None = None
     reference: str = ""  # how the main reference was rebuilt
+    stop_requested_at: int | None = None  # tick at which the run was stopped by a signal, if it was
 
     def as_dict(self) -> dict:
         return {"ticks": self.ticks, "mismatches": self.mismatches, "first": self.first,
@@ -42,29 +45,38 @@ def run(args) -> int:
     from controller.job import configure_logging
 
     configure_logging("warning")  # the re-run's supervisor events repeat the original run's; stdout stays for results
+    structlog.configure(logger_factory=lambda *_: structlog.PrintLogger(sys.stderr))  # whatever sys.stderr is then
     log = read_log(args.log)
     result = replay(log, parse_overrides(args.set))
-    raw = None
+    raw = wire = None
     if args.raw:
         from runlog.raw_traffic import check_raw_traffic
+        from runlog.wire_replay import replay_on_wire
 
         raw = check_raw_traffic(log, args.raw)
+        wire = replay_on_wire(log, args.raw, parse_overrides(args.set), result.stop_requested_at)
     if args.json:
         summary = {"ticks": result.ticks, "mismatches": result.mismatches}
         if raw is not None:
-            summary.update(raw_frames=raw.frames, raw_mismatches=raw.mismatches)
+            summary.update(raw_frames=raw.frames, raw_mismatches=raw.mismatches,
+                           wire_frames=wire.frames_written, wire_mismatches=wire.mismatches)
         print_json(summary)
     else:
         print_report(log, result)
         if raw is not None:
-            print_raw_report(args.raw, raw)
-    return 1 if result.mismatches or (raw is not None and raw.mismatches) else 0
+            print_raw_report(args.raw, raw, wire)
+    failed = result.mismatches or (raw is not None and (raw.mismatches or wire.mismatches))
+    return 1 if failed else 0
 
 
-def print_raw_report(path: str, raw, stream=sys.stdout) -> None:
+def print_raw_report(path: str, raw, wire, stream=sys.stdout) -> None:
     stream.write(f"raw traffic {path}: {raw.frames} feedback frames, {raw.compared} logged replies compared, "
                  f"{raw.mismatches} mismatches\n")
     for m in raw.first:
+        stream.write(f"  {m}\n")
+    stream.write(f"loop + HAL re-run on the recording: {wire.frames_written} frames sent ({wire.frames_recorded} "
+                 f"recorded), {wire.frame_mismatches} frame and {wire.command_mismatches} command mismatches\n")
+    for m in wire.first:
         stream.write(f"  {m}\n")
 
 
@@ -126,6 +138,7 @@ def replay(log: RunLog, overrides: dict | None = None) -> ReplayResult:
         recorded_state = int(row[index["state"]])
         if recorded_state == State.STOPPING and previous_state == State.RUNNING and _stop_was_requested(core, tick, fb):
             core.request_stop(tick, "signal (replayed)")
+            result.stop_requested_at = tick
         command = core.step(tick, fb)
         _compare(result, tick, row[u_cols], command.valve_v)
         if result.first_state_difference is None and int(core.state) != recorded_state:

@@ -58,6 +58,19 @@ def test_hil_logs_match_their_raw_traffic_decoded_by_the_hal(log_name, raw_name,
     assert main(["replay", str(LOGS / log_name), "--raw", str(LOGS / raw_name), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["mismatches"] == 0 and summary["raw_mismatches"] == 0 and summary["raw_frames"] > 600
+    assert summary["wire_mismatches"] == 0 and summary["wire_frames"] > 600
+
+
+@pytest.mark.parametrize("log_name, raw_name", [("hil-serial.arrows", "hil-serial.capture"), ("hil-can.arrows", "hil-can.blf")])
+def test_changed_gain_changes_the_frames_on_the_wire(log_name, raw_name):
+    from runlog.wire_replay import replay_on_wire
+
+    log = read_log(LOGS / log_name)
+    assert log.controller == "smc"
+    changed = {"controller": {"smc": {"cylinder": [{"c_per_s": 20.2}] * 6}}}  # default slope 20 /s, 1 % steeper
+    assert replay(log, changed).mismatches > 0
+    result = replay_on_wire(log, LOGS / raw_name, changed)
+    assert result.frame_mismatches > 0 and result.command_mismatches > 0
 
 
 def test_raw_traffic_of_another_run_does_not_match():
