@@ -39,11 +39,11 @@ class RunLogWriter:
 
     def __init__(self, directory: str | Path, metadata: dict, *, block_s: float = BLOCK_S):
         self.metadata = run_metadata.complete(metadata)
+        metadata_json = run_metadata.to_json(self.metadata)  # before the file exists: bad metadata leaves none
         self.path = new_log_path(Path(directory), self.metadata["start_time_utc"])
         self._width = len(TICK_COLUMNS)
         self._rows_per_block = max(1, int(round(float(self.metadata["rate_hz"]) * block_s)))
-        self._row_buffer = np.empty(self._width)  # for rows given as lists
-        self._start_process(run_metadata.to_json(self.metadata))
+        self._start_process(metadata_json)
         self._free = list(range(1, N_SLOTS))
         self._backlog: list[np.ndarray] = []  # full private blocks waiting for a free slot (writer stalled)
         self._slot: int | None = 0
@@ -208,6 +208,7 @@ class RunLogWriter:
         self._wait_for(READY, READY_TIMEOUT_S)
         if self._failure:
             self._process.kill()
+            self.path.unlink(missing_ok=True)
             raise LogWriteError(f"cannot start the run log writer for {self.path}: {self._failure}")
 
 

@@ -127,8 +127,8 @@ def p_law_csv(path, kp_logged, kp_used=25.0, controller="p"):
 def test_csv_replay_checks_the_p_law(tmp_path, capsys):
     assert replay(read_log(p_law_csv(tmp_path / "ok.csv", 25.0))).mismatches == 0
     wrong = replay(read_log(p_law_csv(tmp_path / "wrong.csv", 26.0)))
-    assert wrong.mismatches == 47 and wrong.first[0] == {"tick": 3, "cylinder": 4, "expected": wrong.first[0]["expected"],
-                                                         "got": wrong.first[0]["got"]}
+    assert wrong.mismatches == 47 and (wrong.first[0]["tick"], wrong.first[0]["cylinder"]) == (3, 4)
+    assert wrong.first[0]["got"] == pytest.approx(wrong.first[0]["expected"] * 26.0 / 25.0)
     assert main(["replay", str(tmp_path / "wrong.csv"), "--json"]) == 1
     assert main(["replay", str(p_law_csv(tmp_path / "smc.csv", 25.0, controller="smc"))]) == 2
     assert "only be replayed for the P controller" in capsys.readouterr().err

@@ -121,3 +121,13 @@ def test_export_to_parquet_keeps_every_column_and_the_metadata(tmp_path, capsys)
     assert table.column_names == TICK_COLUMNS
     assert np.array_equal(table.column("s_4").to_numpy(), rows[:, COLUMN_INDEX["s_4"]])
     assert json.loads(table.schema.metadata[b"platformd"])["signal"] == "scm"
+
+
+def test_metadata_that_is_not_json_is_a_user_error_and_leaves_no_file(tmp_path):
+    from rig.errors import UserError
+
+    with pytest.raises(UserError, match="cannot be stored as JSON"):
+        RunLogWriter(tmp_path, {"rate_hz": 100.0, "handle": object()})
+    with pytest.raises(UserError, match="controller must be one of"):
+        RunLogWriter(tmp_path, {"rate_hz": 100.0, "controller": "fuzzy"})
+    assert list(tmp_path.iterdir()) == []
