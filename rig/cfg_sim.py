@@ -13,6 +13,18 @@ NonNegSix = tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg]
 PerCylinder = float | tuple[float, ...]
 
 
+def _per_cylinder(**limits):
+    """One value for all listed cylinders, or one per listed cylinder; the limits apply to each value."""
+    item = Annotated[float, Field(**limits)]
+    return item | tuple[item, ...]
+
+
+NonNegPC = _per_cylinder(ge=0)
+PositivePC = _per_cylinder(gt=0)
+DelayPC = _per_cylinder(ge=0, le=0.5)
+PlayPC = _per_cylinder(ge=0, le=0.05)
+
+
 class HydraulicsSection(Section):
     """Servo-valve and single-rod cylinder of Table 2 and Eqs. (5)-(15); the linearisation resistance R0 is ours."""
 
@@ -80,50 +92,50 @@ class Effect(Section):
 class FrictionEffect(Effect):
     """Seal friction: Coulomb + viscous + Stribeck, with stiction (sticks until the static force is exceeded)."""
 
-    coulomb_n: PerCylinder = Field(150.0, ge=0, description="kinetic (Coulomb) friction force F_c, N")
-    static_n: PerCylinder = Field(250.0, ge=0, description="breakaway (static) friction force F_s >= F_c, N")
-    stribeck_velocity_m_per_s: PerCylinder = Field(0.01, gt=0, description="Stribeck velocity v_s, m/s")
-    viscous_n_s_per_m: PerCylinder = Field(0.0, ge=0, description="extra viscous friction, N s/m")
+    coulomb_n: NonNegPC = Field(150.0, description="kinetic (Coulomb) friction force F_c, N")
+    static_n: NonNegPC = Field(250.0, description="breakaway (static) friction force F_s >= F_c, N")
+    stribeck_velocity_m_per_s: PositivePC = Field(0.01, description="Stribeck velocity v_s, m/s")
+    viscous_n_s_per_m: NonNegPC = Field(0.0, description="extra viscous friction, N s/m")
 
 
 class DeadbandEffect(Effect):
     """Valve dead-band (spool overlap), asymmetric: no flow while -negative_v < spool < positive_v."""
 
-    positive_v: PerCylinder = Field(0.2, ge=0, description="overlap on the expanding side, volt equivalent of spool travel, V")
-    negative_v: PerCylinder = Field(0.2, ge=0, description="overlap on the retracting side, V")
+    positive_v: NonNegPC = Field(0.2, description="overlap on the expanding side, volt equivalent of spool travel, V")
+    negative_v: NonNegPC = Field(0.2, description="overlap on the retracting side, V")
 
 
 class ValveDynamicsEffect(Effect):
     """Second-order servo-valve spool dynamics between the valve voltage and the spool."""
 
-    natural_frequency_rad_s: PerCylinder = Field(628.0, gt=0, description="spool natural frequency, rad/s (100 Hz valve)")
-    damping_ratio: PerCylinder = Field(0.7, gt=0, description="spool damping ratio")
+    natural_frequency_rad_s: PositivePC = Field(628.0, description="spool natural frequency, rad/s (100 Hz valve)")
+    damping_ratio: PositivePC = Field(0.7, description="spool damping ratio")
 
 
 class DelayEffect(Effect):
     """Transport delay between the DAC and the valve (fractional ticks allowed)."""
 
-    delay_s: PerCylinder = Field(0.005, ge=0, le=0.5, description="delay, s")
+    delay_s: DelayPC = Field(0.005, description="delay, s")
 
 
 class CompressibilityEffect(Effect):
     """Oil compressibility: chamber pressures follow Eq. (5) instead of the algebraic Eq. (7)."""
 
-    bulk_modulus_pa: PerCylinder = Field(1.0e9, gt=0, description="effective bulk modulus beta_e (oil + hoses), Pa")
-    dead_volume_m3: PerCylinder = Field(5.0e-5, gt=0, description="oil volume of each chamber at its own stroke end, m^3")
+    bulk_modulus_pa: PositivePC = Field(2.0e8, description="effective bulk modulus beta_e (aerated oil + hoses), Pa")
+    dead_volume_m3: PositivePC = Field(5.0e-4, description="oil volume of each chamber at its own stroke end, incl. hoses, m^3")
 
 
 class SaturationEffect(Effect):
     """Spool travel / flow saturation, per direction, as the largest effective valve input."""
 
-    expansion_v: PerCylinder = Field(5.0, gt=0, description="largest effective spool opening expanding, V equivalent")
-    retraction_v: PerCylinder = Field(5.0, gt=0, description="largest effective spool opening retracting, V equivalent")
+    expansion_v: PositivePC = Field(5.0, description="largest effective spool opening expanding, V equivalent")
+    retraction_v: PositivePC = Field(5.0, description="largest effective spool opening retracting, V equivalent")
 
 
 class BacklashEffect(Effect):
     """Play in the LVDT linkage: the sensor core follows the rod only after the play is taken up."""
 
-    width_m: PerCylinder = Field(0.0005, ge=0, le=0.05, description="total play, m")
+    width_m: PlayPC = Field(0.0005, description="total play, m")
 
 
 class LoadBiasEffect(Effect):

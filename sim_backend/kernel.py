@@ -29,8 +29,8 @@ NPARAM = 35
 # global parameters of gp
 G_MASS, G_IX, G_IY, G_IZ, G_COM, G_GRAV, G_HOME, G_LMIN, G_LMAX = 0, 1, 2, 3, 4, 5, 6, 7, 8
 G_KSV, G_A1, G_A2, G_K1E, G_K2E, G_K1R, G_K2R, G_KI, G_R0 = 9, 10, 11, 12, 13, 14, 15, 16, 17
-G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON = 18, 19, 20, 21
-NGLOBAL = 22
+G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON, G_H = 18, 19, 20, 21, 22
+NGLOBAL = 23
 
 NSTATE = 36
 
@@ -248,7 +248,7 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
             stroke_pos = length[i] - gp[G_LMIN]
             d1, d2 = compressibility.pressure_rates(
                 y[24 + i], y[30 + i], gp[G_KSV] * xe, v, stroke_pos, k1, k2, gp[G_KI], gp[G_R0],
-                gp[G_A1], gp[G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[G_LMAX] - gp[G_LMIN])
+                gp[G_A1], gp[G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[G_LMAX] - gp[G_LMIN], gp[G_H])
             dy[24 + i] = d1
             dy[30 + i] = d2
         else:
@@ -448,6 +448,7 @@ def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, d
     lam_tmp = np.zeros(6)
     ws = workspace_jit()
     length, speed = ws[3], ws[4]
+    gp[G_H] = h
     uv = u.copy()
     use_delay = False
     for i in range(6):

@@ -18,7 +18,6 @@ from hal.calibration import Calibration
 from rig.config import RigConfig
 from rig.kinematics import Geometry, forward
 from sim_backend import kernel as K
-from sim_backend.effects.compressibility import hydraulic_frequency_rad_s
 from sim_backend.effects.delay import make_history
 
 GRAVITY_M_S2 = 9.81
@@ -122,9 +121,6 @@ class Plant:
         hyd = self.cfg.sim.hydraulics
         omegas = [math.sqrt(hyd.end_stop_stiffness_n_per_m / light_kg)]
         omegas += list(self.cp[K.VD_WN][self.cp[K.VD_ON] > 0])
-        for i in np.flatnonzero(self.cp[K.CP_ON] > 0):
-            omegas.append(1.5 * hydraulic_frequency_rad_s(self.cp[K.CP_BETA, i], self.cp[K.CP_V01, i], self.cp[K.CP_V02, i],
-                                                          hyd.area_a1_m2, hyd.area_a2_m2, self.geom.stroke_m, light_kg))
         n = max(1, math.ceil(dt * max(omegas) / STEP_STABILITY))
         return n, dt / n
 
@@ -190,6 +186,14 @@ class Plant:
 
     def stroke_speed_m_per_s(self) -> np.ndarray:
         return K.leg_state(self.y, self.gp, self.base, self.top)[1]
+
+    def spool_v(self) -> np.ndarray:
+        """Spool positions in volt equivalents (the valve input itself without valve_dynamics)."""
+        return np.where(self.cp[K.VD_ON] > 0, self.y[12:18], self.u)
+
+    def pressures_pa(self) -> tuple[np.ndarray, np.ndarray]:
+        """Chamber pressure deviations from the null point, P1 and P2 (compressibility states)."""
+        return self.y[24:30].copy(), self.y[30:36].copy()
 
     def energy_j(self) -> float:
         return float(K.mechanical_energy(self.y, self.cp, self.gp, self.base, self.top))

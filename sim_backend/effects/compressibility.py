@@ -3,19 +3,38 @@
     V1/beta P1' = K1 k_i x_sv - P1 / (K1 R0) - A1 l'
     V2/beta P2' = -K2 k_i x_sv - P2 / (K2 R0) + A2 l'
 with V1 = V01 + A1 s, V2 = V02 + A2 (stroke - s). With P' = 0 these give Eq. (7) exactly; force P1 A1 - P2 A2.
+
+Each chamber relaxes towards its Eq. (7) value at the rate lambda = beta / (V K R0), which is stiff
+(~6000 1/s for stiff oil): the rates are scaled by (1 - exp(-lambda h)) / (lambda h), the exact decay
+over one integration step h, so RK4 stays stable for any lambda and exact when lambda h << 1.
 """
 from __future__ import annotations
+
+import math
 
 from sim_backend.jit import njit
 
 
 @njit
-def pressure_rates(p1, p2, x_sv, v, stroke_pos, k1, k2, flow_gain, r0, area1, area2, beta, v01, v02, stroke):
+def _step_factor(rate, h):
+    z = rate * h
+    return 1.0 if z < 1e-6 else (1.0 - math.exp(-z)) / z
+
+
+@njit
+def pressure_rates(p1, p2, x_sv, v, stroke_pos, k1, k2, flow_gain, r0, area1, area2, beta, v01, v02, stroke, h):
     vol1 = v01 + area1 * max(stroke_pos, 0.0)
     vol2 = v02 + area2 * max(stroke - stroke_pos, 0.0)
     p1_dot = beta / vol1 * (k1 * flow_gain * x_sv - p1 / (k1 * r0) - area1 * v)
     p2_dot = beta / vol2 * (-k2 * flow_gain * x_sv - p2 / (k2 * r0) + area2 * v)
-    return p1_dot, p2_dot
+    rate1 = beta / (vol1 * k1 * r0)
+    rate2 = beta / (vol2 * k2 * r0)
+    return p1_dot * _step_factor(rate1, h), p2_dot * _step_factor(rate2, h)
+
+
+def time_constants_s(beta, v01, v02, area1, area2, stroke, k1, k2, r0) -> tuple[float, float]:
+    """Relaxation time constants V K R0 / beta of both chambers at mid-stroke."""
+    return ((v01 + area1 * stroke / 2) * k1 * r0 / beta, (v02 + area2 * stroke / 2) * k2 * r0 / beta)
 
 
 def hydraulic_frequency_rad_s(beta, v01, v02, area1, area2, stroke, mass_kg) -> float:

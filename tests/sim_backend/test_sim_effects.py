@@ -1,0 +1,248 @@
+"""One test per unmodelled effect: its signature is visible in what the plant does or what the sensor reads."""
+import numpy as np
+import pytest
+
+from rig.config import ConfigError, RigConfig, parse_config
+from sim_backend.plant import Plant
+
+ALL = [1, 2, 3, 4, 5, 6]
+RATE_HZ = 100.0
+
+
+def plant_with(effects: dict | None = None, **sim) -> Plant:
+    return Plant(RigConfig.model_validate({"sim": {"effects": effects or {}, **sim}}))
+
+
+def p_loop(plant: Plant, ref_of_t, seconds: float, kp: float = 25.0):
+    """The delayed P loop of docs/timing.md; returns t, ref, measured, true stroke, true speed (ticks x 6)."""
+    n = int(round(seconds * RATE_HZ))
+    out = {k: np.empty((n, 6)) for k in ("ref", "meas", "true", "speed")}
+    t = np.arange(n) / RATE_HZ
+    u_prev = np.zeros(6)
+    for k in range(n):
+        out["ref"][k] = ref_of_t(t[k])
+        out["meas"][k] = plant.cal.counts_to_m(plant.adc_counts())
+        out["true"][k] = plant.true_stroke_m()
+        out["speed"][k] = plant.stroke_speed_m_per_s()
+        plant.set_valve_volts(u_prev)
+        u_prev = kp * (out["ref"][k] - out["meas"][k])
+        plant.advance(1.0 / RATE_HZ)
+    return t, out
+
+
+def open_loop(plant: Plant, volts_of_t, seconds: float, dt: float = 0.001):
+    """Valve volts as a function of time, updated every dt; returns t, true stroke, speed (steps x 6)."""
+    n = int(round(seconds / dt))
+    t = np.arange(n) * dt
+    stroke, speed = np.empty((n, 6)), np.empty((n, 6))
+    for k in range(n):
+        stroke[k], speed[k] = plant.true_stroke_m(), plant.stroke_speed_m_per_s()
+        plant.set_valve_volts(volts_of_t(t[k]))
+        plant.advance(dt)
+    return t, stroke, speed
+
+
+def fundamental_phase(t, x, f):
+    """Phase (rad) of the frequency-f component of x over whole periods."""
+    return float(np.angle(np.sum(x * np.exp(-2j * np.pi * f * t))))
+
+
+def test_friction_sticks_at_reversals():
+    def stuck_ticks(effects):
+        plant = plant_with(effects)
+        _, rec = p_loop(plant, lambda t: np.full(6, 0.15 + 0.01 * np.sin(2 * np.pi * 0.5 * t)), 4.0)
+        return int(np.sum(np.abs(rec["speed"][100:, 0]) < 1e-9)), rec
+
+    smooth, _ = stuck_ticks({})
+    sticky, rec = stuck_ticks({"friction": {"cylinders": ALL, "coulomb_n": 150.0, "static_n": 250.0}})
+    assert smooth == 0
+    # 3 s after the lead-in hold 3 reversals; each dwells several ticks at exactly zero speed
+    assert sticky >= 3 * 3
+    # and the stick shows as a tracking error peak at the reversals
+    err = np.abs(rec["ref"][100:, 0] - rec["true"][100:, 0])
+    assert err.max() > 1e-3
+
+
+def test_deadband_swallows_small_inputs_asymmetrically():
+    db = {"deadband": {"cylinders": ALL, "positive_v": 0.2, "negative_v": 0.3}}
+    for volts in (0.15, -0.25):
+        _, stroke, _ = open_loop(plant_with(db), lambda t: np.full(6, volts), 0.3)
+        assert np.max(np.abs(stroke[-1] - stroke[0])) < 2e-6
+    _, with_db, _ = open_loop(plant_with(db), lambda t: np.full(6, 0.5), 0.3)
+    _, shifted, _ = open_loop(plant_with(), lambda t: np.full(6, 0.3), 0.3)
+    np.testing.assert_allclose(with_db[-1] - with_db[0], shifted[-1] - shifted[0], rtol=1e-6)
+    _, moving, _ = open_loop(plant_with(db), lambda t: np.full(6, -0.25 - 0.1), 0.3)
+    assert np.all(moving[-1] - moving[0] < -1e-4)
+
+
+def test_valve_dynamics_is_a_second_order_spool_lag():
+    wn, zeta, f = 300.0, 0.5, 30.0
+    plant = plant_with({"valve_dynamics": {"cylinders": [2], "natural_frequency_rad_s": wn, "damping_ratio": zeta}}, dt_s=0.0005)
+    n, dt = 2000, 0.0002
+    t = np.arange(n) * dt
+    spool = np.empty(n)
+    for k in range(n):
+        spool[k] = plant.spool_v()[1]
+        plant.set_valve_volts(np.full(6, 0.2 * np.sin(2 * np.pi * f * t[k])))
+        plant.advance(dt)
+    keep = t >= t[-1] - 10 / f  # last 10 periods, transient gone
+    lag = fundamental_phase(t[keep], 0.2 * np.sin(2 * np.pi * f * t[keep]), f) - fundamental_phase(t[keep], spool[keep], f)
+    r = 2 * np.pi * f / wn
+    expected = np.arctan2(2 * zeta * r, 1 - r**2)
+    assert lag == pytest.approx(expected, abs=np.deg2rad(2.5))
+    gain = np.abs(np.sum(spool[keep] * np.exp(-2j * np.pi * f * t[keep]))) / np.abs(np.sum(0.2 * np.sin(2 * np.pi * f * t[keep]) * np.exp(-2j * np.pi * f * t[keep])))
+    assert gain == pytest.approx(1 / np.hypot(1 - r**2, 2 * zeta * r), rel=0.03)
+
+
+def test_delay_shifts_phase_linearly_in_frequency():
+    tau = 0.015  # 1.5 control ticks
+    shifts = []
+    freqs = (1.0, 2.0, 4.0)
+    for f in freqs:
+        phases = []
+        for effects in ({}, {"delay": {"cylinders": ALL, "delay_s": tau}}):
+            t, _, speed = open_loop(plant_with(effects), lambda t: np.full(6, 0.3 * np.sin(2 * np.pi * f * t)), 2.0)
+            keep = t >= 1.0
+            phases.append(fundamental_phase(t[keep], speed[keep, 0], f))
+        shifts.append(np.angle(np.exp(1j * (phases[0] - phases[1]))))
+    np.testing.assert_allclose(shifts, [2 * np.pi * f * tau for f in freqs], atol=np.deg2rad(1.0))
+
+
+def rise_time_50(t, v):
+    return float(np.interp(0.5 * v[-1], v, t))
+
+
+def linear_heave_rise_lag(cfg, beta, v0, volts):
+    """50 % rise-time lag of the heave speed from Eq. (5) + Newton (3 states) vs Eq. (7) (1 state), by expm."""
+    from scipy.linalg import expm
+
+    from sim_backend.plant import derived_hydraulics
+
+    hyd = cfg.sim.hydraulics
+    a1, a2, r0, ki = hyd.area_a1_m2, hyd.area_a2_m2, hyd.resistance_r0, hyd.flow_gain
+    k1, k2 = hyd.flow_coeff_expansion, hyd.pressure_coeff_expansion
+    ksv = hyd.torque_motor_gain_m_per_ma * hyd.servo_amp_gain_ma_per_v
+    mass, ca = 54.92 + hyd.rod_mass_kg[0], hyd.rod_damping_expansion_n_s_per_m[0]
+    vol1, vol2 = v0 + a1 * 0.15, v0 + a2 * 0.15
+    A = np.array([[-ca / mass, a1 / mass, -a2 / mass],
+                  [-beta / vol1 * a1, -beta / (vol1 * k1 * r0), 0.0],
+                  [beta / vol2 * a2, 0.0, -beta / (vol2 * k2 * r0)]])
+    b = np.array([0.0, beta / vol1 * k1 * ki * ksv * volts, -beta / vol2 * k2 * ki * ksv * volts])
+    d = derived_hydraulics(hyd)
+    t = np.arange(0, 0.3, 1e-5)
+    x_inf = -np.linalg.solve(A, b)
+    step = expm(A * 1e-5)
+    x, v3 = np.zeros(3), []
+    for _ in t:
+        v3.append(x[0])
+        x = x_inf + step @ (x - x_inf)
+    c_total = d["c_expansion_n_s_per_m"] + ca
+    v1 = d["k_ksv_expansion_n_per_v"] * volts / c_total * (1 - np.exp(-c_total / mass * t))
+    return rise_time_50(t, np.array(v3)) - rise_time_50(t, v1)
+
+
+def test_compressibility_lags_the_force_as_eq5_predicts():
+    from sim_backend import kernel as K
+
+    beta, v0, dt = 2e8, 5e-4, 0.0001
+    comp = {"compressibility": {"cylinders": ALL, "bulk_modulus_pa": beta, "dead_volume_m3": v0}}
+    t, _, stiff = open_loop(plant_with(dt_s=dt), lambda t: np.full(6, 0.5), 0.3, dt)
+    plant = plant_with(comp, dt_s=dt)
+    _, _, soft = open_loop(plant, lambda t: np.full(6, 0.5), 0.3, dt)
+    lag = rise_time_50(t, soft[:, 0]) - rise_time_50(t, stiff[:, 0])
+    assert lag > 5e-4  # a visible force lag (a few ticks of 1 ms) ...
+    assert lag == pytest.approx(linear_heave_rise_lag(plant.cfg, beta, v0, 0.5), rel=0.15)  # ... as Eq. (5) predicts
+    assert soft[-1, 0] == pytest.approx(stiff[-1, 0], rel=0.01)  # same steady speed: Eq. (7) is its limit
+    p1, _ = plant.pressures_pa()
+    g, hyd = plant.gp, plant.cfg.sim.hydraulics
+    p1_alg = g[K.G_K1E] ** 2 * g[K.G_R0] * g[K.G_KI] * g[K.G_KSV] * 0.5 - g[K.G_K1E] * g[K.G_R0] * hyd.area_a1_m2 * soft[-1, 0]
+    assert p1[0] == pytest.approx(p1_alg, rel=0.01)
+
+
+def test_stiff_oil_stays_stable_at_the_default_step():
+    """beta = 1.4e9 with small volumes relaxes at ~2e4 1/s, far beyond explicit RK4 at 1 ms."""
+    comp = {"compressibility": {"cylinders": ALL, "bulk_modulus_pa": 1.4e9, "dead_volume_m3": 2e-5}}
+    plant = plant_with(comp)
+    _, _, soft = open_loop(plant, lambda t: np.full(6, 0.5), 0.3, 0.001)
+    _, _, stiff = open_loop(plant_with(), lambda t: np.full(6, 0.5), 0.3, 0.001)
+    np.testing.assert_allclose(soft[-1], stiff[-1], rtol=0.01)
+    assert np.all(np.abs(np.diff(soft[:, 0])) < 0.02)  # no numerical chatter
+
+
+def test_saturation_limits_the_spool_per_direction():
+    sat = {"saturation": {"cylinders": ALL, "expansion_v": 2.0, "retraction_v": 1.0}}
+    for big, limit in ((8.0, 2.0), (-8.0, -1.0)):
+        _, _, sat_speed = open_loop(plant_with(sat), lambda t: np.full(6, big), 0.05)
+        _, _, ref_speed = open_loop(plant_with(), lambda t: np.full(6, limit), 0.05)
+        np.testing.assert_allclose(sat_speed[-1], ref_speed[-1], rtol=1e-9)
+        _, _, free_speed = open_loop(plant_with(), lambda t: np.full(6, big), 0.05)
+        assert np.all(np.abs(free_speed[-1]) > 2 * np.abs(sat_speed[-1]))
+
+
+def test_backlash_reads_half_the_play_behind_the_rod():
+    width = 0.001
+    plant = plant_with({"backlash": {"cylinders": [4], "width_m": width}})
+    readings, truth = [], []
+    for volts, ticks in ((0.03, 60), (-0.03, 100)):
+        for _ in range(ticks):
+            plant.set_valve_volts(np.full(6, volts))
+            plant.advance(0.01)
+            readings.append(plant.measured_stroke_m()[3])
+            truth.append(plant.true_stroke_m()[3])
+    readings, truth = np.array(readings), np.array(truth)
+    lag = readings - truth
+    assert lag[45:60] == pytest.approx(-width / 2, abs=1e-9)  # expanding: the core trails by half the play
+    assert lag[-10:] == pytest.approx(+width / 2, abs=1e-9)  # retracting: the other side
+    # after the reversal the reading stands still while the rod crosses the whole play
+    flat = np.abs(np.diff(readings)) < 1e-12
+    start = 58 + int(np.argmax(flat[58:]))
+    end = start + int(np.argmin(flat[start:]))
+    assert end - start >= 3
+    assert np.ptp(truth[start:end + 1]) == pytest.approx(width, rel=0.1)
+    other = plant_with()
+    assert np.max(np.abs(other.measured_stroke_m() - other.true_stroke_m())) < 1e-12
+
+
+def test_load_bias_offsets_the_p_loop_by_force_over_stiffness():
+    force = -200.0
+    runs = []
+    for effects in ({}, {"load_bias": {"cylinders": [3], "force_n": force}}):
+        _, rec = p_loop(plant_with(effects, sensor={"noise_std_m": 0.0}), lambda t: np.full(6, 0.15), 3.0)
+        runs.append(rec["true"][-50:].mean(axis=0))
+    offset = runs[1] - runs[0]
+    k_ksv = Plant(RigConfig()).hydraulics["k_ksv_expansion_n_per_v"]
+    assert offset[2] == pytest.approx(force / (25.0 * k_ksv), rel=0.1)
+    assert np.max(np.abs(np.delete(offset, 2))) < 0.3 * abs(offset[2])
+
+
+def test_sensor_noise_and_adc_quantisation():
+    plant = plant_with(sensor={"noise_std_m": 2e-4})
+    counts = []
+    for _ in range(400):
+        counts.append(plant.adc_counts())
+        plant.advance(0.01)
+    counts = np.array(counts)
+    assert counts.dtype.kind == "i"
+    meters = plant.cal.counts_to_m(counts)
+    assert np.std(meters - plant.true_stroke_m(), axis=0) == pytest.approx(np.full(6, 2e-4), rel=0.15)
+    quiet = plant_with()
+    reading = quiet.cal.counts_to_m(quiet.adc_counts())
+    assert np.all(np.abs(reading - quiet.true_stroke_m()) <= quiet.cal.m_per_count / 2 + 1e-12)
+    again = plant_with(sensor={"noise_std_m": 2e-4})
+    np.testing.assert_array_equal(again.adc_counts(), counts[0])  # deterministic for the seed
+
+
+def test_a_diagnosis_patch_merges_onto_a_config():
+    base = "[sim]\nseed = 3\n[sim.effects.friction]\ncylinders = [1]\n"
+    patch = {"sim": {"effects": {"friction": {"cylinders": [2], "coulomb_n": 80.0}, "delay": {"cylinders": [2, 5], "delay_s": [0.004, 0.012]}}}}
+    cfg = parse_config(base, "rig.toml", overrides=patch)
+    plant = Plant(cfg)
+    from sim_backend import kernel as K
+
+    assert plant.cp[K.FR_ON].tolist() == [0, 1, 0, 0, 0, 0]
+    assert plant.cp[K.FR_FC, 1] == 80.0
+    np.testing.assert_allclose(plant.delay_s, [0, 0.004, 0, 0, 0.012, 0])
+    with pytest.raises(ConfigError, match=r"sim.effects.delay.*2 values for 1 cylinders"):
+        parse_config("[sim.effects.delay]\ncylinders = [3]\ndelay_s = [0.01, 0.02]\n", "patch.toml")
+    with pytest.raises(ConfigError, match=r"sim.effects.friction.*7 is not a cylinder"):
+        parse_config("[sim.effects.friction]\ncylinders = [7]\n", "patch.toml")
