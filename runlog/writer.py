@@ -93,6 +93,9 @@ class RunLogWriter:
 
     def _hand_over_block(self) -> None:
         self._drain_messages()
+        if self._failure is not None:  # the writer is gone: drop the rows rather than pile them up in the loop
+            self._n = 0
+            return
         if self._slot is None:
             self._backlog.append(self._block[: self._n].copy())
         else:

@@ -68,7 +68,8 @@ def main(argv: list[str]) -> int:
         schema = arrow_schema(metadata_json)
         sink = pa.OSFile(path, "wb")  # unbuffered: each batch reaches the OS as soon as it is written
         stream = pa.ipc.new_stream(sink, schema, options=write_options())
-        _send(sock, READY, 0)
+        stream.write_batch(block_batch(slots[0][:0], schema))  # pyarrow writes the schema with the first batch
+        _send(sock, READY, 0)  # from now on the file is a readable log, if an empty one
         if _serve(sock, stream, schema, slots, ctl):
             stream.close()  # the end-of-stream marker says the run closed its log
         sink.close()

@@ -131,3 +131,32 @@ def test_metadata_that_is_not_json_is_a_user_error_and_leaves_no_file(tmp_path):
     with pytest.raises(UserError, match="controller must be one of"):
         RunLogWriter(tmp_path, {"rate_hz": 100.0, "controller": "fuzzy"})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_process_dying_is_reported_at_close_and_the_loop_goes_on(tmp_path):
+    import signal
+    import time
+
+    from runlog.writer import LogWriteError
+
+    writer = RunLogWriter(tmp_path, {"rate_hz": 100.0})
+    row = np.zeros(len(TICK_COLUMNS))
+    for _ in range(120):
+        writer.append(row)
+    deadline = time.monotonic() + 10
+    while read_log(writer.path).n_ticks < 100 and time.monotonic() < deadline:
+        time.sleep(0.02)  # the two full blocks reach the file
+    os.kill(writer._process.pid, signal.SIGKILL)
+    writer._process.wait()
+    for _ in range(500):
+        writer.append(row)  # must neither raise nor block
+    with pytest.raises(LogWriteError, match="writer process"):
+        writer.close()
+    assert read_log(writer.path).n_ticks == 100  # what was written before the kill stays readable
+
+
+def test_a_log_is_readable_as_soon_as_it_is_opened(tmp_path):
+    writer = RunLogWriter(tmp_path, {"rate_hz": 100.0, "controller": "pid"})
+    early = read_log(writer.path)
+    assert early.n_ticks == 0 and early.controller == "pid" and early.truncated
+    writer.close()
