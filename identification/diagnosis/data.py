@@ -64,7 +64,9 @@ def from_runlog(log, name: str) -> LogArrays:
     cylinders = tuple(int(c) for c in getattr(log, "cylinders", range(1, 7)))
     ref = np.vstack([np.asarray(log.ref(c), float) for c in cylinders])
     pos = np.vstack([np.asarray(log.pos(c), float) for c in cylinders])
-    u = np.vstack([np.asarray(log.u(c), float) for c in cylinders])
+    u = dac_volts(log, cylinders)
+    if u is None:
+        u = np.vstack([np.asarray(log.u(c), float) for c in cylinders])
     kp = getattr(log, "kp_v_per_m", None)
     delay = getattr(log, "command_delay_ticks", 1)
     arrays = LogArrays(name=name, rate_hz=float(log.rate_hz), ref=ref, pos=pos, u=u,
@@ -74,6 +76,25 @@ def from_runlog(log, name: str) -> LogArrays:
                        metadata=dict(getattr(log, "metadata", {}) or {}))
     check_usable(arrays)
     return arrays
+
+
+def dac_volts(log, cylinders) -> np.ndarray | None:
+    """Commands as the DAC put them out (quantised), when the log has DAC counts and its config's calibration.
+
+    Near a hold the commands are a few DAC steps, so the rounding matters to a model driven by them.
+    """
+    has = getattr(log, "has", lambda name: False)
+    config = (getattr(log, "metadata", {}) or {}).get("config")
+    if not config or not all(has(f"dac_{c}") for c in cylinders):
+        return None
+    try:
+        from hal.calibration import Calibration
+        from rig.config import CylindersSection
+
+        calibration = Calibration(CylindersSection.model_validate(config.get("cylinders", {})))
+    except Exception:  # a log whose config no longer validates still has its float commands
+        return None
+    return np.vstack([calibration.counts_to_volts(np.asarray(log.column(f"dac_{c}"), float)) for c in cylinders])
 
 
 def read_arrays(path: str | Path) -> LogArrays:

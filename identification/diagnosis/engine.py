@@ -11,7 +11,7 @@ import structlog
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
 from identification.diagnosis.fit import FitResult, fit
-from identification.diagnosis.model import CANDIDATES, Candidate, WindowSet, simulate
+from identification.diagnosis.model import CANDIDATES, N_NOM, Candidate, WindowSet, simulate
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
 
 log = structlog.get_logger("diagnosis")
@@ -19,7 +19,7 @@ log = structlog.get_logger("diagnosis")
 HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short enough not to drift
 FIT_STRIDE_S = 0.12
 EVAL_STRIDE_S = 0.05
-GAP_FACTOR = 1.6  # a cylinder whose nominal gap exceeds its floor by this factor has a real gap
+GAP_FACTOR = 3.0  # a nominal gap above 3x the noise floor is real (the full sim alone leaves up to ~2.4x in heave)
 MIN_SHRINK = 0.25  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
 
@@ -45,7 +45,7 @@ class Diagnosis:
     holdout_name: str
     holdout_is_split: bool
     cylinder_ids: tuple[int, ...]
-    nominal_theta: np.ndarray  # (C, 4) the model the user had (given or identified)
+    nominal_theta: np.ndarray  # (C, N_NOM) the model the user had (given or identified)
     refit: FitResult  # nominal refit without effect on the fit data
     fits: dict[str, FitResult]
     floor: np.ndarray  # (C,) window noise floor, m
@@ -85,6 +85,8 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     ws_fit = build_windows(fit_logs, horizon, max(1, int(round(settings.fit_stride_s * ident.rate_hz))))
     ws_held = build_windows(held_logs, horizon, max(1, int(round(settings.eval_stride_s * ident.rate_hz))))
     progress(settings, f"{ws_fit.x0.shape[1]} fit windows, {ws_held.x0.shape[1]} held-out windows of {horizon} ticks")
+    if nominal is not None and nominal.shape[1] < N_NOM:  # given models carry no null offset
+        nominal = np.c_[nominal, np.zeros((nominal.shape[0], N_NOM - nominal.shape[1]))]
     start = nominal if nominal is not None else default_start(ws_fit.n_cyl)
     refit = choose_direction_rule(ws_fit, ws_held, start, settings)
     if nominal is None:
@@ -94,7 +96,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     fits = {}
     for name, candidate in CANDIDATES.items():
         progress(settings, f"fitting {name} with the nominal parameters")
-        fits[name] = fit(ws_fit, refit.theta[:, :4], candidate, settings.iterations)
+        fits[name] = fit(ws_fit, refit.theta[:, :N_NOM], candidate, settings.iterations)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
@@ -124,7 +126,7 @@ def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarr
 
 def default_start(n_cyl: int) -> np.ndarray:
     """Table 3 of the paper at Kp = 25 V/m: a = wn^2 / Kp, b = 2 zeta wn."""
-    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2], (n_cyl, 1))
+    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2, 0.0, 0.0], (n_cyl, 1))
 
 
 def split_logs(ident, runs, holdout):
@@ -231,7 +233,7 @@ def ranking(diag: Diagnosis, order: list[str], scores: dict, mask: np.ndarray) -
     for name in order:
         after = float(np.sqrt(np.mean(diag.holdout[name][mask] ** 2)))
         cand = diag.fits[name].candidate
-        params = {p: [float(v) for v in diag.fits[name].theta[mask, 4 + i]] for i, p in enumerate(cand.params)}
+        params = {p: [float(v) for v in diag.fits[name].theta[mask, N_NOM + i]] for i, p in enumerate(cand.params)}
         rows.append({"effect": name, "cylinders": [int(c) for c in np.array(diag.cylinder_ids)[mask]], "params": params,
                      "holdout_gap_after_rms_m": after, "shrink_pct": 100 * (1 - after / before) if before else 0.0,
                      "weight": float(weights[name] / total), "score": scores[name]})

@@ -18,7 +18,7 @@ class FitResult:
     """Fitted parameters and window residual RMS per cylinder."""
 
     candidate: Candidate | None
-    theta: np.ndarray  # (C, 4 + k)
+    theta: np.ndarray  # (C, N_NOM + k)
     rms: np.ndarray  # (C,) m on the fit windows
     n_points: int  # residuals per cylinder
 
@@ -38,7 +38,7 @@ def bounds(candidate: Candidate | None, n_cyl: int) -> tuple[np.ndarray, np.ndar
 
 
 def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterations: int = 12) -> FitResult:
-    """Fit nominal parameters (start `nominal`, (C, 4)) jointly with the candidate's, per cylinder."""
+    """Fit nominal parameters (start `nominal`, (C, N_NOM)) jointly with the candidate's, per cylinder."""
     n_cyl = nominal.shape[0]
     lower, upper, scale = bounds(candidate, n_cyl)
     theta = nominal.copy() if candidate is None else grid_start(ws, nominal, candidate)

@@ -12,10 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction")
-NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0])
-NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0])
-NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0])
+# a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
+# acceleration g0 + g1 (l - MID_STROKE_M), bounded to a small null range so that a real load bias stays an effect
+NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2")
+NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -8.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 8.0])
+NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0])
+N_NOM = len(NOMINAL_PARAMS)
+MID_STROKE_M = 0.15
 SUBSTEPS = 2
 DIRECTION_SPEED = 0.001  # m/s: faster, the motion direction selects the parameter set; slower, the spool sign
 
@@ -87,14 +91,14 @@ def effective_input(ws: WindowSet, theta: np.ndarray, candidate: Candidate | Non
     u = ws.u_applied
     name = candidate.name if candidate else None
     if name == "deadband":
-        we, wr = theta[:, 4:5], theta[:, 5:6]
+        we, wr = theta[:, N_NOM:N_NOM + 1], theta[:, N_NOM + 1:N_NOM + 2]
         return np.where(u > we, u - we, np.where(u < -wr, u + wr, 0.0))
     if name == "saturation":
-        return np.clip(u, -theta[:, 5:6], theta[:, 4:5])
+        return np.clip(u, -theta[:, N_NOM + 1:N_NOM + 2], theta[:, N_NOM:N_NOM + 1])
     if name == "delay":
-        return delayed(u, theta[:, 4] / ws.dt, ws.segment_start)
+        return delayed(u, theta[:, N_NOM] / ws.dt, ws.segment_start)
     if name == "valve_dynamics":
-        return lagged(u, theta[:, 4], ws.dt, ws.segment_start)
+        return lagged(u, theta[:, N_NOM], ws.dt, ws.segment_start)
     return u
 
 
@@ -125,7 +129,8 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     u_eff = effective_input(ws, theta, candidate)[:, ws.index]  # (C, M, H)
     ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
     name = candidate.name if candidate else None
-    extra = theta[:, 4][:, None] if candidate is not None else None
+    extra = theta[:, N_NOM][:, None] if candidate is not None else None
+    null0, null_slope = theta[:, 4][:, None], theta[:, 5][:, None]
     ds = ws.dt / SUBSTEPS
     decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
     x, v = ws.x0.copy(), ws.v0.copy()
@@ -146,10 +151,11 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         gain_other = np.where(ue >= 0, ar, ae) * ue
         for _ in range(SUBSTEPS):
             if rule == "spool":
-                expanding, drive = ue >= 0, gain + bias
+                expanding, drive = ue >= 0, gain + bias + null0 + null_slope * (x - MID_STROKE_M)
             else:
                 expanding = np.where(np.abs(v) > DIRECTION_SPEED, v > 0, ue >= 0)
-                drive = np.where(expanding == (ue >= 0), gain, gain_other) + bias
+                drive = (np.where(expanding == (ue >= 0), gain, gain_other) + bias + null0
+                         + null_slope * (x - MID_STROKE_M))
             b = np.where(expanding, be, br)
             if tau_p is not None:
                 target = drive - b * v
@@ -173,11 +179,12 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
 
 def pressure_lag_start(ws: WindowSet, theta: np.ndarray, u_eff_full: np.ndarray) -> np.ndarray:
     """Lagged force state at each window start, filtered from the logged commands and measured velocity."""
-    ae, ar, be, br, tau = (theta[:, i][:, None] for i in range(5))
+    ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
+    tau = theta[:, N_NOM][:, None]
     expanding = u_eff_full >= 0
     if ws.direction_rule == "motion":
         expanding = np.where(np.abs(ws.v_series) > DIRECTION_SPEED, ws.v_series > 0, expanding)
-    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series
+    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series + theta[:, 4:5]
     return lagged_state(target, tau[:, 0], ws.dt, ws.segment_start)[:, ws.index[:, 0]]
 
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from identification.diagnosis.model import N_NOM
+
 DEFAULT_K_KSV = (878.8, 630.3)  # N/V expanding, retracting: rig.toml [cylinders] defaults (Eq. 16)
 VALVE_DAMPING = 0.7
 DEAD_VOLUME_M3 = 5.0e-5
@@ -18,7 +20,7 @@ def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tup
                  r0: float = R0_PA_S_PER_M3) -> dict:
     """Sim-schema parameters per listed cylinder from fitted rows (a_e, a_r, b_e, b_r, effect...)."""
     masses = [moving_mass_kg(r, k_ksv) for r in rows]
-    p = rows[:, 4:]
+    p = rows[:, N_NOM:]
     table: dict = {"cylinders": list(cylinders)}
     if effect == "friction":
         force = [float(m * fc) for m, fc in zip(masses, p[:, 0])]

@@ -1,0 +1,134 @@
+"""Rig stand-in data for tests and the bench: the project's full simulation with one hidden effect, three logs.
+
+The hidden effects use the sim's own forms (Stribeck friction with stiction, second-order spool, fractional
+delay, asymmetric dead-band, one-sided saturation, chamber pressure dynamics, sensor play, constant force),
+which differ from the diagnosis candidates' simple forms.
+"""
+from __future__ import annotations
+
+import contextlib
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from identification.diagnosis.data import LogArrays, from_runlog
+
+EFFECTS = ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
+BASE_CONFIG = Path(__file__).resolve().parents[2] / "config" / "sim.toml"
+
+
+@dataclass
+class Scenario:
+    """One hidden effect (or none) on some cylinders, with its sim-schema parameters."""
+
+    effect: str  # or "none"
+    cylinders: tuple[int, ...]
+    params: dict
+    seed: int
+
+    def overrides(self) -> dict:
+        sim = {"seed": self.seed, "sensor": {"noise_std_m": 2e-5}}
+        if self.effect != "none":
+            sim["effects"] = {self.effect: {"cylinders": list(self.cylinders), **self.params}}
+        return {"sim": sim}
+
+
+def random_scenario(effect: str, rng: np.random.Generator, seed: int) -> Scenario:
+    """Realistic magnitudes on 1-3 random cylinders (a delay sits on all six half of the time)."""
+    count = int(rng.integers(1, 4))
+    cylinders = tuple(sorted(int(c) for c in rng.choice(np.arange(1, 7), count, replace=False)))
+    if effect == "delay" and rng.random() < 0.5:
+        cylinders = (1, 2, 3, 4, 5, 6)
+    params = random_params(effect, rng)
+    return Scenario(effect, cylinders if effect != "none" else (), params, seed)
+
+
+def random_params(effect: str, rng: np.random.Generator) -> dict:
+    u = rng.uniform
+    if effect == "friction":
+        coulomb = u(120, 260)
+        return {"coulomb_n": coulomb, "static_n": coulomb * u(1.2, 1.8), "stribeck_velocity_m_per_s": u(0.004, 0.02)}
+    if effect == "deadband":
+        return {"positive_v": u(0.06, 0.3), "negative_v": u(0.06, 0.3)}
+    if effect == "valve_dynamics":
+        return {"natural_frequency_rad_s": 2 * np.pi * u(6, 15), "damping_ratio": u(0.5, 0.9)}
+    if effect == "delay":
+        return {"delay_s": u(0.004, 0.02)}
+    if effect == "compressibility":
+        return {"bulk_modulus_pa": u(0.8e8, 2.5e8), "dead_volume_m3": u(1e-4, 3e-4)}
+    if effect == "saturation":
+        side = "expansion_v" if rng.random() < 0.5 else "retraction_v"
+        return {side: u(0.25, 0.45)}
+    if effect == "backlash":
+        return {"width_m": u(0.0004, 0.0012)}
+    if effect == "load_bias":
+        return {"force_n": float(rng.choice([-1, 1]) * u(60, 200))}
+    return {}
+
+
+def multisine(n: int, rate_hz: float, rng, amplitude_m: float, top_hz: float) -> np.ndarray:
+    t = np.arange(n) / rate_hz
+    freqs = np.linspace(0.1, top_hz, 7)
+    signal = sum(np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi)) / (1 + f) for f in freqs)
+    fade = np.clip(t / 1.0, 0, 1) * np.clip((t[-1] - t) / 1.0, 0, 1)
+    return amplitude_m * fade * signal / np.max(np.abs(signal))
+
+
+def waypoints(n: int, rate_hz: float, rng, amplitude_m: float, dwell_s: float = 2.5) -> np.ndarray:
+    t = np.arange(n) / rate_hz
+    levels = np.r_[0.0, rng.uniform(-amplitude_m, amplitude_m, int(t[-1] // dwell_s) + 2)]
+    k = (t // dwell_s).astype(int)
+    s = np.clip((t % dwell_s) / (0.5 * dwell_s), 0, 1)
+    return levels[k] + (levels[k + 1] - levels[k]) * s * s * (3 - 2 * s)
+
+
+def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float = 60.0, holdout_s: float = 60.0,
+             work_dir: str | None = None, quiet: bool = True) -> tuple[LogArrays, LogArrays, LogArrays, object]:
+    """(ident, run, holdout, cfg): an SCM identify run under P control, a multisine and a waypoint run under SMC."""
+    from controller.offline import run_offline
+    from identification.session import build_reference
+    from rig.config import load_config, merge_tables, parse_config
+    from runlog.reader import read_log
+
+    base = load_config(BASE_CONFIG)
+    raw = merge_tables(base.raw, scenario.overrides())
+    raw = merge_tables(raw, {"identification": {"length_samples": ident_periods_samples}})
+    cfg = parse_config("", str(BASE_CONFIG), raw)
+    rng = np.random.default_rng(scenario.seed + 1000)
+    rate = cfg.controller.rate_hz
+    mid = 0.5 * cfg.cylinders.stroke_m
+    ident_ref = build_reference(cfg, (1, 2, 3, 4, 5, 6)).stroke_m
+    n_run, n_hold = int(run_s * rate), int(holdout_s * rate)
+    # heave: every cylinder follows the same stroke (see docs/diagnosis.md, limits: the full sim couples the
+    # cylinders so strongly in tilting and yawing motion that no per-cylinder model fits them)
+    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.015, 0.025), 1.5)[:, None], (1, 6))
+    hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.025)[:, None], (1, 6))
+    out = []
+    with tempfile.TemporaryDirectory(dir=work_dir) as tmp, quiet_stdout(quiet):
+        for name, ref, law in (("ident", ident_ref, "p"), ("run", run_ref, "smc"), ("holdout", hold_ref, "smc")):
+            result = run_offline(cfg, stroke_reference=ref, law=law, log_dir=str(Path(tmp) / name))
+            out.append(from_runlog(read_log(result.log_path), f"{name}.arrows"))
+    return out[0], out[1], out[2], cfg
+
+
+@contextlib.contextmanager
+def quiet_stdout(quiet: bool):
+    """Silence the loop's console status and info events while generating (warnings still show)."""
+    if not quiet:
+        yield
+        return
+    import logging
+    import os
+
+    import structlog
+
+    previous = structlog.get_config()
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+    try:
+        with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):
+            yield
+    finally:
+        structlog.configure(**previous)
