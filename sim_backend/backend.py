@@ -46,6 +46,8 @@ class SimBackend(Backend):
 
     def open(self) -> list[dict]:
         self.opened = True
+        if hasattr(self.plant, "warm_up"):
+            self.plant.warm_up()
         log.info("sim_backend.open", plant=type(self.plant).__name__, seed=getattr(self.plant, "seed", None),
                  effects=self.cfg.sim.effects.enabled(), faults=len(self.faults.entries))
         return [{"board": bid, "firmware": FIRMWARE, "cylinders": [c + 1 for c in cyl], "transport": "sim"}

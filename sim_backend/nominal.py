@@ -221,6 +221,10 @@ class NominalPlant:
     def true_stroke_m(self) -> np.ndarray:
         return self.x.copy()
 
+    def warm_up(self) -> None:
+        """Load the compiled kernel now, leaving the state unchanged."""
+        _advance_all(self.x, self.v, self.u, self.a_e, self.b_e, self.a_r, self.b_r, 0.0, 0.0, self.stroke_m)
+
     def adc_counts(self) -> np.ndarray:
         if self._sample_t != self.t:
             reading = self.x + (self.rng.normal(0.0, self.noise_std_m, 6) if self.noise_std_m > 0 else 0.0)

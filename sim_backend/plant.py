@@ -204,6 +204,12 @@ class Plant:
         self.y[6:12] = body_velocity
         self.stuck[:] = 0
 
+    def warm_up(self) -> None:
+        """Load the compiled kernels now (the first call costs tens of ms), leaving the state unchanged."""
+        K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, 0, self.h,
+                  self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
+        self.true_stroke_m()
+
     # ---- inputs and sensors ----------------------------------------------------------------
     def set_dac_counts(self, counts) -> None:
         counts = np.asarray(counts, dtype=np.int64).reshape(6)
