@@ -1,4 +1,5 @@
 """Benchmark: tick compute time (core step + IK + frame encode/decode) and wake-up jitter of the live loop with the log writer on."""
+import gc
 import json
 import statistics
 import sys
@@ -29,6 +30,9 @@ def tick_compute(samples: int = 20000) -> dict:
                                                                              "status": 0, "time_100us": 7}) for b in (1, 2, 3))
     times = np.empty(samples)
     n_ref = ref.n_ticks
+    gc.collect()
+    gc.freeze()
+    gc.disable()  # as in the live loop (controller.realtime.FrozenGc)
     for k in range(samples):
         start = time.perf_counter_ns()
         msgs = decoder.feed(replies)
@@ -44,6 +48,8 @@ def tick_compute(samples: int = 20000) -> dict:
         times[k] = (time.perf_counter_ns() - start) / 1000
         if core.state.name in ("SAFE", "FAULT"):
             core = ControlCore(cfg, ref, "smc")
+    gc.enable()
+    gc.unfreeze()
     p50, p99 = np.percentile(times, [50, 99])
     return {"p50": round(float(p50), 1), "p99": round(float(p99), 1), "max": round(float(times.max()), 1)}
 

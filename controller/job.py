@@ -105,9 +105,9 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
         with StopFlag() as stop:
             if realtime and cfg.controller.realtime:
                 achieved = enter_realtime(cfg.controller.cpu)
-            clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
             try:
-                with FrozenGc():
+                with FrozenGc():  # the clock starts after the collection, so tick 0 is on time
+                    clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
                     stats = run_ticks(backend, core, writer, clock, max_ticks, stop, StatusLine(status))
             finally:
                 if realtime and cfg.controller.realtime:
