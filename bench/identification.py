@@ -1,8 +1,8 @@
 """Identification accuracy and speed: the paper's Table 1 experiment, then all six cylinders of the full simulated platform.
 
-Table 1: models 1-3 (true (wn, zeta) per direction from tables.json) as the nominal direction-
-dependent plant under the sampled 100 Hz P loop (Kp 25 V/m, one tick of command delay), LVDT noise
-and 12-bit ADC quantisation, excited by the configured TSP. Columns: true, the paper's published
+Table 1: models 1-3 (true (wn, zeta) per direction from tables.json) as sim_backend's NominalPlant
+(six decoupled cylinders) played through the normal loop (run_offline, P law, Kp 25 V/m, one tick of
+command delay) with LVDT noise and 12-bit ADC/DAC quantisation, excited by the configured TSP. Columns: true, the paper's published
 estimates, this project's paper method, plain SCM, the default 'oe' estimator; and the paper method
 in the paper's own setting (continuous P loop, no delay) to show the reproduction itself.
 Platform: `platformd identify` on config/sim.toml (six cylinders, 250 kg), 'oe' estimates against
@@ -47,33 +47,49 @@ def err_pct(value, true) -> float:
 
 
 def run_table1(cfg) -> tuple[list[dict], dict]:
-    reference = build_reference(cfg, (1,))
-    ref = reference.stroke_m[:, :1]
-    t = np.arange(len(ref)) / cfg.controller.rate_hz
+    """Each model on sim_backend.nominal.NominalPlant through the normal loop (run_offline, P law), six cylinders each."""
+    from controller.offline import run_offline
+    from sim_backend.nominal import NominalPlant
+
+    reference = build_reference(cfg, (1, 2, 3, 4, 5, 6))
+    ref1 = reference.stroke_m[:, :1]
+    t1 = np.arange(len(ref1)) / cfg.controller.rate_hz
     lsb = (cfg.cylinders.lvdt_m_at_full_scale - cfg.cylinders.lvdt_m_at_zero_counts) / 2**cfg.cylinders.adc_bits
     kp = cfg.controller.kp_v_per_m
     rows, worst = [], {}
+    quiet_loop_events()
     for name, model in ((k, v) for k, v in table1_models().items() if k.isdigit()):
         true = model["true"]
-        print(f"model {name}: simulating the sampled and the continuous loop ...", file=sys.stderr, flush=True)
-        pos, u = simulate_nominal_rig(ref, tuple(true["expansion"]), tuple(true["retraction"]), kp, cfg.controller.rate_hz,
-                                      1, NOISE_M, lsb, seed=int(name))
-        cont, _ = simulate_nominal_rig(ref, tuple(true["expansion"]), tuple(true["retraction"]), kp, cfg.controller.rate_hz,
+        print(f"model {name}: identify run on the nominal plant through the loop ...", file=sys.stderr, flush=True)
+        plant = NominalPlant(true["expansion"][0], true["expansion"][1], true["retraction"][0], true["retraction"][1],
+                             kp, cfg, seed=int(name), noise_std_m=NOISE_M)
+        with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(sys.stderr):
+            result = run_offline(cfg, stroke_reference=reference.stroke_m, law="p", log_dir=tmp,
+                                 metadata={"signal": "tsp", "scm_period_samples": reference.period_samples,
+                                           "scm_main_lead_in_samples": reference.lead_in_samples},
+                                 backend_options={"plant": plant})
+            arrays = arrays_from_log(result.log_path, cfg, None)
+        by_method = {m: identify_record(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.delay, m,
+                                        arrays.cylinders, arrays.period, arrays.lead_in) for m in ("oe",)}
+        # the paper's own setting: continuous P loop without delay (synthetic, identification.synthetic)
+        cont, _ = simulate_nominal_rig(ref1, tuple(true["expansion"]), tuple(true["retraction"]), kp, cfg.controller.rate_hz,
                                        1, NOISE_M, lsb, seed=int(name), continuous=True)
-        oe = identify_record(t, ref, pos, u, kp, 1, "oe", [1], reference.period_samples)[0]
-        paper = oe.paper
-        paper_cont = identify_record(t, ref, cont, None, kp, 1, "paper", [1], reference.period_samples)[0].paper
+        paper_cont = identify_record(t1, ref1, cont, None, kp, 1, "paper", [1], reference.period_samples)[0].paper
         for d in ("expansion", "retraction"):
             wn_t, z_t = true[d]
-            got = {"paper_published": tuple(model["paper"][d]), "paper": (getattr(paper, d).wn, getattr(paper, d).zeta),
-                   "scm_published": tuple(model["plain_scm"]), "scm": (paper.whole.wn, paper.whole.zeta),
-                   "oe": (getattr(oe, d).wn, getattr(oe, d).zeta),
+            per_cyl = {"paper": [(getattr(e.paper, d).wn, getattr(e.paper, d).zeta) for e in by_method["oe"]],
+                       "scm": [(e.paper.whole.wn, e.paper.whole.zeta) for e in by_method["oe"]],
+                       "oe": [(getattr(e, d).wn, getattr(e, d).zeta) for e in by_method["oe"]]}
+            got = {"paper_published": tuple(model["paper"][d]), "scm_published": tuple(model["plain_scm"]),
+                   **{k: tuple(np.mean(v, axis=0)) for k, v in per_cyl.items()},
                    "paper_continuous_loop": (getattr(paper_cont, d).wn, getattr(paper_cont, d).zeta)}
             row = {"model": int(name), "direction": d, "true": (wn_t, z_t),
-                   "oe_std": (getattr(oe, d).wn_std, getattr(oe, d).zeta_std)}
+                   "oe_std": (by_method["oe"][0].__getattribute__(d).wn_std, by_method["oe"][0].__getattribute__(d).zeta_std)}
             for key, (wn, z) in got.items():
                 row[key] = (wn, z)
-                e_wn, e_z = abs(err_pct(wn, wn_t)), abs(err_pct(z, z_t))
+                samples = per_cyl.get(key, [(wn, z)])  # worst over the six cylinders, not their mean
+                e_wn = max(abs(err_pct(a, wn_t)) for a, _ in samples)
+                e_z = max(abs(err_pct(b, z_t)) for _, b in samples)
                 w = worst.setdefault(key, [0.0, 0.0])
                 w[0], w[1] = max(w[0], e_wn), max(w[1], e_z)
             rows.append(row)
@@ -83,8 +99,8 @@ def run_table1(cfg) -> tuple[list[dict], dict]:
 def print_table1(rows, worst) -> None:
     keys = ("paper_published", "paper", "scm_published", "scm", "oe", "paper_continuous_loop")
     heads = ("paper (published)", "paper method", "SCM (published)", "plain SCM", "oe (default)", "paper method, cont. loop")
-    print("Table 1 on the nominal model (sampled 100 Hz P loop, 1 tick delay, LVDT noise 50 um, 12-bit ADC)")
-    print("cells: wn zeta (error % of wn / zeta)")
+    print("Table 1 on sim_backend.nominal.NominalPlant through the loop (100 Hz P loop, 1 tick delay, LVDT noise 50 um, 12-bit ADC/DAC)")
+    print("cells: wn zeta (error % of wn / zeta); our methods: mean over the six cylinders (worst line: worst cylinder)")
     print(f"{'model':<6}{'dir':<11}{'true':>11}" + "".join(f"{h:>29}" for h in heads))
     for r in rows:
         cells = "".join(f"{r[k][0]:6.2f} {r[k][1]:5.3f} ({err_pct(r[k][0], r['true'][0]):+5.1f}/{err_pct(r[k][1], r['true'][1]):+5.1f})".rjust(29)

@@ -194,8 +194,8 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         start, score_from, end = (grid.row(k) for k in span_ticks)
         steps = grid.row_steps()
         steps = steps if np.isscalar(steps) else steps[start:end]
-        problem = problem_from_record(ref_raw[:, cols], pos_raw[:, cols], None if u is None else u[:, cols], kp, steps,
-                                      command_delay_ticks, start, score_from, end)
+        problem = problem_from_record(loop_input(ref_raw, pos_raw, u, kp)[:, cols], pos_raw[:, cols],
+                                      None if u is None else u[:, cols], kp, steps, command_delay_ticks, start, score_from, end)
         if method == "oe":
             fit = fit_oe(problem, init[cols])
             params, stds, model, rms = fit.params, fit.stds, fit.model_pos, fit.rms_m
@@ -210,6 +210,24 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
             out[c] = est
     return out
+
+
+def loop_input(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, kp: float) -> np.ndarray:
+    """The reference the model's P law follows: ref itself, or pos + u/Kp when the commands were logged.
+
+    With logged commands the model's command is u_k + Kp (pos_k - y_k) = Kp ((pos_k + u_k/Kp) - y_k):
+    exactly Kp (ref_k - y_k) when the controller was the plain P law on the raw LVDT, and otherwise
+    the commands the boards really got (a filtered position, a clamp, a supervisor override) plus
+    the P law's correction of the model's own error, which keeps the simulated loop from drifting.
+    """
+    return ref if u is None else pos + u / kp
+
+
+def law_mismatch_v(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, kp: float) -> np.ndarray | None:
+    """RMS (V) per column of logged u minus Kp (ref - pos): 0 for the plain P law on the raw LVDT."""
+    if u is None:
+        return None
+    return np.sqrt(np.mean((u - kp * (ref - pos)) ** 2, axis=0))
 
 
 def make_estimate(label, method, params, stds, rms, layout, paper, span, model) -> CylinderEstimate:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from identification.estimate import identify_record, result_document
+from identification.estimate import identify_record, law_mismatch_v, result_document
 from identification.signals import IdentifyReference, SignalSpec, identify_reference
 from rig.config import RigConfig
 from rig.errors import RuntimeFault, UserError
@@ -148,6 +148,10 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     estimates = identify_record(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.delay, method,
                                 arrays.cylinders, arrays.period, arrays.lead_in, cfg.identification.window_s)
     progress(f"estimated in {time.perf_counter() - started:.2f} s")
+    mismatch = law_mismatch_v(arrays.ref, arrays.pos, arrays.u, arrays.kp)
+    if mismatch is not None and np.max(mismatch) > 1e-3:
+        progress(f"logged commands differ from Kp (ref - pos) by up to {np.max(mismatch) * 1e3:.1f} mV RMS (filtered position, "
+                 "clamping or quantisation in the controller): the model is driven by the logged commands")
     doc = result_document(estimates, arrays.kp, method, cfg.cylinders.k_ksv_expansion_n_per_v,
                           cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source)
     out.mkdir(parents=True, exist_ok=True)
