@@ -115,7 +115,9 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
         progress(f"the log does not state Kp; using controller.kp_v_per_m = {kp} from the config")
     rows = main_rows(log)
     period = log.metadata.get("scm_period_samples")
-    lead_in = log.metadata.get("scm_lead_in_samples")
+    lead_in = log.metadata.get("scm_lead_in_samples")  # counted from the log's first row
+    if lead_in is not None:
+        lead_in = int(lead_in) - rows.start if int(lead_in) >= rows.start else None
     if lead_in is None and "scm_main_lead_in_samples" in log.metadata and log.has("segment"):
         lead_in = int(log.metadata["scm_main_lead_in_samples"])  # counted from the main segment's first row
     t = log.t[rows]
