@@ -4,7 +4,7 @@
 
 Records, each with its run log (.arrows) and for the HIL runs the raw traffic:
   sim-demo         the demo trajectory on the in-process simulation, SMC (2 s of trajectory)
-  identify-tsp     an identification run: P control on a short TSP test signal (signal metadata)
+  identify-tsp     `platformd identify` on the sim: P control on a short TSP test signal (signal metadata)
   hil-serial       the demo on the three emulated boards over ptys (real time), serial capture
   hil-can          the same over the emulated slcan CAN adapter (real time), CAN trace (.blf)
 Then replays every log once and prints a JSON line with the files, sizes and replay results.
@@ -53,23 +53,20 @@ def record_sim(out: Path, scratch: Path) -> list[Path]:
 
 
 def record_identify(out: Path, scratch: Path) -> list[Path]:
-    from dataclasses import asdict
+    """`platformd identify` on the sim with a short TSP (two periods of 256 samples); keeps its run log."""
+    from identification.session import run_identify
 
-    import numpy as np
-
-    from controller.offline import run_offline
-    from identification.signals import SignalSpec, identify_reference
-
-    cfg = config("sim.toml", {"controller": {"law": "p"}})
-    mid = 0.5 * cfg.cylinders.stroke_m
-    spec = SignalSpec(rate_hz=cfg.controller.rate_hz, length_samples=256, sweep_samples=192, band_hz=(0.5, 8.0),
-                      amplitude_m=0.01)
-    ref = identify_reference(spec, np.full(6, mid), mid, (1, 2, 3, 4, 5, 6), periods=2, lead_in_s=0.3,
-                             ramp_speed_m_per_s=0.05, tail_s=0.3)
-    metadata = {"signal": spec.kind, "scm_period_samples": ref.period_samples, "scm_lead_in_samples": ref.lead_in_samples,
-                "signal_spec": asdict(spec), "signal_periods": ref.periods, "signal_cylinders": list(ref.cylinders)}
-    result = run_offline(cfg, ref.stroke_m, law="p", log_dir=str(scratch), metadata=metadata)
-    return [keep(result, out, "identify-tsp")]
+    short_signal = {"identification": {"length_samples": 256, "periods": 2, "lead_in_s": 0.3, "amplitude_m": 0.01,
+                                       "band_hz": [0.5, 8.0]}}
+    cfg = config("sim.toml", short_signal)
+    run_identify(cfg, (1, 2, 3, 4, 5, 6), scratch / "identify", "oe")
+    logs = sorted((scratch / "identify" / "log").glob("*.arrows"))
+    if not logs:
+        raise SystemExit("rerecord: the identify run left no run log")
+    target = out / "identify-tsp.arrows"
+    shutil.move(logs[-1], target)
+    print(f"rerecord: identify-tsp -> {target}", file=sys.stderr)
+    return [target]
 
 
 def record_hil(out: Path, scratch: Path, transport: str) -> list[Path]:
