@@ -14,6 +14,7 @@ jumps past any deadline: the reply was missing live too). That makes the replay 
 """
 from __future__ import annotations
 
+import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -204,7 +205,7 @@ def replay_on_wire(log: RunLog, raw_path: str | Path, overrides: dict | None = N
     """Run the loop with the HAL of the log's transport on the run's raw traffic; compare frames and commands."""
     from controller.commands.replay import config_of, main_reference
     from controller.core import ControlCore
-    from controller.driver import run_ticks
+    from controller.driver import StatusLine, run_ticks
     from runlog.schema import COLUMN_INDEX
 
     cfg = config_of(log, overrides)
@@ -218,7 +219,8 @@ def replay_on_wire(log: RunLog, raw_path: str | Path, overrides: dict | None = N
     with hal_on_virtual_time(clock):
         backend.open()
         try:
-            run_ticks(backend, core, collector, ReplayClock(ticks), int(ticks[-1]) + 1 if len(ticks) else 0, stop)
+            run_ticks(backend, core, collector, ReplayClock(ticks), int(ticks[-1]) + 1 if len(ticks) else 0, stop,
+                      StatusLine(False, stream=sys.stderr))
         finally:
             backend.close()
     _compare_commands(result, log, collector.rows)

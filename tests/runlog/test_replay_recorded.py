@@ -1,5 +1,6 @@
 """Replay: a fresh controller fed a log's feedback reproduces its commands bit for bit; a changed gain does not."""
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -7,7 +8,7 @@ import pytest
 from controller.cli import main
 from controller.commands.replay import replay
 from controller.core import ControlCore
-from controller.driver import run_ticks
+from controller.driver import StatusLine, run_ticks
 from controller.realtime import FreeRunClock
 from controller.trajectory import configured_reference, reference_from_strokes
 from hal.backend import Backend, DioIn, DioOut, Feedback
@@ -64,7 +65,7 @@ def record(tmp_path, law="smc", strokes=None, stop_at=None, max_ticks=2000):
     core = ControlCore(cfg, reference, law)
     writer = open_run_log(cfg, controller=law)
     stop = (lambda: False) if stop_at is None else (lambda: core.row[1] >= stop_at - 1)
-    run_ticks(RateLimitedPlant(cfg), core, writer, FreeRunClock(), max_ticks, stop)
+    run_ticks(RateLimitedPlant(cfg), core, writer, FreeRunClock(), max_ticks, stop, StatusLine(False, stream=sys.stderr))
     return read_log(writer.close())
 
 
