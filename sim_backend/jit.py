@@ -4,9 +4,12 @@ from __future__ import annotations
 try:
     from numba import njit as _njit
 
+    # Reassociation and contraction but no finite-math assumptions: the nominal model uses +-inf bounds.
+    FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
     def njit(fn=None, **kwargs):
         kwargs.setdefault("cache", True)
-        kwargs.setdefault("fastmath", False)
+        kwargs.setdefault("fastmath", FAST)
         if fn is None:
             return lambda f: _njit(**kwargs)(f)
         return _njit(**kwargs)(fn)

@@ -173,6 +173,63 @@ def solve_inplace(M, x):
 
 
 @njit
+def cholesky_factor(M):
+    """In-place lower Cholesky factor of a symmetric positive definite matrix (upper part left as is)."""
+    n = M.shape[0]
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= M[j, k] * M[j, k]
+        d = math.sqrt(s)
+        M[j, j] = d
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s -= M[i, k] * M[j, k]
+            M[i, j] = s / d
+
+
+@njit
+def cholesky_solve(L, b, out):
+    """out = (L L^T)^-1 b with L from cholesky_factor (b and out 1-D; may be the same array)."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit
+def solve_leading(S, t, n):
+    """Gaussian elimination with partial pivoting on the leading n x n block of S and t[:n] (in place)."""
+    for col in range(n):
+        piv = col
+        for row in range(col + 1, n):
+            if abs(S[row, col]) > abs(S[piv, col]):
+                piv = row
+        if piv != col:
+            for k in range(n):
+                S[col, k], S[piv, k] = S[piv, k], S[col, k]
+            t[col], t[piv] = t[piv], t[col]
+        for row in range(col + 1, n):
+            f = S[row, col] / S[col, col]
+            for k in range(col, n):
+                S[row, k] -= f * S[col, k]
+            t[row] -= f * t[col]
+    for col in range(n - 1, -1, -1):
+        s = t[col]
+        for j in range(col + 1, n):
+            s -= S[col, j] * t[j]
+        t[col] = s / S[col, col]
+
+
+@njit
 def solve(A, b):
     """Solution of A x = b (b (n, k)) for a small dense system; A and b are left unchanged."""
     x = b.copy()
@@ -204,8 +261,8 @@ def effective_spool(xs, cp, i):
 def workspace():
     """Scratch arrays of one derivative evaluation (allocated once per advance call)."""
     return (np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 3)), np.empty(6), np.empty(6), np.empty(6),
-            np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty((6, 7)),
-            np.empty((6, 6)), np.empty((6, 1)), np.empty(6, np.int64))
+            np.empty((6, 6)), np.empty(6), np.empty(6), np.empty((6, 6)), np.empty(6), np.empty((6, 6)),
+            np.empty((6, 6)), np.empty(6), np.empty(6, np.int64))
 
 
 workspace_jit = njit(workspace)
@@ -275,11 +332,12 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
         if stuck[i] != 0:
             idx[ns] = i
             ns += 1
+    # rhs (as `t`, free scratch) and M + A^T M_A A
     for a in range(6):
         s = wrench[a] - h[a]
         for i in range(6):
             s += A[i, a] * (force[i] - cp[M_A, i] * bias[i])
-        rhs[a, ns] = s
+        t[a] = s
         for b in range(a, 6):
             t_ab = 0.0
             for i in range(6):
@@ -287,33 +345,30 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
             M[a, b] += t_ab
             if b != a:
                 M[b, a] += t_ab
-        for p in range(ns):
-            rhs[a, p] = A[idx[p], a]
-    X = rhs[:, : ns + 1]
-    solve_inplace(M, X)  # X = M^-1 [A_S^T, rhs]
+    cholesky_factor(M)
+    cholesky_solve(M, t, h)  # h = nu'_0 (unconstrained)
     if ns > 0:
-        # holding forces lam_S: A_S (nu'_0 + X_S lam_S) + bias_S = 0
-        Ss = S[:ns, :ns]
-        ts = t[:ns]
+        # Y rows = M^-1 A_i of the stuck legs; holding forces lam_S from A_S (nu'_0 + Y^T lam_S) + bias_S = 0
+        for p in range(ns):
+            cholesky_solve(M, A[idx[p]], rhs[p])
         for p in range(ns):
             i = idx[p]
             acc0 = 0.0
             for a in range(6):
-                acc0 += A[i, a] * X[a, ns]
-            ts[p, 0] = -bias[i] - acc0
+                acc0 += A[i, a] * h[a]
+            force[p] = -bias[i] - acc0
             for k in range(ns):
                 s = 0.0
                 for a in range(6):
-                    s += A[i, a] * X[a, k]
-                Ss[p, k] = s
-        solve_inplace(Ss, ts)
+                    s += A[i, a] * rhs[k, a]
+                S[p, k] = s
+        solve_leading(S, force, ns)
         for p in range(ns):
-            lam[idx[p]] = ts[p, 0]
+            lam[idx[p]] = force[p]
+            for a in range(6):
+                h[a] += rhs[p, a] * force[p]
     for a in range(6):
-        s = X[a, ns]
-        for k in range(ns):
-            s += X[a, k] * t[k, 0]
-        dy[6 + a] = s
+        dy[6 + a] = h[a]
     _pose_rates(q, nu, dy)
 
 

@@ -28,6 +28,7 @@ from hal.backend import N_BOARDS, DioIn
 from hal.calibration import Calibration
 from rig.config import RigConfig
 from rig.errors import UserError
+from sim_backend.convert import FastIO
 from sim_backend.jit import njit
 
 
@@ -148,6 +149,7 @@ class NominalPlant:
                        for k, v in dict(wn_e=wn_e, zeta_e=zeta_e, wn_r=wn_r, zeta_r=zeta_r).items()}
         self.a_e, self.b_e, self.a_r, self.b_r = _coefficients(*self.params.values(), self.kp)
         self.cal = Calibration(self.cfg.cylinders)
+        self.io = FastIO(self.cal, self.cfg.cylinders.valve_limit_v)
         self.stroke_m = self.cfg.cylinders.stroke_m
         self.seed = self.cfg.sim.seed if seed is None else seed
         self.noise_std_m = noise_std_m
@@ -207,12 +209,11 @@ class NominalPlant:
         return self.t
 
     def set_dac_counts(self, counts) -> None:
-        limit = self.cfg.cylinders.valve_limit_v
-        self.u = np.clip(self.cal.counts_to_volts(np.asarray(counts).reshape(6)), -limit, limit)
+        self.io.volts(counts, self.u)
 
     def set_valve_volts(self, volts) -> None:
         limit = self.cfg.cylinders.valve_limit_v
-        self.u = np.clip(np.asarray(volts, float).reshape(6), -limit, limit)
+        self.u[:] = np.clip(np.asarray(volts, float).reshape(6), -limit, limit)
 
     def advance(self, seconds: float) -> None:
         _advance_all(self.x, self.v, self.u, self.a_e, self.b_e, self.a_r, self.b_r, float(seconds), 0.0, self.stroke_m)
@@ -227,8 +228,8 @@ class NominalPlant:
 
     def adc_counts(self) -> np.ndarray:
         if self._sample_t != self.t:
-            reading = self.x + (self.rng.normal(0.0, self.noise_std_m, 6) if self.noise_std_m > 0 else 0.0)
-            self._sample = self.cal.m_to_counts(reading)
+            reading = self.x + self.rng.normal(0.0, self.noise_std_m, 6) if self.noise_std_m > 0 else self.x
+            self._sample = self.io.counts(reading)
             self._sample_t = self.t
         return self._sample
 

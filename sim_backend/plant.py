@@ -18,6 +18,7 @@ from hal.calibration import Calibration
 from rig.config import RigConfig
 from rig.kinematics import Geometry, forward
 from sim_backend import kernel as K
+from sim_backend.convert import FastIO
 from sim_backend.effects.delay import make_history
 
 GRAVITY_M_S2 = 9.81
@@ -52,6 +53,7 @@ class Plant:
     def __init__(self, cfg: RigConfig, seed: int | None = None, hydraulics: bool = True):
         self.cfg = cfg
         self.cal = Calibration(cfg.cylinders)
+        self.io = FastIO(self.cal, cfg.cylinders.valve_limit_v)
         self.geom = Geometry.from_config(cfg)
         self.seed = cfg.sim.seed if seed is None else seed
         self.hydraulics = derived_hydraulics(cfg.sim.hydraulics)
@@ -212,10 +214,9 @@ class Plant:
 
     # ---- inputs and sensors ----------------------------------------------------------------
     def set_dac_counts(self, counts) -> None:
-        counts = np.asarray(counts, dtype=np.int64).reshape(6)
         self.dac = counts
-        limit = self.cfg.cylinders.valve_limit_v
-        self.u = np.clip(self.cal.counts_to_volts(counts), -limit, limit)
+        self.u = np.empty(6)
+        self.io.volts(counts, self.u)
 
     def set_valve_volts(self, volts) -> None:
         """Valve inputs in volts without DAC quantisation (model studies)."""
@@ -238,12 +239,12 @@ class Plant:
         """What the LVDT reports now (backlash + noise), before the ADC; one draw per instant."""
         if self._sample_t != self.t:
             noise = self.cfg.sim.sensor.noise_std_m
-            self._sample = self.sensor + (self.rng.normal(0.0, noise, 6) if noise > 0 else 0.0)
+            self._sample = self.sensor + self.rng.normal(0.0, noise, 6) if noise > 0 else self.sensor.copy()
             self._sample_t = self.t
         return self._sample
 
     def adc_counts(self) -> np.ndarray:
-        return self.cal.m_to_counts(self.measured_stroke_m())
+        return self.io.counts(self.measured_stroke_m())
 
     def dio_in(self) -> np.ndarray:
         stroke = self.true_stroke_m()
