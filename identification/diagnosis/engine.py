@@ -166,7 +166,9 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     scores = {name: score(diag, name, gappy) for name in diag.fits} if gappy.any() else {n: 0.0 for n in diag.fits}
     order = sorted(scores, key=scores.get, reverse=True)
     best = order[0]
-    located = gappy & (closed_share(diag, best) >= settings.min_shrink)
+    share = np.where(gappy, closed_share(diag, best), 0.0)
+    # a cylinder disturbed only through the platform keeps most of its gap: keep those the effect explains well
+    located = gappy & (share >= max(settings.min_shrink, 0.5 * share.max()))
     if not gappy.any():
         diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():

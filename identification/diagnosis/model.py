@@ -41,8 +41,9 @@ class Candidate:
 
 
 CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
-    Candidate("friction", ("coulomb_m_per_s2",), (0.0,), (30.0,), ((0.1, 0.3, 0.8, 2.0, 5.0),),
-              "l'' = a u - b l' - Fc sign(l'), sticking while |a u| <= Fc (viscous part refit in b)"),
+    Candidate("friction", ("coulomb_m_per_s2", "static_over_coulomb"), (0.0, 1.0), (30.0, 3.0),
+              ((0.1, 0.3, 0.8, 2.0, 5.0), (1.0, 1.5)),
+              "l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc (viscous part refit in b)"),
     Candidate("deadband", ("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
               ((0.02, 0.1, 0.3), (0.02, 0.1, 0.3)),
               "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
@@ -136,6 +137,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     x, v = ws.x0.copy(), ws.v0.copy()
     bias = extra if name == "load_bias" else 0.0
     coulomb = extra if name == "friction" else None
+    breakaway = extra * theta[:, N_NOM + 1][:, None] if name == "friction" else None
     tau_p = extra if name == "compressibility" else None
     width = extra if name == "backlash" else None
     if width is not None:
@@ -166,7 +168,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
                 continue
             decay = np.where(expanding, decay_e, decay_r)
             if coulomb is not None:
-                x, v = friction_step(x, v, drive, b, decay, ds, coulomb)
+                x, v = friction_step(x, v, drive, b, decay, ds, coulomb, breakaway)
             else:
                 x, v = linear_step(x, v, drive, b, decay, ds)
         if width is not None:
@@ -208,11 +210,11 @@ def linear_step(x, v, drive, b, decay, ds):
     return x_new, v_inf + (v - v_inf) * decay
 
 
-def friction_step(x, v, drive, b, decay, ds, coulomb):
+def friction_step(x, v, drive, b, decay, ds, coulomb, breakaway):
     """Coulomb friction step: stick while the drive cannot break away, stop where velocity crosses zero."""
     moving = np.abs(v) > 1e-9
     direction = np.where(moving, np.sign(v), np.sign(drive))
-    stuck = ~moving & (np.abs(drive) <= coulomb)
+    stuck = ~moving & (np.abs(drive) <= breakaway)
     x_new, v_new = linear_step(x, v, drive - coulomb * direction, b, decay, ds)
     stopped = stuck | (moving & (v_new * direction < 0))
     return np.where(stuck, x, x_new), np.where(stopped, 0.0, v_new)

@@ -24,7 +24,7 @@ def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tup
     table: dict = {"cylinders": list(cylinders)}
     if effect == "friction":
         force = [float(m * fc) for m, fc in zip(masses, p[:, 0])]
-        table.update(coulomb_n=force, static_n=force)
+        table.update(coulomb_n=force, static_n=[f * r for f, r in zip(force, p[:, 1])])
     elif effect == "deadband":
         table.update(positive_v=p[:, 0].tolist(), negative_v=p[:, 1].tolist())
     elif effect == "valve_dynamics":

@@ -58,10 +58,10 @@ def random_params(effect: str, rng: np.random.Generator) -> dict:
     if effect == "delay":
         return {"delay_s": u(0.004, 0.02)}
     if effect == "compressibility":
-        return {"bulk_modulus_pa": u(0.8e8, 2.5e8), "dead_volume_m3": u(1e-4, 3e-4)}
+        return {"bulk_modulus_pa": u(2e7, 5e7), "dead_volume_m3": u(2e-4, 4e-4)}
     if effect == "saturation":
         side = "expansion_v" if rng.random() < 0.5 else "retraction_v"
-        return {side: u(0.25, 0.45)}
+        return {side: u(0.15, 0.3)}
     if effect == "backlash":
         return {"width_m": u(0.0004, 0.0012)}
     if effect == "load_bias":
@@ -104,7 +104,7 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     n_run, n_hold = int(run_s * rate), int(holdout_s * rate)
     # heave: every cylinder follows the same stroke (see docs/diagnosis.md, limits: the full sim couples the
     # cylinders so strongly in tilting and yawing motion that no per-cylinder model fits them)
-    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.015, 0.025), 1.5)[:, None], (1, 6))
+    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.02, 0.03), 1.5)[:, None], (1, 6))
     hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.025)[:, None], (1, 6))
     out = []
     with tempfile.TemporaryDirectory(dir=work_dir) as tmp, quiet_stdout(quiet):
