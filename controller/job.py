@@ -92,10 +92,14 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
     backend = make_backend(cfg, **(backend_options or {}))
     writer = None
     if write_log:
-        from runlog.writer import open_run_log
+        from runlog.writer import open_run_log, raw_traffic_path
 
         writer = open_run_log(cfg, controller=law_name, **(metadata or {}))
         print(f"log: {writer.path}", flush=True)
+        raw_path = raw_traffic_path(writer.path, cfg.boards.transport) if cfg.logging.raw_traffic else None
+        if raw_path is not None and getattr(backend, "raw_log_path", "") is None:  # [logging] raw_traffic = true
+            backend.raw_log_path = str(raw_path)
+            print(f"raw traffic: {raw_path}", flush=True)
     achieved = {}
     stats = LoopStats(1)
     clock = None

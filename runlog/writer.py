@@ -235,6 +235,15 @@ def new_log_path(directory: Path, start_time_utc: str) -> Path:
     raise UserError(f"run log directory {directory}: too many logs started in the same second")
 
 
+RAW_TRAFFIC_SUFFIXES = {"serial": ".capture", "can": ".blf"}  # hal.raw_capture format; python-can BLF
+
+
+def raw_traffic_path(log_path: Path, transport: str) -> Path | None:
+    """Where the raw traffic of the run logged at log_path goes: beside it, same name (None for the sim)."""
+    suffix = RAW_TRAFFIC_SUFFIXES.get(transport)
+    return None if suffix is None else Path(log_path).with_suffix(suffix)
+
+
 def open_run_log(cfg, **extra) -> RunLogWriter:
     """A writer in the config's log directory with the metadata every run carries (config, law, gain, rate)."""
     return RunLogWriter(Path(cfg.logging.dir), run_metadata.from_config(cfg, **extra))

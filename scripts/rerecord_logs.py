@@ -70,14 +70,14 @@ def record_identify(out: Path, scratch: Path) -> list[Path]:
 
 
 def record_hil(out: Path, scratch: Path, transport: str) -> list[Path]:
-    """Start `platformd sim-boards`, run the demo against it in real time with raw traffic recording."""
+    """Start `platformd sim-boards`, run the demo against it in real time with [logging] raw_traffic = true."""
     from controller.job import execute
     from controller.trajectory import configured_reference
+    from runlog.writer import raw_traffic_path
 
     name = f"hil-{transport}"
     ports = scratch / f"{name}.ports.json"
-    raw = out / (f"{name}.capture" if transport == "serial" else f"{name}.blf")
-    cfg = config(f"{name}.toml", {"boards": {"ports_file": str(ports)}, "logging": {"dir": str(scratch)}})
+    cfg = config(f"{name}.toml", {"boards": {"ports_file": str(ports)}, "logging": {"dir": str(scratch), "raw_traffic": True}})
     boards = subprocess.Popen([sys.executable, "-m", "controller.cli", "sim-boards", "--config", str(ROOT / "config" / f"{name}.toml"),
                                "--ports-file", str(ports), "--duration", "60"], cwd=ROOT,
                               env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -85,11 +85,15 @@ def record_hil(out: Path, scratch: Path, transport: str) -> list[Path]:
         deadline = time.monotonic() + 20
         while not ports.exists() and time.monotonic() < deadline:
             time.sleep(0.1)
-        result = execute(cfg, configured_reference(cfg), status=False, backend_options={"raw_log_path": str(raw)})
+        result = execute(cfg, configured_reference(cfg), status=False)
     finally:
         boards.terminate()
         boards.wait(timeout=10)
-    return [keep(result, out, name), raw]
+    kept = keep(result, out, name)
+    raw = raw_traffic_path(Path(result.log_path), transport)
+    target_raw = out / f"{name}{raw.suffix}"
+    shutil.move(raw, target_raw)
+    return [kept, target_raw]
 
 
 def replay_all(paths: list[Path]) -> dict:

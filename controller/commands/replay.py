@@ -23,8 +23,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config value before replaying (e.g. controller.kp_v_per_m=30); repeatable")
     parser.add_argument("--raw", metavar="FILE", help="also check the run's raw traffic (serial capture or CAN "
-                        ".blf/.asc): the log against the decoded replies, and the loop with its HAL re-run on the "
-                        "recording, every frame it sends compared byte for byte")
+                        ".blf/.asc; default: the one recorded beside the log, if any): the log against the decoded "
+                        "replies, and the loop with its HAL re-run on the recording, every frame compared byte for byte")
 
 
 @dataclass
@@ -49,6 +49,8 @@ def run(args) -> int:
     log = read_log(args.log)
     result = replay(log, parse_overrides(args.set))
     raw = wire = None
+    if args.raw is None:
+        args.raw = sibling_raw_traffic(log)
     if args.raw:
         from runlog.raw_traffic import check_raw_traffic
         from runlog.wire_replay import replay_on_wire
@@ -78,6 +80,19 @@ def print_raw_report(path: str, raw, wire, stream=sys.stdout) -> None:
                  f"recorded), {wire.frame_mismatches} frame and {wire.command_mismatches} command mismatches\n")
     for m in wire.first:
         stream.write(f"  {m}\n")
+
+
+def sibling_raw_traffic(log: RunLog) -> str | None:
+    """The raw traffic recorded beside the log ([logging] raw_traffic = true), if there is one."""
+    from runlog.writer import RAW_TRAFFIC_SUFFIXES
+
+    if log.source_format != "arrow":
+        return None
+    for suffix in RAW_TRAFFIC_SUFFIXES.values():
+        candidate = log.path.with_suffix(suffix)
+        if candidate.exists():
+            return str(candidate)
+    return None
 
 
 def print_report(log: RunLog, result: ReplayResult, stream=sys.stdout) -> None:

@@ -78,3 +78,15 @@ def test_raw_traffic_of_another_run_does_not_match():
 
     check = check_raw_traffic(read_log(LOGS / "hil-serial.arrows"), LOGS / "hil-can.blf")
     assert check.mismatches > check.compared // 2
+
+
+def test_replay_finds_the_raw_traffic_recorded_beside_the_log(tmp_path, capsys):
+    import shutil
+
+    from controller.cli import main
+
+    shutil.copy(LOGS / "hil-serial.arrows", tmp_path / "run-x.arrows")
+    shutil.copy(LOGS / "hil-serial.capture", tmp_path / "run-x.capture")
+    assert main(["replay", str(tmp_path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["wire_mismatches"] == 0 and summary["wire_frames"] > 600
