@@ -11,7 +11,7 @@ from controller.core import ControlCore
 from controller.driver import StatusLine, run_ticks
 from controller.realtime import FreeRunClock
 from controller.trajectory import configured_reference, reference_from_strokes
-from hal.backend import Backend, DioIn, DioOut, Feedback
+from hal.backend import Backend, DioIn, DioOut, Feedback, LinkError
 from hal.calibration import Calibration
 from rig.config import parse_config
 from runlog.reader import read_log
@@ -35,11 +35,12 @@ dir = "%s"
 class RateLimitedPlant(Backend):
     """Six cylinders whose speed follows the valve command (first order), read through the LVDT calibration."""
 
-    def __init__(self, cfg, start_stroke=0.14):
+    def __init__(self, cfg, start_stroke=0.14, board_2_silent_from=None):
         self.cal, self.dt = Calibration(cfg.cylinders), cfg.period_s
         self.x = np.full(6, start_stroke) + 0.001 * np.arange(6)
         self.v = np.zeros(6)
         self.tick = 0
+        self.silent_from = board_2_silent_from
 
     def open(self):
         return [{"board": b + 1} for b in range(3)]
@@ -53,19 +54,21 @@ class RateLimitedPlant(Backend):
         adc = self.cal.m_to_counts(self.x)
         fb = Feedback(self.cal.counts_to_m(adc), adc, counts, np.full(3, int(DioIn.VALVE_POWER_OK), dtype=np.int64),
                       np.zeros(3, np.int64), np.full(3, self.tick), np.full(3, self.tick * 10_000), np.zeros(3, np.int64))
+        if self.silent_from is not None and self.tick >= self.silent_from:
+            fb.link[1] = LinkError.MISS
         self.v += (0.02 * u - self.v) * 0.3
         self.x += self.v * self.dt
         self.tick += 1
         return fb
 
 
-def record(tmp_path, law="smc", strokes=None, stop_at=None, max_ticks=2000):
+def record(tmp_path, law="smc", strokes=None, stop_at=None, max_ticks=2000, board_2_silent_from=None):
     cfg = parse_config(CONFIG % (law, tmp_path))
     reference = configured_reference(cfg) if strokes is None else reference_from_strokes(cfg, strokes)
     core = ControlCore(cfg, reference, law)
     writer = open_run_log(cfg, controller=law)
     stop = (lambda: False) if stop_at is None else (lambda: core.row[1] >= stop_at - 1)
-    run_ticks(RateLimitedPlant(cfg), core, writer, FreeRunClock(), max_ticks, stop, StatusLine(False, stream=sys.stderr))
+    run_ticks(RateLimitedPlant(cfg, board_2_silent_from=board_2_silent_from), core, writer, FreeRunClock(), max_ticks, stop, StatusLine(False, stream=sys.stderr))
     return read_log(writer.close())
 
 
@@ -133,3 +136,13 @@ def test_csv_replay_checks_the_p_law(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "wrong.csv"), "--json"]) == 1
     assert main(["replay", str(p_law_csv(tmp_path / "smc.csv", 25.0, controller="smc"))]) == 2
     assert "only be replayed for the P controller" in capsys.readouterr().err
+
+
+def test_run_ending_in_a_comms_fault_replays(tmp_path):
+    from controller.safety import State
+
+    log = record(tmp_path, board_2_silent_from=120)
+    assert log.column("state")[-1] == State.FAULT and np.any(log.column("link_2") != 0)
+    result = replay(log)
+    assert result.mismatches == 0 and result.first_state_difference is None
+    assert replay(log, {"safety": {"comms_miss_limit": 5}}).first_state_difference is not None
