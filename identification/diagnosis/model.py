@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.signal import lfilter
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
@@ -145,7 +146,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         x = x + 0.5 * width * ws.last_direction[:, ws.index[:, 0]]
     if tau_p is not None:
         w = pressure_lag_start(ws, theta, u_eff_full=effective_input(ws, theta, None))
-        lag = np.exp(-ds / tau_p)
+        coef_e, coef_r = lag_coefficients(be[:, 0], tau_p[:, 0], ds), lag_coefficients(br[:, 0], tau_p[:, 0], ds)
     out = np.empty_like(ws.y)
     for h in range(ws.horizon):
         ue = u_eff[:, :, h]
@@ -160,11 +161,10 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
                          + null_slope * (x - MID_STROKE_M))
             b = np.where(expanding, be, br)
             if tau_p is not None:
-                target = drive - b * v
-                w_new = target + (w - target) * lag
-                v_new = v + 0.5 * ds * (w + w_new)
-                x = x + 0.5 * ds * (v + v_new)
-                v, w = v_new, w_new
+                phi = [np.where(expanding, ce, cr) for ce, cr in zip(coef_e, coef_r)]
+                x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * drive,
+                           phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * drive,
+                           phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * drive)
                 continue
             decay = np.where(expanding, decay_e, decay_r)
             if coulomb is not None:
@@ -203,6 +203,17 @@ def lagged_state(signal: np.ndarray, tau: np.ndarray, dt: float, segment_start: 
     return out
 
 
+def lag_coefficients(b: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
+    """Exact step of x' = v, v' = w, tau w' = drive - b v - w: 9 transition and 3 input coefficients, (C, 1) each."""
+    out = np.empty((12, len(b)))
+    for c, (bc, tc) in enumerate(zip(b, tau)):
+        system = np.zeros((4, 4))
+        system[0, 1], system[1, 2], system[2, 1], system[2, 2], system[2, 3] = 1.0, 1.0, -bc / tc, -1.0 / tc, 1.0 / tc
+        step = expm(system * ds)
+        out[:9, c], out[9:, c] = step[:3, :3].ravel(), step[:3, 3]
+    return [row[:, None] for row in out]
+
+
 def linear_step(x, v, drive, b, decay, ds):
     """Exact step of l'' = drive - b l' over ds with constant drive."""
     v_inf = drive / b
@@ -216,5 +227,5 @@ def friction_step(x, v, drive, b, decay, ds, coulomb, breakaway):
     direction = np.where(moving, np.sign(v), np.sign(drive))
     stuck = ~moving & (np.abs(drive) <= breakaway)
     x_new, v_new = linear_step(x, v, drive - coulomb * direction, b, decay, ds)
-    stopped = stuck | (moving & (v_new * direction < 0))
+    stopped = stuck | (moving & (v_new * direction < 0) & (np.abs(drive) <= breakaway))
     return np.where(stuck, x, x_new), np.where(stopped, 0.0, v_new)

@@ -1,0 +1,83 @@
+"""Fast checks of the diagnosis building blocks: timing convention, delay interpolation, noise floor, patch schema."""
+from __future__ import annotations
+
+import numpy as np
+
+from identification.diagnosis.data import LogArrays
+from identification.diagnosis.engine import default_start
+from identification.diagnosis.model import CANDIDATES, delayed, simulate
+from identification.diagnosis.patch import patch_dict, to_toml
+from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
+from rig.config import merge_tables, parse_config
+
+
+def nominal_log(n=3000, seed=0, noise=2e-5, delay_ticks=1):
+    """A P loop on the nominal model (one parameter set), 0.2 ms steps, logged the docs/timing.md way."""
+    rng = np.random.default_rng(seed)
+    a, b, kp, dt = 9.0, 21.0, 25.0, 0.01
+    t = np.arange(n) * dt
+    ref = 0.15 + 0.01 * np.sin(2 * np.pi * 0.7 * t) + 0.005 * np.sin(2 * np.pi * 2.3 * t + 1)
+    x, v, held = 0.15, 0.0, [0.0] * delay_ticks
+    pos, u = np.empty(n), np.empty(n)
+    for k in range(n):
+        pos[k] = x + rng.normal(0, noise)
+        u[k] = kp * (ref[k] - pos[k])
+        applied = held[0]
+        for _ in range(50):  # fine explicit steps, so integration error stays far below the noise
+            v += 0.0002 * (a * applied - b * v)
+            x += 0.0002 * v
+        held = held[1:] + [u[k]]
+    return LogArrays("synthetic", 100.0, ref[None], pos[None], u[None], delay_ticks, "p", kp, (1,))
+
+
+def test_applied_command_is_one_tick_late():
+    log = nominal_log(50)
+    applied = log.applied_u()
+    assert applied[0, 0] == 0.0 and np.allclose(applied[0, 1:], log.u[0, :-1])
+
+
+def test_fractional_delay_interpolates_between_ticks():
+    u = np.arange(10.0)[None, :]
+    out = delayed(u, np.array([1.25]), np.zeros(10, int))
+    assert np.allclose(out[0, 3:], np.arange(3, 10) - 1.25)
+
+
+def test_nominal_model_predicts_its_own_loop_at_the_noise_floor():
+    log = nominal_log()
+    ws = build_windows([log], 40, 10)
+    ws.direction_rule = "spool"
+    theta = np.array([[9.0, 9.0, 21.0, 21.0, 0.0, 0.0]])
+    err = simulate(ws, theta, None) - ws.y
+    floor = window_floor(measurement_sigma([log]), np.array([21.0]), 40, 0.01)
+    assert np.sqrt(np.mean(err**2)) < 1.3 * floor[0]
+    wrong = theta * [[0.8, 0.8, 1, 1, 1, 1]]
+    assert np.sqrt(np.mean((simulate(ws, wrong, None) - ws.y) ** 2)) > 3 * floor[0]
+
+
+def test_noise_sigma_recovered_from_the_positions():
+    log = nominal_log(noise=5e-5)
+    assert abs(measurement_sigma([log])[0] - 5e-5) < 1e-5
+
+
+def test_every_candidate_reduces_to_the_nominal_at_its_neutral_parameters():
+    log = nominal_log(1000)
+    ws = build_windows([log], 30, 20)
+    nominal = simulate(ws, default_start(1), None)
+    neutral = {"friction": (0.0, 1.0), "deadband": (0.0, 0.0), "valve_dynamics": (1e-6,), "delay": (0.0,),
+               "compressibility": (1e-6,), "saturation": (10.0, 10.0), "backlash": (0.0,), "load_bias": (0.0,)}
+    for name, params in neutral.items():
+        theta = np.c_[default_start(1), np.array([params])]
+        assert np.allclose(simulate(ws, theta, CANDIDATES[name]), nominal, atol=2e-6), name
+
+
+def test_patch_for_every_effect_is_valid_sim_config():
+    nominal = np.array([[9.5, 7.0, 21.5, 21.0, 0.0, 0.0], [9.4, 7.1, 21.3, 20.9, 0.0, 0.0]])
+    fitted = {"friction": (2.0, 1.4), "deadband": (0.1, 0.2), "valve_dynamics": (0.01,), "delay": (0.012,),
+              "compressibility": (0.01,), "saturation": (0.3, 10.0), "backlash": (0.0008,), "load_bias": (-1.2,)}
+    for name in CANDIDATES:
+        patch = patch_dict(name, [2, 5], np.c_[nominal, np.tile(fitted[name], (2, 1))])
+        text = to_toml(patch, "test")
+        cfg = parse_config(text, "sim_patch.toml")
+        assert getattr(cfg.sim.effects, name).cylinders == (2, 5)
+        merged = parse_config("", "base", merge_tables({"sim": {"seed": 3}}, patch))
+        assert merged.sim.seed == 3
