@@ -62,6 +62,10 @@ def run(args) -> int:
         if raw is not None:
             summary.update(raw_frames=raw.frames, raw_mismatches=raw.mismatches,
                            wire_frames=wire.frames_written, wire_mismatches=wire.mismatches)
+        if result.mismatches or (raw is not None and (raw.mismatches or wire.mismatches)):
+            print_report(log, result, sys.stderr)  # stdout stays one JSON line; the details go to stderr
+            if raw is not None:
+                print_raw_report(args.raw, raw, wire, sys.stderr)
         print_json(summary)
     else:
         print_report(log, result)
