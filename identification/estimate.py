@@ -164,13 +164,21 @@ def fit_span(layout: SignalLayout, n: int, rate_hz: float) -> tuple[int, int, in
 
 def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, method: str = DEFAULT_METHOD,
                     cylinders: list[int] | None = None, period_samples: int | None = None,
-                    lead_in_samples: int | None = None, window_s: float = 7.0) -> list[CylinderEstimate]:
-    """Estimates for every column of (n, c) arrays; cylinders labels the columns (default 1..c)."""
+                    lead_in_samples: int | None = None, window_s: float = 7.0,
+                    valid: np.ndarray | None = None) -> list[CylinderEstimate]:
+    """Estimates for every column of (n, c) arrays; cylinders labels the columns (default 1..c).
+
+    valid (n, c) bool: False where the position is not a fresh sample (the board's reply was missed);
+    those rows are left out of the fit and their positions interpolated for the model's input.
+    """
     if method not in METHODS:
         raise EstimateError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if kp <= 0:
         raise EstimateError(f"kp_v_per_m = {kp}: the P gain of the identification run must be positive")
     t, ref, pos, u, dt = check_arrays(t, ref, pos, u)
+    if valid is not None:
+        valid = np.asarray(valid, bool).reshape(pos.shape)
+        pos = fill_invalid(t, pos, valid)
     rate = 1.0 / dt
     grid = TickGrid(np.rint((t - t[0]) / dt).astype(np.int64), dt)
     ref_raw, pos_raw = ref, pos
@@ -195,7 +203,8 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         steps = grid.row_steps()
         steps = steps if np.isscalar(steps) else steps[start:end]
         problem = problem_from_record(loop_input(ref_raw, pos_raw, u, kp)[:, cols], pos_raw[:, cols],
-                                      None if u is None else u[:, cols], kp, steps, command_delay_ticks, start, score_from, end)
+                                      None if u is None else u[:, cols], kp, steps, command_delay_ticks, start, score_from, end,
+                                      None if valid is None else valid[:, cols])
         if method == "oe":
             fit = fit_oe(problem, init[cols])
             params, stds, model, rms = fit.params, fit.stds, fit.model_pos, fit.rms_m
@@ -209,6 +218,16 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             w = layouts[c].window
             est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
             out[c] = est
+    return out
+
+
+def fill_invalid(t: np.ndarray, pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Positions with the rows that are not fresh samples replaced by interpolation in time."""
+    out = pos.copy()
+    for j in range(pos.shape[1]):
+        good = valid[:, j]
+        if not good.all() and good.sum() >= 2:
+            out[~good, j] = np.interp(t[~good], t[good], pos[good, j])
     return out
 
 

@@ -35,6 +35,7 @@ class OeProblem:
     dt: float | np.ndarray  # tick, or per-row durations when the loop skipped ticks
     delay: int
     score_from: int  # index into the span
+    weight: np.ndarray | None = None  # (c, n) 1 where the position is a fresh sample, 0 where the board missed
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class OeFit:
 
 
 def problem_from_record(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, kp: float, dt: float, delay: int,
-                        start: int, score_from: int, end: int) -> OeProblem:
+                        start: int, score_from: int, end: int, valid: np.ndarray | None = None) -> OeProblem:
     """Cut (n, c) record arrays to the span and work out the commands pending at its start."""
     ref_s = np.ascontiguousarray(ref[start:end].T)
     pos_s = np.ascontiguousarray(pos[start:end].T)
@@ -61,7 +62,8 @@ def problem_from_record(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, 
         else:
             safe = np.clip(idx, 0, None)
             u_before = (kp * (ref[safe] - pos[safe])).T.copy()
-    return OeProblem(ref_s, pos_s, u_before, kp, dt, delay, score_from - start)
+    weight = None if valid is None else np.ascontiguousarray(valid[start:end].T, dtype=float)
+    return OeProblem(ref_s, pos_s, u_before, kp, dt, delay, score_from - start, weight)
 
 
 def simulate(problem: OeProblem, params: np.ndarray) -> np.ndarray:
@@ -88,6 +90,7 @@ def fit_one(problem: OeProblem, c: int, init: np.ndarray, max_evaluations: int):
                     None if problem.u_before is None else problem.u_before[c:c + 1],
                     problem.kp, problem.dt, problem.delay, problem.score_from)
     measured = one.pos[0, one.score_from:]
+    weight = np.ones(len(measured)) if problem.weight is None else problem.weight[c, one.score_from:]
     steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
     cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -100,13 +103,15 @@ def fit_one(problem: OeProblem, c: int, init: np.ndarray, max_evaluations: int):
             whole = simulate(one, batch)
             sim = whole[:, one.score_from:]
             cache.clear()
-            cache[key] = (sim[0] - measured, ((sim[1:] - sim[:1]) / steps[:, None]).T, whole[0])
+            cache[key] = ((sim[0] - measured) * weight, ((sim[1:] - sim[:1]) * weight / steps[:, None]).T, whole[0])
         return cache[key]
 
     x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9)
     result = least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1], bounds=(LOWER, UPPER),
                            x_scale="jac", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
     residual, jac, model = evaluate(result.x)
+    used = weight > 0
+    residual, jac = residual[used], jac[used]
     return result.x, parameter_std(residual, jac.T), model, float(np.sqrt(np.mean(residual**2))), int(result.nfev)
 
 

@@ -85,6 +85,7 @@ class LogArrays:
     period: int | None
     lead_in: int | None
     source: str
+    valid: np.ndarray | None = None  # (n, c) fresh samples
 
 
 def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | None) -> LogArrays:
@@ -125,7 +126,19 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
     pos = np.column_stack([log.pos(c)[rows] for c in chosen])
     u = np.column_stack([log.u(c)[rows] for c in chosen]) if all(log.has(f"u_{c}") for c in chosen) else None
     return LogArrays(t, ref, pos, u, chosen, float(kp), log.command_delay_ticks,
-                     None if period is None else int(period), None if lead_in is None else int(lead_in), str(log.path))
+                     None if period is None else int(period), None if lead_in is None else int(lead_in), str(log.path),
+                     fresh_samples(log, chosen, rows, cfg))
+
+
+def fresh_samples(log, cylinders: list[int], rows: slice, cfg: RigConfig | None) -> np.ndarray | None:
+    """(n, c) True where the cylinder's board replied in that tick (link OK); None when the log has no link columns."""
+    from rig.config import parse_config
+
+    boards = (cfg or parse_config("", "<defaults>")).boards.board
+    board_of = {c: i + 1 for i, b in enumerate(boards) for c in b.cylinders}
+    if not all(log.has(f"link_{board_of[c]}") for c in cylinders):
+        return None
+    return np.column_stack([log.column(f"link_{board_of[c]}")[rows] == 0 for c in cylinders])
 
 
 def main_rows(log) -> slice:
@@ -148,7 +161,7 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
              f"(method {method}, Kp {arrays.kp:g} V/m, command delay {arrays.delay} tick(s))")
     started = time.perf_counter()
     estimates = identify_record(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.delay, method,
-                                arrays.cylinders, arrays.period, arrays.lead_in, cfg.identification.window_s)
+                                arrays.cylinders, arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
     progress(f"estimated in {time.perf_counter() - started:.2f} s")
     mismatch = law_mismatch_v(arrays.ref, arrays.pos, arrays.u, arrays.kp)
     if mismatch is not None and np.max(mismatch) > 1e-3:
