@@ -161,7 +161,8 @@ class BoardSetBackend(Backend):
     # --- open sequence ---------------------------------------------------------------------
     def _open_board(self, i: int) -> dict:
         bid = self.board_ids[i]
-        ident = self._request(i, MsgType.IDENTIFY, {}, MsgType.IDENTIFY_REPLY)
+        patience = max(self.boards.config_retries, int(self.boards.open_timeout_s / self.boards.config_reply_timeout_s))
+        ident = self._request(i, MsgType.IDENTIFY, {}, MsgType.IDENTIFY_REPLY, attempts=patience)  # a board may still boot
         if ident is None:
             raise BackendError(f"board {bid}: no answer to identify over {self.transport_name} ({self._where(i)})")
         self._check_identity(i, ident.values)
@@ -202,9 +203,9 @@ class BoardSetBackend(Backend):
         if problems:
             raise BackendError(f"board {bid} ({self._where(i)}): " + "; ".join(problems))
 
-    def _request(self, i: int, mtype: MsgType, values: dict, reply_type: MsgType) -> Message | None:
+    def _request(self, i: int, mtype: MsgType, values: dict, reply_type: MsgType, attempts: int = 0) -> Message | None:
         """Acknowledged message: send, wait for the matching reply, retry; None if never answered."""
-        for _attempt in range(self.boards.config_retries):
+        for _attempt in range(attempts or self.boards.config_retries):
             seq = self._next_seq()
             if not self._send(i, mtype, dict(values, seq=seq)):
                 if self.disconnected[i]:

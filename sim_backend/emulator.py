@@ -39,7 +39,22 @@ class EmulatedRig:
         self.cal = Calibration(cfg.cylinders)
         self.dac_counts = np.full(6, self.cal.zero_volt_counts, dtype=np.int64)
         self.extra_dio_in = 0  # bits forced on every board's inputs (fault injection: e-stop)
+        self._dio_steps = -1
+        self._dio = np.zeros(N_BOARDS, dtype=int)
         plant.set_dac_counts(self.dac_counts)
+
+    def warm_up(self, now: float) -> None:
+        """Run every plant call once (JIT compilation, first allocations), then restart the clock at `now`.
+
+        Without it the first command after start-up stalls the boards for tens of milliseconds.
+        """
+        for _ in range(2):
+            self.plant.set_dac_counts(self.dac_counts.copy())
+            self.plant.advance(self.dt_s)
+            self.plant.adc_counts()
+            self.plant.dio_in()
+            self.steps += 1
+        self.t0 = now - self.steps * self.dt_s
 
     def sync(self, now: float) -> None:
         """Advance the plant to `now` in whole steps of dt (never backwards, never partial)."""
@@ -55,7 +70,11 @@ class EmulatedRig:
         return [int(c) for c in counts], rail
 
     def dio_in(self, index: int) -> int:
-        return (int(np.asarray(self.plant.dio_in())[index]) | self.extra_dio_in) & 0xF
+        """Digital inputs of board `index`, read from the plant once per integration step."""
+        if self._dio_steps != self.steps:
+            self._dio = np.asarray(self.plant.dio_in()).astype(int)
+            self._dio_steps = self.steps
+        return (int(self._dio[index]) | self.extra_dio_in) & 0xF
 
     def apply(self, cylinders, counts) -> None:
         self.dac_counts[list(cylinders)] = counts
@@ -186,6 +205,9 @@ class BoardEmulator:
         self.commands_received = 0
         self.max_loop_gap_s = 0.0
         self.stalls = 0
+
+    def warm_up(self) -> None:
+        self.rig.warm_up(self.clock())
 
     def step(self, wait_s: float = IDLE_WAIT_S) -> None:
         for board_id, msg in self.transport.receive(wait_s):

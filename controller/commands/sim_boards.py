@@ -1,6 +1,7 @@
 """`platformd sim-boards --config C`: run the three emulated boards (ptys or CAN) for hardware-in-the-loop runs."""
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -43,10 +44,13 @@ def run(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    if ports_file:
+    achieved = _enter_realtime() if not args.no_realtime else {}
+    emulator.warm_up()
+    gc.collect()
+    gc.freeze()  # numba & co. leave ~10^5 objects: a full collection of them stalls the boards for tens of ms
+    if ports_file:  # only now: the boards answer from the moment the host can find them
         write_ports_file(ports_file, entry)
     started = time.monotonic()
-    achieved = _enter_realtime() if not args.no_realtime else {}
     try:
         emulator.run(stop, args.duration)
     finally:

@@ -90,11 +90,15 @@ def test_estop_latches_until_released_and_cleared(board):
     fw, rig, plant, clock = board
     fw.handle(command(1), clock())
     plant.estop = True
+    clock.t += 0.001
+    rig.sync(clock())  # inputs are read once per plant step
     report = only(fw.poll(clock()), MsgType.FAULT_REPORT)
     assert report["fault_code"] == FaultCode.ESTOP
     ack = only(fw.handle(Message(1, MsgType.CLEAR_FAULT, {"seq": 2}), clock()), MsgType.CLEAR_FAULT_ACK)
     assert ack["status"] & BoardStatus.ESTOP_LATCHED  # cause still present: clear refused
     plant.estop = False
+    clock.t += 0.001
+    rig.sync(clock())
     ack = only(fw.handle(Message(1, MsgType.CLEAR_FAULT, {"seq": 3}), clock()), MsgType.CLEAR_FAULT_ACK)
     assert ack["status"] == 0
 

@@ -1,0 +1,118 @@
+"""Hardware-in-the-loop: `platformd sim-boards` in its own process, the host over the real serial / CAN code path.
+
+Uses the shipped config/hil-serial.toml and config/hil-can.toml unchanged (both processes run in a
+temporary working directory, where the ports file and run logs land).
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hal.backend import Command, DioOut
+from hal.factory import make_backend
+from rig.config import load_config
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = {"serial": ROOT / "config" / "hil-serial.toml", "can": ROOT / "config" / "hil-can.toml"}
+
+
+def platformd(*args, cwd):
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.Popen(
+        [sys.executable, "-m", "controller.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def start_boards(config, tmp_path, *extra):
+    """sim-boards on `config`, returned once its ports file exists."""
+    boards = platformd("sim-boards", "--config", str(config), "--duration", "60", *extra, cwd=tmp_path)
+    ports_file = tmp_path / load_config(config).boards.ports_file
+    deadline = time.monotonic() + 60
+    while not ports_file.exists():
+        assert boards.poll() is None, boards.communicate()[1]
+        assert time.monotonic() < deadline, "sim-boards did not write its ports file"
+        time.sleep(0.05)
+    return boards, ports_file
+
+
+@pytest.fixture(params=["serial", "can"])
+def hil(request, tmp_path, monkeypatch):
+    """(config, sim-boards process with the physical plant) with the emulated boards up."""
+    config = CONFIGS[request.param]
+    boards, ports_file = start_boards(config, tmp_path)
+    yield config, boards
+    err = stop(boards)
+    assert boards.returncode == 0, err
+    assert not ports_file.exists()  # removed on exit
+
+
+@pytest.fixture(params=["serial", "can"])
+def hil_integrator(request, tmp_path, monkeypatch):
+    """As `hil`, with the simple integrator plant: the transport under test, not the physics."""
+    config = CONFIGS[request.param]
+    boards, _ports_file = start_boards(config, tmp_path, "--plant", "integrator")
+    monkeypatch.chdir(tmp_path)
+    yield config, boards
+    err = stop(boards)
+    assert boards.returncode == 0, err
+
+
+def stop(boards) -> str:
+    """Terminate sim-boards (once) and return its stderr."""
+    if not hasattr(boards, "stderr_text"):
+        boards.terminate()
+        boards.stderr_text = boards.communicate(timeout=10)[1]
+    return boards.stderr_text
+
+
+def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
+    """A small P loop through make_backend: bounded tracking, every reply arrives, none damaged."""
+    config, _boards = hil_integrator
+    cfg = load_config(config)
+    backend = make_backend(cfg)
+    backend.open()
+    period, ticks, kp = cfg.period_s, 300, 200.0  # integrator plant: 0.02 m/s per V -> 4 rad/s loop
+    cmd = Command(dio_out=np.full(3, int(DioOut.VALVE_ENABLE | DioOut.PUMP_ENABLE), dtype=np.uint8))
+    errors = []
+    start_m = None
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        fb = backend.exchange(cmd)
+        if start_m is None and fb.all_ok:
+            start_m = fb.position_m.copy()
+        if start_m is None:
+            continue
+        ref = start_m + 0.005 * np.sin(2 * np.pi * 0.5 * k * period) * min(1.0, k / 50)
+        cmd.valve_v = np.clip(kp * (ref - fb.position_m), -cfg.cylinders.valve_limit_v, cfg.cylinders.valve_limit_v)
+        if k >= 50:
+            errors.append(ref - fb.position_m)
+        time.sleep(max(0.0, t0 + (k + 1) * period - time.perf_counter()))
+    stats = backend.link_stats()
+    backend.close()
+    worst_mm = 1e3 * np.max(np.abs(errors))
+    assert worst_mm < 5.0, f"tracking error {worst_mm:.2f} mm"
+    for name, s in stats.items():
+        assert s["crc_errors"] == 0, name
+        assert s["frames_received"] >= s["frames_sent"] - 1, (name, s)  # late perhaps, lost never
+        assert s["misses"] <= ticks // 10, (name, s)  # late replies happen when this unprivileged test loop is descheduled
+        assert s["rtt_us"]["p50"] < 4000, (name, s)
+
+
+def test_unchanged_main_job_runs_over_hil(hil, tmp_path):
+    """`platformd --config config/hil-*.toml --duration 3 --summary-json s.json` against sim-boards."""
+    config, boards = hil
+    host = platformd("--config", str(config), "--duration", "3", "--summary-json", "s.json", cwd=tmp_path)
+    out, err = host.communicate(timeout=120)
+    assert host.returncode == 0, err[-2000:] + "\n--- sim-boards:\n" + stop(boards)[-2000:]
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["final_state"] != "FAULT" and summary["faults"] == []  # --duration stops it mid-trajectory
+    assert summary["ticks"] >= 250
+    assert set(summary["link"]) == {"board1", "board2", "board3"}
+    for s in summary["link"].values():
+        assert s["crc_errors"] == 0 and s["frames_received"] >= s["frames_sent"] - 1
+    assert max(summary["tracking_error_mm"]["max"]) < 20
