@@ -25,7 +25,7 @@ import numpy as np
 
 from identification.compress import PulseResponse, compress
 from identification.layout import LayoutError, SignalLayout, find_layout
-from identification.oe import OeProblem, fit_oe, problem_from_record, simulate
+from identification.oe import fit_oe, problem_from_record, simulate
 from identification.paper_fit import PaperFit, paper_fit
 from identification.preprocess import SplitResponse, preprocess
 from rig.errors import UserError

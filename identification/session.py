@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import structlog
 
 from identification.estimate import identify_record, law_mismatch_v, result_document
 from identification.signals import IdentifyReference, SignalSpec, identify_reference
@@ -19,6 +20,7 @@ from rig.config import RigConfig
 from rig.errors import RuntimeFault, UserError
 
 SEGMENT_MAIN = 2
+events = structlog.get_logger("identification")
 
 
 class IdentifyError(UserError):
@@ -179,4 +181,7 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     pos = {c: arrays.pos[:, i] for i, c in enumerate(arrays.cylinders)}
     report = write_report(out, doc, estimates, arrays.t, ref, pos, arrays.kp, dt, arrays.delay, arrays.source)
     progress(f"wrote {report}")
+    events.info("identify.result", method=method, cylinders=arrays.cylinders, source=arrays.source, out=str(out),
+             wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
+             fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])
     return doc

@@ -2,7 +2,6 @@
 import contextlib
 import io
 
-import numpy as np
 import pytest
 
 from controller.offline import run_offline
