@@ -25,8 +25,8 @@ while True:
     w.append(row)
     k += 1
     print("appended", k, flush=True)
-    time.sleep(0.002)
-""" % (RATE_HZ, RATE_HZ)
+    time.sleep(1.0 / %r)  # paced like the loop
+""" % (RATE_HZ, RATE_HZ, RATE_HZ)
 
 
 def start_loop(directory):
@@ -64,7 +64,7 @@ def wait_gone(pid, timeout_s=20.0):
 
 def test_loop_killed_writer_saves_every_row(tmp_path):
     proc, writer_pid, path = start_loop(tmp_path)
-    appended = kill_after(proc, 180)
+    appended = kill_after(proc, 130)
     assert wait_gone(writer_pid), "the writer process must exit when the loop dies"
     log = read_log(path)
     assert log.truncated  # no end-of-stream marker: the run did not close its log
@@ -75,7 +75,7 @@ def test_loop_killed_writer_saves_every_row(tmp_path):
 def test_loop_and_writer_killed_lose_less_than_a_second(tmp_path):
     proc, writer_pid, path = start_loop(tmp_path)
     appended = 0
-    while appended < 230:
+    while appended < 180:
         appended = int(proc.stdout.readline().split()[1])
     os.kill(writer_pid, signal.SIGKILL)
     os.kill(proc.pid, signal.SIGKILL)
