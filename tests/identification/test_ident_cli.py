@@ -1,5 +1,6 @@
 """`platformd identify`: --from-log on a CSV another tool wrote, end to end on the sim, bad input -> exit 2."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -70,8 +71,17 @@ def test_identify_end_to_end_on_the_sim(tmp_path):
     (["identify", "--from-log", "/nonexistent/log.csv", "--out", "x"], "no such file"),
     (["identify", "--config", "config/sim.toml", "--cylinders", "1,7"], "--cylinders"),
     (["identify", "--out", "x"], "--config"),
+    (["identify", "--from-log", str(Path(__file__).resolve().parents[1] / "logs" / "sim-demo.arrows"), "--out", "x"], "P control"),
 ])
 def test_bad_input_exits_2(argv, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path) if argv[1] != "--config" else None
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_csv_without_kp_needs_a_config(tmp_path, capsys):
+    foreign_csv(tmp_path / "other.csv")
+    text = (tmp_path / "other.csv").read_text().replace("# controller: p\n# kp_v_per_m: 30\n", "")
+    (tmp_path / "anon.csv").write_text(text)
+    assert main(["identify", "--from-log", str(tmp_path / "anon.csv"), "--out", str(tmp_path / "o")]) == 2
+    assert "kp_v_per_m" in capsys.readouterr().err
