@@ -40,6 +40,8 @@ class EmulatedRig:
         self.dac_counts = np.full(6, self.cal.zero_volt_counts, dtype=np.int64)
         self.extra_dio_in = 0  # bits forced on every board's inputs (fault injection: e-stop)
         self._dio_steps = -1
+        self._adc_steps = -1
+        self._adc = np.zeros(6, dtype=np.int64)
         self._dio = np.zeros(N_BOARDS, dtype=int)
         plant.set_dac_counts(self.dac_counts)
 
@@ -65,7 +67,10 @@ class EmulatedRig:
 
     def adc(self, cylinders) -> tuple[list[int], bool]:
         """Quantised, range-limited ADC counts of the given cylinders and whether one sits at a rail."""
-        counts = np.clip(np.asarray(self.plant.adc_counts(), dtype=np.int64)[list(cylinders)], 0, self.cal.adc_full_scale)
+        if self._adc_steps != self.steps:  # the plant only changes at its steps: read it once per step
+            self._adc = np.clip(np.asarray(self.plant.adc_counts(), dtype=np.int64), 0, self.cal.adc_full_scale)
+            self._adc_steps = self.steps
+        counts = self._adc[list(cylinders)]
         rail = bool(np.any((counts == 0) | (counts == self.cal.adc_full_scale)))
         return [int(c) for c in counts], rail
 
@@ -94,10 +99,10 @@ class BoardFirmware:
         self.dac_bits = cfg.cylinders.dac_bits
         self.zero_counts = rig.cal.zero_volt_counts
         self.dac_full_scale = rig.cal.dac_full_scale
-        self.boot(now, latched=False)
+        self.boot(now)  # its FAULT_REPORT goes nowhere: no host listens yet
 
-    def boot(self, now: float, latched: bool) -> list[tuple[MsgType, dict]]:
-        """Power-on state; after a reset mid-run the outputs stay off until a clear-fault."""
+    def boot(self, now: float) -> list[tuple[MsgType, dict]]:
+        """Power-on (or reset) state: outputs off, BOARD_RESET latched until the host clears it."""
         self.boot_time = now
         self.watchdog_s = DEFAULT_WATCHDOG_MS / 1000
         self.armed = False
@@ -106,9 +111,7 @@ class BoardFirmware:
         self.dio_out = 0
         self.status = BoardStatus(0)
         self.rig.apply(self.cylinders, [self.zero_counts] * CHANNELS)
-        if latched:
-            return self._latch(BoardStatus.FAULT_LATCHED, FaultCode.BOARD_RESET, now)
-        return []
+        return self._latch(BoardStatus.FAULT_LATCHED, FaultCode.BOARD_RESET, now)
 
     def handle(self, msg: Message, now: float) -> list[tuple[MsgType, dict]]:
         handler = {
@@ -177,7 +180,8 @@ class BoardFirmware:
         self.status |= bits
         self.dio_out = 0
         self.rig.apply(self.cylinders, [self.zero_counts] * CHANNELS)
-        log.warning("emulated_board_fault", board=self.board_id, cause=code.name.lower())
+        if code != FaultCode.BOARD_RESET:
+            log.warning("emulated_board_fault", board=self.board_id, cause=code.name.lower())
         return [(MsgType.FAULT_REPORT, {
             "seq": self.last_seq, "fault_code": int(code), "status": int(self.status),
             "time_100us": self._board_time(now),
@@ -268,7 +272,7 @@ class BoardEmulator:
         for kind, board_id in self.faults.due_events(now):
             log.warning("emulator_fault_injected", kind=kind, board=board_id)
             if kind == "reset" and board_id in self.boards:
-                for reply in self.boards[board_id].boot(now, latched=True):
+                for reply in self.boards[board_id].boot(now):
                     self._emit(board_id, *reply, now)
             elif kind == "disconnect":
                 self.transport.disconnect(board_id)

@@ -24,6 +24,8 @@ def board():
     plant = IntegratorPlant(cfg)
     rig = EmulatedRig(cfg, plant, clock)
     fw = BoardFirmware(1, 0, (1, 2), rig, cfg, clock())
+    assert fw.status == BoardStatus.FAULT_LATCHED  # power-on: outputs off until the host clears
+    only(fw.handle(Message(1, MsgType.CLEAR_FAULT, {"seq": 0}), clock()), MsgType.CLEAR_FAULT_ACK)
     return fw, rig, plant, clock
 
 
@@ -107,7 +109,7 @@ def test_reset_mid_run_restores_defaults_and_latches(board):
     fw, rig, _plant, clock = board
     fw.handle(Message(1, MsgType.CONFIGURE, {"seq": 1, "watchdog_ms": 100}), clock())
     fw.handle(command(2), clock())
-    report = only(fw.boot(clock(), latched=True), MsgType.FAULT_REPORT)
+    report = only(fw.boot(clock()), MsgType.FAULT_REPORT)
     assert report["fault_code"] == FaultCode.BOARD_RESET
     assert fw.watchdog_s == pytest.approx(0.030)
     assert rig.dac_counts[:2].tolist() == [rig.cal.zero_volt_counts] * 2

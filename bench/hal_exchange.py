@@ -1,0 +1,134 @@
+"""Benchmark: one tick's exchange with three emulated boards, over pseudo-terminals and over CAN (slcan on a pty).
+
+Starts `platformd sim-boards` as its own process (as in a HIL run), then times backend.exchange()
+at the control rate. Goal: serial-over-pty p99 <= 2 ms. Prints a table; the last line is one JSON object.
+
+    python bench/hal_exchange.py [--ticks 500] [--plant sim|integrator]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from controller.realtime import enter_realtime, leave_realtime  # noqa: E402
+from hal.backend import Command, DioOut, LinkError  # noqa: E402
+from hal.factory import make_backend  # noqa: E402
+from hal.protocol import MsgType, frame_length  # noqa: E402
+from rig.config import load_config  # noqa: E402
+
+GOAL_P99_US = 2000.0
+CONFIGS = {"serial_pty": ROOT / "config" / "hil-serial.toml", "can_slcan": ROOT / "config" / "hil-can.toml"}
+
+
+def start_boards(config: Path, workdir: Path, plant: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "controller.cli", "sim-boards", "--config", str(config), "--plant", plant, "--duration", "300"],
+        cwd=workdir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    ports_file = workdir / load_config(config).boards.ports_file
+    deadline = time.monotonic() + 60
+    while not ports_file.exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise SystemExit(f"sim-boards did not start: {proc.communicate()[1]}")
+        time.sleep(0.05)
+    return proc
+
+
+def measure(config: Path, ticks: int, workdir: Path) -> dict:
+    cfg = load_config(config)
+    os.chdir(workdir)
+    backend = make_backend(cfg)
+    backend.open()
+    cmd = Command(valve_v=np.zeros(6), dio_out=np.full(3, int(DioOut.VALVE_ENABLE), dtype=np.uint8))
+    durations = np.zeros(ticks)
+    not_ok = 0
+    achieved = enter_realtime(cfg.controller.cpu)
+    try:
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            start = time.perf_counter()
+            fb = backend.exchange(cmd)
+            durations[k] = time.perf_counter() - start
+            not_ok += int(np.any(fb.link != LinkError.OK))
+            if k % 100 == 0:
+                print(f"  {config.stem}: tick {k}/{ticks}", file=sys.stderr)
+            time.sleep(max(0.0, t0 + (k + 1) * cfg.period_s - time.perf_counter()))
+    finally:
+        leave_realtime()
+        stats = backend.link_stats()
+        backend.close()
+    us = durations * 1e6
+    return {
+        "ticks": ticks,
+        "p50_us": round(float(np.percentile(us, 50)), 1),
+        "p99_us": round(float(np.percentile(us, 99)), 1),
+        "max_us": round(float(us.max()), 1),
+        "ticks_not_all_ok": not_ok,
+        "misses": sum(s["misses"] for s in stats.values()),
+        "late_replies": sum(s["late_replies"] for s in stats.values()),
+        "crc_errors": sum(s["crc_errors"] for s in stats.values()),
+        "sched_fifo": bool(achieved.get("sched_fifo")),
+    }
+
+
+def wire_budget_us(baud: int) -> dict:
+    """Time on a real 8N1 line (ptys do not emulate the baud rate): 10 bit times per byte."""
+    byte_us = 10 / baud * 1e6
+    cmd, fb = frame_length(MsgType.COMMAND), frame_length(MsgType.FEEDBACK)
+    return {"command_bytes": cmd, "feedback_bytes": fb, "round_trip_wire_us": round((cmd + fb) * byte_us, 1)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=500, help="exchanges per transport (at the control rate)")
+    parser.add_argument("--plant", choices=("sim", "integrator"), default="sim", help="plant behind the emulated boards")
+    args = parser.parse_args()
+    results = {}
+    for name, config in CONFIGS.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            here = os.getcwd()
+            proc = start_boards(config, Path(tmp), args.plant)
+            try:
+                results[name] = measure(config, args.ticks, Path(tmp))
+            finally:
+                os.chdir(here)
+                proc.terminate()
+                proc.wait(timeout=10)
+    budget = wire_budget_us(load_config(CONFIGS["serial_pty"]).boards.baud)
+    print_table(results, budget)
+    out = {
+        "bench": "hal_exchange",
+        "plant": args.plant,
+        **results,
+        "wire_115200": budget,
+        "goal_p99_us": GOAL_P99_US,
+        "serial_goal_met": results["serial_pty"]["p99_us"] <= GOAL_P99_US,
+    }
+    print(json.dumps(out))
+    return 0
+
+
+def print_table(results: dict, budget: dict) -> None:
+    print(f"\none tick's exchange with three emulated boards (sim-boards in its own process), goal p99 <= {GOAL_P99_US:.0f} us")
+    print(f"{'transport':<11} {'ticks':>6} {'p50 us':>9} {'p99 us':>9} {'max us':>9} {'not ok':>7} {'misses':>7} {'late':>5} {'crc':>4} {'fifo':>5}")
+    for name, r in results.items():
+        print(f"{name:<11} {r['ticks']:>6} {r['p50_us']:>9.1f} {r['p99_us']:>9.1f} {r['max_us']:>9.1f} {r['ticks_not_all_ok']:>7} "
+              f"{r['misses']:>7} {r['late_replies']:>5} {r['crc_errors']:>4} {str(r['sched_fifo']):>5}")
+    print(f"real line at 115200 8N1: command {budget['command_bytes']} B + feedback {budget['feedback_bytes']} B "
+          f"= {budget['round_trip_wire_us']:.0f} us of wire time per board (boards on separate ports run in parallel)\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
