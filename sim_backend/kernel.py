@@ -345,6 +345,12 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
             M[a, b] += t_ab
             if b != a:
                 M[b, a] += t_ab
+    if ns == 6:
+        _all_stuck(M, A, t, bias, S, force, h, lam)
+        for a in range(6):
+            dy[6 + a] = h[a]
+        _pose_rates(q, nu, dy)
+        return
     cholesky_factor(M)
     cholesky_solve(M, t, h)  # h = nu'_0 (unconstrained)
     if ns > 0:
@@ -373,50 +379,25 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
 
 
 @njit
-def constrained_acceleration(M, rhs, A, bias, stuck, lam):
-    """nu' with stuck legs held at zero leg acceleration; their holding forces go to lam."""
-    ns = 0
+def _all_stuck(M, A, rhs, bias, S, work, nu_dot, lam):
+    """Every leg held: A nu' = -bias fixes nu'; the holding forces follow from A^T lam = M nu' - rhs."""
     for i in range(6):
-        lam[i] = 0.0
-        if stuck[i] != 0:
-            ns += 1
-    if ns == 0:
-        return solve(M, rhs)[:, 0]
-    B = np.empty((6, ns + 1))
-    idx = np.empty(ns, np.int64)
-    j = 0
-    for i in range(6):
-        if stuck[i] != 0:
-            idx[j] = i
-            for a in range(6):
-                B[a, j] = A[i, a]
-            j += 1
-    for a in range(6):
-        B[a, ns] = rhs[a, 0]
-    X = solve(M, B)  # M^-1 [A_S^T, rhs]
-    S = np.empty((ns, ns))
-    t = np.empty((ns, 1))
-    for p in range(ns):
-        i = idx[p]
-        acc0 = 0.0
+        work[i] = -bias[i]
         for a in range(6):
-            acc0 += A[i, a] * X[a, ns]
-        t[p, 0] = -bias[i] - acc0
-        for k in range(ns):
-            s = 0.0
-            for a in range(6):
-                s += A[i, a] * X[a, k]
-            S[p, k] = s
-    lam_s = solve(S, t)
-    out = np.empty(6)
+            S[i, a] = A[i, a]
+    solve_leading(S, work, 6)
     for a in range(6):
-        s = X[a, ns]
-        for k in range(ns):
-            s += X[a, k] * lam_s[k, 0]
-        out[a] = s
-    for p in range(ns):
-        lam[idx[p]] = lam_s[p, 0]
-    return out
+        nu_dot[a] = work[a]
+    for a in range(6):
+        s = -rhs[a]
+        for b in range(6):
+            s += M[a, b] * nu_dot[b]
+        work[a] = s
+        for i in range(6):
+            S[a, i] = A[i, a]
+    solve_leading(S, work, 6)
+    for i in range(6):
+        lam[i] = work[i]
 
 
 @njit
@@ -432,26 +413,48 @@ def _pose_rates(q, nu, dy):
 
 
 @njit
-def project_stuck(y, stuck, cp, gp, base, top):
-    """Remove the speed of stuck legs from nu (mass-orthogonal projection: an inelastic stop of those legs)."""
+def project_stuck(y, stuck, cp, gp, base, top, ws):
+    """Remove the speed of stuck legs from nu (mass-orthogonal projection: an inelastic stop of those legs).
+
+    dnu = M^-1 A_S^T mu with A_S (nu + dnu) = 0, M including the rods.
+    """
+    R, n, r, length, speed, bias, M, h, wrench, A, force, Y, S, t, idx = ws
     q = y[0:6]
-    nu = y[6:12].copy()
-    R, n, r, length, speed, bias = legs(q, nu, gp, base, top)
-    M, h, wrench = body_matrices(R, nu, gp)
-    A = wrench_matrix(n, r)
+    nu = y[6:12]
+    legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
+    body_into(R, nu, gp, M, h, wrench)
+    for i in range(6):
+        A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
+        A[i, 3], A[i, 4], A[i, 5] = _cross(r[i, 0], r[i, 1], r[i, 2], n[i, 0], n[i, 1], n[i, 2])
     for a in range(6):
-        for b in range(6):
-            t = 0.0
+        for b in range(a, 6):
+            t_ab = 0.0
             for i in range(6):
-                t += A[i, a] * cp[M_A, i] * A[i, b]
-            M[a, b] += t
-    lam = np.zeros(6)
-    # The velocity change dnu solves M dnu = A_S^T mu with A_S (nu + dnu) = 0: the same algebra as
-    # constrained_acceleration with rhs = 0 and "bias" = current leg speeds.
-    rhs = np.zeros((6, 1))
-    dnu = constrained_acceleration(M, rhs, A, speed, stuck, lam)
-    for a in range(6):
-        y[6 + a] += dnu[a]
+                t_ab += A[i, a] * cp[M_A, i] * A[i, b]
+            M[a, b] += t_ab
+            if b != a:
+                M[b, a] += t_ab
+    ns = 0
+    for i in range(6):
+        if stuck[i] != 0:
+            idx[ns] = i
+            ns += 1
+    if ns == 0:
+        return
+    cholesky_factor(M)
+    for p in range(ns):
+        cholesky_solve(M, A[idx[p]], Y[p])
+    for p in range(ns):
+        force[p] = -speed[idx[p]]
+        for k in range(ns):
+            s = 0.0
+            for a in range(6):
+                s += A[idx[p], a] * Y[k, a]
+            S[p, k] = s
+    solve_leading(S, force, ns)
+    for p in range(ns):
+        for a in range(6):
+            y[6 + a] += Y[p, a] * force[p]
 
 
 @njit
@@ -516,7 +519,7 @@ def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, d
         changed, project = discrete_events(y, uv, direction, slip_sign, stuck, speed, lam, cp, gp)
         if changed:
             if project:
-                project_stuck(y, stuck, cp, gp, base, top)
+                project_stuck(y, stuck, cp, gp, base, top, ws)
             derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
         _move_sensor(sensor, length, cp, gp)
         for j in range(NSTATE):

@@ -246,3 +246,14 @@ def test_a_diagnosis_patch_merges_onto_a_config():
         parse_config("[sim.effects.delay]\ncylinders = [3]\ndelay_s = [0.01, 0.02]\n", "patch.toml")
     with pytest.raises(ConfigError, match=r"sim.effects.friction.*7 is not a cylinder"):
         parse_config("[sim.effects.friction]\ncylinders = [7]\n", "patch.toml")
+
+
+def test_stiction_holds_below_breakaway_and_slips_above():
+    fric = {"friction": {"cylinders": ALL, "coulomb_n": 150.0, "static_n": 250.0}}
+    k_ksv = Plant(RigConfig()).hydraulics["k_ksv_expansion_n_per_v"]
+    below, above = 0.8 * 250.0 / k_ksv, 1.3 * 250.0 / k_ksv  # valve volts whose force is under / over F_s
+    _, held, _ = open_loop(plant_with(fric), lambda t: np.full(6, below), 0.3)
+    assert np.max(np.abs(held - held[0])) < 1e-9  # all six legs stuck: the platform does not move
+    plant = plant_with(fric)
+    _, slid, _ = open_loop(plant, lambda t: np.full(6, above), 0.3)
+    assert np.all(slid[-1] - slid[0] > 1e-3) and not plant.stuck.any()
