@@ -39,6 +39,7 @@ class EmulatedRig:
         self.cal = Calibration(cfg.cylinders)
         self.dac_counts = np.full(6, self.cal.zero_volt_counts, dtype=np.int64)
         self.extra_dio_in = 0  # bits forced on every board's inputs (fault injection: e-stop)
+        self.max_advance_s = 0.0  # longest single plant.advance call (diagnostics of emulator stalls)
         self._dio_steps = -1
         self._adc_steps = -1
         self._adc = np.zeros(6, dtype=np.int64)
@@ -62,8 +63,10 @@ class EmulatedRig:
         """Advance the plant to `now` in whole steps of dt (never backwards, never partial)."""
         due = int((now - self.t0) / self.dt_s) - self.steps
         if due > 0:
+            start = time.perf_counter()
             self.plant.advance(due * self.dt_s)
             self.steps += due
+            self.max_advance_s = max(self.max_advance_s, time.perf_counter() - start)
 
     def adc(self, cylinders) -> tuple[list[int], bool]:
         """Quantised, range-limited ADC counts of the given cylinders and whether one sits at a rail."""

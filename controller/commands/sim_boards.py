@@ -63,7 +63,8 @@ def run(args) -> int:
         transport.close()
     print(
         f"sim-boards: stopped after {time.monotonic() - started:.1f} s, {emulator.commands_received} commands, "
-        f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms, {emulator.stalls} stalls > 5 ms",
+        f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms, {emulator.stalls} stalls > 5 ms, "
+        f"longest plant advance {emulator.rig.max_advance_s * 1e3:.1f} ms",
         file=sys.stderr,
     )
     return 0
