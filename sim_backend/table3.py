@@ -1,7 +1,7 @@
 """Table 3 check of a plant: per cylinder, P-loop steps up and down (docs/timing.md loop), fitted by the
 nominal second-order model with the one-tick command delay and ZOH, giving (wn, zeta) per direction.
 
-    python -m sim_backend.table3 [--config FILE] [--cylinders 1,2] [--json]
+    python -m sim_backend.table3 [--config FILE] [--cylinders 1,2] [--one-at-a-time] [--plot steps.png] [--json]
 
 The fit models the loop exactly as it ran (u_k = Kp (ref_k - pos_k) applied over [t_{k+1}, t_{k+2})), so
 the (wn, zeta) it returns describe the delay-free Eq. (19) closed loop, i.e. the plant's M_TL, C_TL, K Ksv.
@@ -73,26 +73,61 @@ def fit_directions(records, kp: float, dt: float, start=(15.0, 0.7, 13.0, 0.8)) 
 def identify_table3(cfg: RigConfig, plant_factory, cylinders=range(6), step_m: float = STEP_M, together: bool = True) -> list[dict]:
     """Fitted (wn, zeta) per cylinder and direction of the plant built by plant_factory().
 
-    together=True steps the listed cylinders at once (as an identify run plays the test signal on all of
-    them: a heave about home); False steps one at a time while the others hold (platform coupling shows).
+    together=True steps all six cylinders at once (as an identify run plays the test signal on all of
+    them: a heave about home) and fits the listed ones; False steps each listed cylinder alone while the
+    others hold (the platform coupling shows).
     """
     kp, rate = cfg.controller.kp_v_per_m, cfg.controller.rate_hz
     plant = plant_factory()
     cylinders = list(cylinders)
-    if together:
-        up, down = (p_loop_step(plant, cylinders, s, kp, rate) for s in (+step_m, -step_m))
+    if together:  # all six step (a heave); the listed ones are fitted
+        up, down = (p_loop_step(plant, range(6), s, kp, rate) for s in (+step_m, -step_m))
     out = []
     for c in cylinders:
         if not together:
             up, down = (p_loop_step(plant, [c], s, kp, rate) for s in (+step_m, -step_m))
         records = [(up[0][:, c], up[1][:, c]), (down[0][:, c], down[1][:, c])]
         row = fit_directions(records, kp, 1.0 / rate)
+        row["records"] = records
         row["cylinder"] = c + 1
         out.append(row)
         print(f"cylinder {c + 1}: expansion wn {row['expansion']['wn']:.2f} zeta {row['expansion']['zeta']:.3f}   "
               f"retraction wn {row['retraction']['wn']:.2f} zeta {row['retraction']['zeta']:.3f}   rms {row['rms_m'] * 1e3:.3f} mm",
               file=sys.stderr)
     return out
+
+
+def plot_steps(rows: list[dict], kp: float, rate_hz: float, path: str) -> None:
+    """PNG: each cylinder's measured P-loop steps, the fitted model and the Table 3 model (same delayed loop)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    targets = table3_targets()
+    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 2.2 * len(rows)), squeeze=False, sharex=True)
+    for r, row in enumerate(rows):
+        tgt = targets[row["cylinder"] - 1]
+        for j, (ref, pos) in enumerate(row["records"]):
+            t = np.arange(len(pos)) / rate_hz
+            fit, _ = simulate_p_loop(row["expansion"]["wn"], row["expansion"]["zeta"], row["retraction"]["wn"], row["retraction"]["zeta"],
+                                     kp, ref, 1.0 / rate_hz, 1, x0=pos[0], bias_m_per_s2=row["bias_m_per_s2"][j])
+            paper, _ = simulate_p_loop(tgt["expansion"]["wn"], tgt["expansion"]["zeta"], tgt["retraction"]["wn"], tgt["retraction"]["zeta"],
+                                       kp, ref, 1.0 / rate_hz, 1, x0=pos[0])
+            ax = axes[r, j]
+            ax.plot(t, 1e3 * ref, color="0.6", lw=0.8, label="reference")
+            ax.plot(t, 1e3 * pos, ".", ms=2.5, label="plant (ADC)")
+            ax.plot(t, 1e3 * fit, lw=1.0, label="fit")
+            ax.plot(t, 1e3 * paper, "--", lw=1.0, label="Table 3 model")
+            d = ("expansion", "retraction")[j]
+            ax.set_title(f"cylinder {row['cylinder']} {d}: wn {row[d]['wn']:.2f} zeta {row[d]['zeta']:.3f}", fontsize=8)
+            ax.set_ylabel("stroke (mm)", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def table3_targets() -> list[dict]:
@@ -147,6 +182,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cylinders", default="1,2,3,4,5,6")
     parser.add_argument("--one-at-a-time", action="store_true", help="step each cylinder alone (others hold)")
     parser.add_argument("--calibrate", type=int, metavar="N", help="run N calibration iterations and print the rod parameters")
+    parser.add_argument("--plot", metavar="PNG", help="write the step responses and fits as a figure")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     from sim_backend.plant import Plant
@@ -157,8 +193,11 @@ def main(argv=None) -> int:
         return 0
     cylinders = [int(c) - 1 for c in args.cylinders.split(",")]
     rows = identify_table3(cfg, lambda: Plant(cfg), cylinders, together=not args.one_at_a_time)
+    if args.plot:
+        plot_steps(rows, cfg.controller.kp_v_per_m, cfg.controller.rate_hz, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
-        print(json.dumps(rows))
+        print(json.dumps([{k: v for k, v in row.items() if k != "records"} for row in rows]))
     return 0
 
 
