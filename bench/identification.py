@@ -119,14 +119,20 @@ def quiet_loop_events() -> None:
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
 
 
-def run_platform(cfg_path: Path) -> dict:
+def run_platform(cfg_path: Path, friction: bool) -> dict:
+    """`platformd identify` on the full simulated platform, with the shipped seal friction or without any effect."""
     from identification.session import run_identify
+    from rig.config import parse_config
 
-    cfg = load_config(cfg_path)
+    shipped = load_config(cfg_path)
+    overrides = None if friction else {"sim": {"effects": {"friction": {"cylinders": []}}}}
+    cfg = parse_config(cfg_path.read_text(), str(cfg_path), overrides)
+    assert friction or not cfg.sim.effects.enabled(), "the clean run must have no effect on"
     quiet_loop_events()
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(sys.stderr):
         out = Path(tmp)
-        print("platform: identify run on the full simulated platform (all six cylinders) ...", file=sys.stderr, flush=True)
+        what = "as shipped (seal friction on)" if friction else "without effects"
+        print(f"platform {what}: identify run on the full simulated platform (all six cylinders) ...", file=sys.stderr, flush=True)
         run_identify(cfg, (1, 2, 3, 4, 5, 6), out, "oe")
         log = next((out / "log").glob("*.arrows"))
         arrays = arrays_from_log(log, cfg, None)
@@ -134,9 +140,9 @@ def run_platform(cfg_path: Path) -> dict:
         for _ in range(3):
             started = time.perf_counter()
             est = identify_record(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.delay, "oe",
-                                  arrays.cylinders, arrays.period, arrays.lead_in)
+                                  arrays.cylinders, arrays.period, arrays.lead_in, valid=arrays.valid)
             timings.append(time.perf_counter() - started)
-    nominal = cfg.sim.nominal
+    nominal = shipped.sim.nominal
     per = []
     for e in est:
         i = e.cylinder - 1
@@ -146,12 +152,13 @@ def run_platform(cfg_path: Path) -> dict:
                     **{d: {"wn": getattr(e, d).wn, "zeta": getattr(e, d).zeta, "cal_wn": cal[d][0], "cal_zeta": cal[d][1],
                            "wn_err_pct": err_pct(getattr(e, d).wn, cal[d][0]), "zeta_err_pct": err_pct(getattr(e, d).zeta, cal[d][1])}
                        for d in ("expansion", "retraction")}})
-    return {"cylinders": per, "log_seconds": float(arrays.t[-1] - arrays.t[0]), "estimate_s_first": timings[0],
-            "estimate_s_best": min(timings)}
+    return {"friction": friction, "cylinders": per, "log_seconds": float(arrays.t[-1] - arrays.t[0]),
+            "estimate_s_first": timings[0], "estimate_s_best": min(timings)}
 
 
 def print_platform(p: dict) -> None:
-    print(f"\nFull simulated platform (config/sim.toml, 250 kg, all six cylinders excited together), oe vs [sim.nominal] (Table 3)")
+    what = "as shipped: seal friction on every rod, 20 um LVDT noise" if p["friction"] else "without effects (the calibration condition)"
+    print(f"\nFull simulated platform, config/sim.toml {what}; 250 kg, all six cylinders excited together; oe vs [sim.nominal] (Table 3)")
     print(f"{'cyl':<5}{'dir':<11}{'wn':>8}{'cal':>7}{'err%':>8}{'zeta':>8}{'cal':>6}{'err%':>8}{'fit rms mm':>12}")
     for c in p["cylinders"]:
         for d in ("expansion", "retraction"):
@@ -162,25 +169,32 @@ def print_platform(p: dict) -> None:
           f"best of 3 {p['estimate_s_best']:.2f} s (goal < 2 s)")
 
 
+def platform_summary(p: dict) -> dict:
+    errs = [(abs(c[d]["wn_err_pct"]), abs(c[d]["zeta_err_pct"])) for c in p["cylinders"] for d in ("expansion", "retraction")]
+    return {"max_abs_err_pct_vs_table3": {"wn": round(max(e[0] for e in errs), 2), "zeta": round(max(e[1] for e in errs), 2)},
+            "fit_rms_mm_max": round(max(c["fit_rms_m"] for c in p["cylinders"]) * 1e3, 4)}
+
+
 def main() -> int:
     cfg_path = ROOT / "config" / "sim.toml"
     cfg = load_config(cfg_path)
     rows, worst = run_table1(cfg)
     print_table1(rows, worst)
-    platform = run_platform(cfg_path)
-    print_platform(platform)
+    clean = run_platform(cfg_path, friction=False)
+    print_platform(clean)
+    shipped = run_platform(cfg_path, friction=True)
+    print_platform(shipped)
     goal = worst["oe"][0] <= GOAL_WN_PCT and worst["oe"][1] <= GOAL_ZETA_PCT
+    slowest = max(clean["estimate_s_first"], shipped["estimate_s_first"])
     summary = {
         "bench": "identification",
         "table1_worst_err_pct": {k: {"wn": round(v[0], 3), "zeta": round(v[1], 3)} for k, v in worst.items()},
         "oe_goal_met": bool(goal),
-        "platform_max_abs_err_pct_vs_table3": {
-            "wn": round(max(abs(c[d]["wn_err_pct"]) for c in platform["cylinders"] for d in ("expansion", "retraction")), 2),
-            "zeta": round(max(abs(c[d]["zeta_err_pct"]) for c in platform["cylinders"] for d in ("expansion", "retraction")), 2)},
-        "platform_fit_rms_mm_max": round(max(c["fit_rms_m"] for c in platform["cylinders"]) * 1e3, 4),
-        "estimate_6x2_s": round(platform["estimate_s_best"], 3),
-        "estimate_6x2_first_call_s": round(platform["estimate_s_first"], 3),
-        "speed_goal_met": platform["estimate_s_first"] < 2.0,
+        "platform_no_effects": platform_summary(clean),
+        "platform_shipped_friction": platform_summary(shipped),
+        "estimate_6x2_s": round(min(clean["estimate_s_best"], shipped["estimate_s_best"]), 3),
+        "estimate_6x2_first_call_s": round(slowest, 3),
+        "speed_goal_met": slowest < 2.0,
     }
     print(json.dumps(summary))
     return 0
