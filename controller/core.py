@@ -132,7 +132,10 @@ class ControlCore:
         if j >= 0 and sup.state in (State.RUNNING, State.STOPPING):
             seg = self.segment
             k = min(j + self.lookahead, seg.n_ticks - 1)
-            pos = self.estimator.pos + self.lookahead * self.dt * self.estimator.vel
+            if self.lookahead:
+                pos = self.estimator.pos + self.lookahead * self.dt * self.estimator.vel
+            else:  # P / PID act on the LVDT sample itself (u_k = Kp (ref_k - pos_k)); a missed board holds its estimate
+                pos = np.where(fresh, fb.position_m, self.estimator.pos)
             u, s, _ = self.law.compute(pos, self.estimator.vel, seg.stroke[k], seg.vel[k], seg.acc[k])
             u = sup.clamp(u, self.estimator.pos, self.estimator.vel)
             if self.segment_name == "main":

@@ -46,9 +46,10 @@ class LoopStats:
 class StatusLine:
     """One live status line, at most twice a second (overwritten in place on a terminal)."""
 
-    def __init__(self, enabled: bool, stream=sys.stderr):
-        self.enabled, self.stream = enabled, stream
-        self.tty = stream.isatty()
+    def __init__(self, enabled: bool, stream=None):
+        self.enabled = enabled
+        self.stream = stream if stream is not None else sys.stderr  # resolved now: a test may swap sys.stderr later
+        self.tty = bool(enabled and self.stream is not None and self.stream.isatty())
         self.last = 0.0
 
     def maybe(self, core: ControlCore, tick: int, stats: LoopStats, skipped: int) -> None:
