@@ -8,6 +8,7 @@ Goals (issue 3): full plant >= 100x, nominal >= 2000x. Last line: one JSON objec
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
@@ -43,8 +44,8 @@ def p_command(ref, counts, m_at_zero, m_per_count, kp, v_at_zero, v_per_count, d
         out[i] = int(min(max(np.rint((volts - v_at_zero) / v_per_count), 0.0), float(dac_full)))
 
 
-def run_loop(plant, seconds: float, kp: float = 25.0) -> tuple[float, np.ndarray]:
-    """Wall time of `seconds` of the P loop, and the ADC counts it produced."""
+def run_loop(plant, seconds: float, kp: float = 25.0) -> tuple[float, float, np.ndarray]:
+    """Wall and CPU time of `seconds` of the P loop, and the ADC counts it produced."""
     n = int(round(seconds * RATE_HZ))
     ref = reference(n)
     cal = plant.cal
@@ -54,6 +55,7 @@ def run_loop(plant, seconds: float, kp: float = 25.0) -> tuple[float, np.ndarray
     args = (cal.m_at_zero, cal.m_per_count, kp, cal.v_at_zero, cal.v_per_count, cal.dac_full_scale)
     p_command(ref[0], u_prev, *args, u_next)
     plant.warm_up()
+    cpu0 = time.process_time()
     start = time.perf_counter()
     for k in range(n):
         counts[k] = plant.adc_counts()
@@ -61,7 +63,7 @@ def run_loop(plant, seconds: float, kp: float = 25.0) -> tuple[float, np.ndarray
         p_command(ref[k], counts[k], *args, u_next)
         u_prev, u_next = u_next, u_prev
         plant.advance(1.0 / RATE_HZ)
-    return time.perf_counter() - start, counts
+    return time.perf_counter() - start, time.process_time() - cpu0, counts
 
 
 def time_simulate_nominal(samples: int = 200_000) -> float:
@@ -81,34 +83,41 @@ def main() -> int:
     results = {}
     for name, factory, goal in cases:
         print(f"timing {name} ({REPEATS} x {SIM_SECONDS:.0f} s simulated)...", file=sys.stderr)
-        walls = []
+        walls, cpus = [], []
         for _ in range(REPEATS):
-            wall, counts = run_loop(factory(), SIM_SECONDS)
+            wall, cpu, counts = run_loop(factory(), SIM_SECONDS)
             walls.append(wall)
-        wall = min(walls)
-        _, again = run_loop(factory(), 2.0)
+            cpus.append(cpu)
+        wall, cpu = min(walls), min(cpus)
+        _, _, again = run_loop(factory(), 2.0)
         deterministic = bool(np.array_equal(counts[: len(again)], again))
         rtf = SIM_SECONDS / wall
-        rows.append((name, wall, rtf, goal, deterministic))
+        rows.append((name, wall, rtf, SIM_SECONDS / cpu, goal, deterministic))
         results[name] = rtf
+        results[name + " cpu"] = SIM_SECONDS / cpu
         results[name + " deterministic"] = deterministic
     helper_rtf = time_simulate_nominal()
     substeps = Plant(cfg_all).substeps
     print(f"\nfull plant: RK4 step {1e3 * cfg_all.sim.dt_s / substeps:.3f} ms; P loop at {RATE_HZ:.0f} Hz through the Plant interface\n")
-    print(f"best of {REPEATS} runs of {SIM_SECONDS:.0f} s simulated each\n")
-    print(f"{'plant':28s} {'wall s':>8s} {'realtime x':>11s} {'goal':>7s} {'met':>4s} {'same seed, same counts':>23s}")
-    for name, wall, rtf, goal, det in rows:
+    load = os.getloadavg()[0]
+    print(f"best of {REPEATS} runs of {SIM_SECONDS:.0f} s simulated each; load average {load:.1f} on {os.cpu_count()} CPUs")
+    print("(realtime x = simulated s per wall s; 'cpu' = per CPU second of this process, what an idle machine gives)\n")
+    print(f"{'plant':28s} {'wall s':>8s} {'realtime x':>11s} {'cpu x':>7s} {'goal':>6s} {'met':>4s} {'same seed, same counts':>23s}")
+    for name, wall, rtf, cpu_rtf, goal, det in rows:
         met = "-" if goal is None else ("yes" if rtf >= goal else "NO")
-        print(f"{name:28s} {wall:8.3f} {rtf:11.0f} {'' if goal is None else f'{goal:.0f}':>7s} {met:>4s} {str(det):>23s}")
+        print(f"{name:28s} {wall:8.3f} {rtf:11.0f} {cpu_rtf:7.0f} {'' if goal is None else f'{goal:.0f}':>6s} {met:>4s} {str(det):>23s}")
     print(f"{'simulate_nominal (1 cyl)':28s} {'':8s} {helper_rtf:11.0f}")
     summary = {
         "realtime_factor": round(results["full plant, all effects"], 1),
         "realtime_factor_full_no_effects": round(results["full plant, no effects"], 1),
         "realtime_factor_nominal": round(results["nominal model"], 1),
+        "realtime_factor_cpu": round(results["full plant, all effects cpu"], 1),
+        "realtime_factor_nominal_cpu": round(results["nominal model cpu"], 1),
+        "load_average": round(load, 2),
         "realtime_factor_simulate_nominal_one_cylinder": round(helper_rtf, 1),
         "internal_step_s": cfg_all.sim.dt_s / substeps,
         "goal_full": 100, "goal_nominal": 2000,
-        "deterministic": all(r[4] for r in rows),
+        "deterministic": all(r[5] for r in rows),
         "sim_seconds": SIM_SECONDS, "repeats": REPEATS,
     }
     print(json.dumps(summary))
