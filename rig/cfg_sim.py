@@ -1,24 +1,39 @@
 """Config schema of the [sim] section: plant physics, sensors, unmodelled effects, faults (owned by sim_backend)."""
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import math
+from typing import Annotated, Literal, Union
 
-from pydantic import Field, model_validator
+from pydantic import BeforeValidator, Field, model_validator
 
 from rig.base import Section
 
 Six = tuple[float, float, float, float, float, float]
 NonNeg = Annotated[float, Field(ge=0)]
 NonNegSix = tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg]
-PerCylinder = float | tuple[float, ...]
+PerCylinder = Union[float, tuple[float, ...]]  # typing.Union: config_doc names it "Union"
 
 
-def _per_cylinder(**limits):
-    """One value for all listed cylinders, or one per listed cylinder; the limits apply to each value."""
-    item = Annotated[float, Field(**limits)]
-    return item | tuple[item, ...]
+def _per_cylinder(ge: float | None = None, gt: float | None = None, le: float | None = None):
+    """One value for all listed cylinders, or a list with one per listed cylinder; the limits apply to each."""
+
+    def check(value):
+        items = list(value) if isinstance(value, (list, tuple)) else [value]
+        for v in items:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"expected a number or a list of numbers, got {v!r}")
+            if ge is not None and v < ge:
+                raise ValueError(f"{v} is below the smallest allowed value {ge}")
+            if gt is not None and v <= gt:
+                raise ValueError(f"{v} must be greater than {gt}")
+            if le is not None and v > le:
+                raise ValueError(f"{v} is above the largest allowed value {le}")
+        return tuple(float(v) for v in items) if isinstance(value, (list, tuple)) else float(value)
+
+    return Annotated[PerCylinder, BeforeValidator(check)]
 
 
+AnyPC = _per_cylinder()
 NonNegPC = _per_cylinder(ge=0)
 PositivePC = _per_cylinder(gt=0)
 DelayPC = _per_cylinder(ge=0, le=0.5)
@@ -141,7 +156,7 @@ class BacklashEffect(Effect):
 class LoadBiasEffect(Effect):
     """Unmodelled constant force on the rod (e.g. payload offset); positive pushes towards expansion."""
 
-    force_n: PerCylinder = Field(-100.0, description="constant force along the leg, N")
+    force_n: AnyPC = Field(-100.0, description="constant force along the leg, N")
 
 
 class EffectsSection(Section):
