@@ -87,3 +87,21 @@ def test_reset_is_static_equilibrium_under_gravity():
     plant.set_valve_volts(np.zeros(6))
     plant.advance(0.2)
     assert np.max(np.abs(plant.true_stroke_m() - stroke)) > 1e-4
+
+
+def test_full_valve_against_the_end_stops_and_random_drive_stay_finite():
+    from sim_backend.effects import NAMES
+
+    plant = Plant(RigConfig.model_validate({"sim": {"effects": {n: {"cylinders": [1, 2, 3, 4, 5, 6]} for n in NAMES}}}))
+    stroke = plant.geom.stroke_m
+    for volts in (10.0, -10.0):
+        plant.set_valve_volts(np.full(6, volts))
+        plant.advance(0.6)
+        s = plant.true_stroke_m()
+        assert np.all(np.isfinite(s)) and np.all(s > -0.005) and np.all(s < stroke + 0.005)
+        assert np.all(np.abs(s - (stroke if volts > 0 else 0.0)) < 0.005)  # resting on the stop
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        plant.set_dac_counts(rng.integers(0, 4096, 6))
+        plant.advance(0.01)
+        assert np.all(np.isfinite(plant.y)) and np.all(np.abs(plant.stroke_speed_m_per_s()) < 10.0)
