@@ -71,7 +71,7 @@ class CylinderEstimate:
     retraction: DirectionEstimate
     fit_rms_m: float
     layout: SignalLayout
-    bias_m_per_s2: float = 0.0
+    bias_m_per_s2: tuple[float, float] = (0.0, 0.0)  # g_e, g_r: constant Psi_d / M_TL per direction (Eq. 16)
     paper: PaperPipeline | None = None
     span: slice = field(default_factory=lambda: slice(0))  # rows simulated by the model
     model_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -191,9 +191,10 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         except LayoutError as exc:
             raise LayoutError(f"cylinder {label}: {exc}") from None
     papers = [run_paper_pipeline(ref[:, c], pos[:, c], layouts[c], rate, window_s) for c in range(len(labels))]
-    init = np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0] for p in papers])
+    init = np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0, 0.0] for p in papers])
+    scm_init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0, 0.0] for p in papers])
     if method == "scm":
-        init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0] for p in papers])
+        init = scm_init
     groups: dict[tuple[int, int, int], list[int]] = {}
     for c, lay in enumerate(layouts):
         groups.setdefault(fit_span(lay, len(ref), rate), []).append(c)
@@ -206,8 +207,7 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
                                       None if u is None else u[:, cols], kp, steps, command_delay_ticks, start, score_from, end,
                                       None if valid is None else valid[:, cols])
         if method == "oe":
-            fit = fit_oe(problem, init[cols])
-            params, stds, model, rms = fit.params, fit.stds, fit.model_pos, fit.rms_m
+            params, stds, model, rms = best_oe_fit(problem, [init[cols], scm_init[cols]])
         else:
             params, stds = init[cols], None
             model = simulate(problem, params)
@@ -219,6 +219,18 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
             out[c] = est
     return out
+
+
+def best_oe_fit(problem, inits: list[np.ndarray]):
+    """OE fits from each start (the paper method's, plain SCM's); per cylinder the one with the smaller misfit.
+
+    The fit is cheap (~10 ms per cylinder), and a second start guards against the paper method's
+    pre-processor giving a poor start on a plant it does not suit.
+    """
+    fits = [fit_oe(problem, init) for init in inits]
+    best = np.argmin(np.vstack([f.rms_m for f in fits]), axis=0)
+    pick = lambda attr: np.vstack([getattr(fits[b], attr)[c] for c, b in enumerate(best)])  # noqa: E731
+    return pick("params"), pick("stds"), pick("model_pos"), np.array([fits[b].rms_m[c] for c, b in enumerate(best)])
 
 
 def fill_invalid(t: np.ndarray, pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -254,7 +266,7 @@ def make_estimate(label, method, params, stds, rms, layout, paper, span, model) 
         if stds is None:
             return DirectionEstimate(float(params[k]), float(params[k + 1]))
         return DirectionEstimate(float(params[k]), float(params[k + 1]), float(stds[k]), float(stds[k + 1]))
-    return CylinderEstimate(label, method, direction(0), direction(2), rms, layout, float(params[4]), paper, span, model)
+    return CylinderEstimate(label, method, direction(0), direction(2), rms, layout, (float(params[4]), float(params[5])), paper, span, model)
 
 
 def identify_arrays(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, method: str = DEFAULT_METHOD,

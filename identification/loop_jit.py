@@ -25,10 +25,10 @@ def _mode_step(v0, force, b, tau):
     return v_inf + (v0 - v_inf) * decay, v_inf * tau + (v0 - v_inf) * (1.0 - decay) / b
 
 
-def _tick(pos, vel, u, a_e, b_e, a_r, b_r, g, dt):
+def _tick(pos, vel, u, a_e, b_e, a_r, b_r, g_e, g_r, dt):
     """Advance one tick under the held command u; returns (pos, vel)."""
-    f_e = a_e * u - g
-    f_r = a_r * u - g
+    f_e = a_e * u - g_e
+    f_r = a_r * u - g_r
     if vel > 0.0 or (vel == 0.0 and f_e > 0.0):
         expanding = True
     elif vel < 0.0 or f_r < 0.0:
@@ -58,7 +58,8 @@ def _simulate(ref, params, kp, dt, delay, y0, u_before):
         b_e = 2.0 * params[i, 1] * params[i, 0]
         a_r = params[i, 2] ** 2 / kp
         b_r = 2.0 * params[i, 3] * params[i, 2]
-        g = params[i, 4]
+        g_e = params[i, 4]
+        g_r = params[i, 5]
         pending = np.empty(n + delay)
         for j in range(delay):
             pending[j] = u_before[i, j]
@@ -67,7 +68,7 @@ def _simulate(ref, params, kp, dt, delay, y0, u_before):
         for k in range(n):
             y[i, k] = pos
             pending[k + delay] = kp * (ref[i, k] - pos)
-            pos, vel = _tick(pos, vel, pending[k], a_e, b_e, a_r, b_r, g, dt[k])
+            pos, vel = _tick(pos, vel, pending[k], a_e, b_e, a_r, b_r, g_e, g_r, dt[k])
     return y
 
 

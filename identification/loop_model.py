@@ -1,11 +1,13 @@
-"""Exact sampled model of a cylinder under the identification P loop: l'' = a_d u - b_d l' - g, d by sign of l'.
+"""Exact sampled model of a cylinder under the identification P loop: l'' = a_d u - b_d l' - g_d, d by sign of l'.
 
 Per tick the command is held (ZOH) and is u_{k-d} = Kp (ref_{k-d} - y_{k-d}) (docs/timing.md, d =
 command_delay_ticks). Within a tick the velocity obeys a first-order ODE, so the state update is
 closed-form, and a direction switch (velocity crossing zero, at most one per tick for a held
 command) is located exactly and the rest of the tick continues in the other mode. a_d = wn_d^2/Kp
 and b_d = 2 zeta_d wn_d are the plant's Eq. (19) parameters per direction (d = expansion when the
-rod moves out, retraction when it moves in); g is a constant acceleration bias (unmodelled load).
+rod moves out, retraction when it moves in); g_d is a constant acceleration bias per direction, the constant
+part of Eq. (16)'s Psi_d / M_TL (a load, and Coulomb friction, which opposes the motion: g_e > g_r; at rest the
+rod stays put while a_e u <= g_e and a_r u >= g_r).
 Simulations are batched: every array argument has a leading batch axis B (cylinders x parameter sets).
 """
 from __future__ import annotations
@@ -31,7 +33,7 @@ def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt, delay_ti
                     y0: np.ndarray, u_before: np.ndarray | None = None) -> np.ndarray:
     """Sampled positions y (B, n) of the P loop driven by ref (B, n) or (n,).
 
-    params (B, 5): wn_e, zeta_e, wn_r, zeta_r, g. y0 (B,): position at tick 0 (velocity 0).
+    params (B, 6): wn_e, zeta_e, wn_r, zeta_r, g_e, g_r. y0 (B,): position at tick 0 (velocity 0).
     u_before (B, d): the commands applied over ticks 0..d-1 (computed before the record); default
     Kp (ref_0 - y0). dt: the tick (s), or per-row steps (n,) when the loop skipped ticks (the
     command of a row is then held until the row after next, whatever the time between them).
@@ -42,7 +44,7 @@ def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt, delay_ti
     n = ref.shape[1]
     steps = np.broadcast_to(np.asarray(dt, float), (n,))
     dt = float(steps[0])
-    ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 4], kp, dt)
+    ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 5], kp, dt)
     y = np.empty((n, batch))
     refs = np.ascontiguousarray(ref.T)
     pos = np.array(y0, float).reshape(batch).copy()
@@ -57,7 +59,7 @@ def simulate_p_loop(ref: np.ndarray, params: np.ndarray, kp: float, dt, delay_ti
     for k in range(n):
         if steps[k] != dt:  # a skipped tick: this row lasts longer
             dt = float(steps[k])
-            ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 4], kp, dt)
+            ex, re = Mode(params[:, 0], params[:, 1], params[:, 4], kp, dt), Mode(params[:, 2], params[:, 3], params[:, 5], kp, dt)
             both = np.stack([ex.table, re.table])
         y[k] = pos
         pending.append(kref[k] - kp * pos)

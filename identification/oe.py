@@ -1,6 +1,6 @@
 """Default estimator 'oe': switched second-order output-error fit of the sampled P loop over the whole record.
 
-For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g) of identification.loop_model are
+For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) of identification.loop_model are
 fitted with scipy.optimize.least_squares so that the simulated closed loop, driven by the recorded
 reference with the log's Kp and command delay, reproduces the measured positions. Every residual
 evaluation simulates the base parameters and the forward-difference perturbations in one compiled
@@ -18,9 +18,9 @@ from scipy.optimize import least_squares
 
 from identification.loop_jit import simulate_p_loop_fast as simulate_p_loop
 
-N_PARAMS = 5
-LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0])
-UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0])
+N_PARAMS = 6  # wn_e, zeta_e, wn_r, zeta_r, g_e, g_r
+LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0, -50.0])
+UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0, 50.0])
 REL_STEP = 1e-6
 
 
@@ -40,7 +40,7 @@ class OeProblem:
 
 @dataclass(frozen=True)
 class OeFit:
-    """Fitted parameters (c, 5), their standard deviations, the model response and the RMS misfit per cylinder."""
+    """Fitted parameters (c, 6), their standard deviations, the model response and the RMS misfit per cylinder."""
 
     params: np.ndarray
     stds: np.ndarray
@@ -67,7 +67,7 @@ def problem_from_record(ref: np.ndarray, pos: np.ndarray, u: np.ndarray | None, 
 
 
 def simulate(problem: OeProblem, params: np.ndarray) -> np.ndarray:
-    """Model positions (B, n) for params (B, 5), B a multiple of the cylinder count (cylinder-major repeats)."""
+    """Model positions (B, n) for params (B, 6), B a multiple of the cylinder count (cylinder-major repeats)."""
     cylinders = problem.ref.shape[0]
     repeats = params.shape[0] // cylinders
     ref = np.repeat(problem.ref, repeats, axis=0)
@@ -77,7 +77,7 @@ def simulate(problem: OeProblem, params: np.ndarray) -> np.ndarray:
 
 
 def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> OeFit:
-    """Least-squares fit of (c, 5) parameters starting from init (c, 5), one small problem per cylinder."""
+    """Least-squares fit of (c, 6) parameters starting from init (c, 6), one small problem per cylinder."""
     fits = [fit_one(problem, c, init[c], max_evaluations) for c in range(problem.ref.shape[0])]
     params = np.vstack([f[0] for f in fits])
     return OeFit(params, np.vstack([f[1] for f in fits]), np.vstack([f[2] for f in fits]),

@@ -83,7 +83,7 @@ def fig_bode(est, direction: str, out: Path, number: int) -> str:
 
 
 def model_response(e: CylinderEstimate, ref, pos, params, kp, dt, delay) -> tuple[slice, np.ndarray]:
-    """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g) over the estimate's span."""
+    """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) over the estimate's span."""
     span = e.span
     r = ref[e.cylinder][span]
     y0 = np.array([pos[e.cylinder][span][0]])
@@ -97,10 +97,10 @@ def fig_model(est, ref, pos, t, kp, dt, delay, out: Path, which: str) -> str:
     fig, axes = _grid(len(est), f"Fig. {number}: response of the {title} vs measured")
     for ax, e in zip(axes, est):
         if which == "model":
-            params = [e.expansion.wn, e.expansion.zeta, e.retraction.wn, e.retraction.zeta, e.bias_m_per_s2]
+            params = [e.expansion.wn, e.expansion.zeta, e.retraction.wn, e.retraction.zeta, *e.bias_m_per_s2]
         else:
             whole = e.paper.whole
-            params = [whole.wn, whole.zeta, whole.wn, whole.zeta, 0.0]
+            params = [whole.wn, whole.zeta, whole.wn, whole.zeta, 0.0, 0.0]
         span, y = model_response(e, ref, pos, params, kp, dt, delay)
         w = e.window_rows
         sel = slice(w.start - span.start, w.stop - span.start)

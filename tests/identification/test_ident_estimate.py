@@ -57,7 +57,7 @@ def test_several_cylinders_at_once_match_one_at_a_time(record):
 def test_compiled_and_numpy_loop_models_agree():
     rng = np.random.default_rng(1)
     ref = 0.15 + 0.01 * np.sin(np.arange(1500) * 0.05) + 0.002 * rng.standard_normal(1500)
-    params = np.array([[15.0, 0.6, 13.0, 0.7, 0.0], [16.0, 0.65, 12.0, 0.8, 0.5], [14.0, 0.6, 14.0, 0.6, -0.3]])
+    params = np.array([[15.0, 0.6, 13.0, 0.7, 0.0, 0.0], [16.0, 0.65, 12.0, 0.8, 0.5, 0.5], [14.0, 0.6, 14.0, 0.6, 0.4, -0.3]])
     y0 = np.full(3, 0.149)
     a = simulate_p_loop(ref, params, KP, 0.01, 1, y0)
     b = simulate_p_loop_fast(ref, params, KP, 0.01, 1, y0)
@@ -80,7 +80,7 @@ def test_loop_model_is_the_sampled_closed_loop_of_eq19():
         if k >= 2:
             y[k] = -den[1] * y[k - 1] - den[2] * y[k - 2] + num[1] * u[k - 2] + num[2] * u[k - 3] if k >= 3 else y[k - 1]
         u[k] = KP * (ref[k] - y[k])
-    model = simulate_p_loop_fast(ref, [[wn, zeta, wn, zeta, 0.0]], KP, dt, 1, [0.15])[0]
+    model = simulate_p_loop_fast(ref, [[wn, zeta, wn, zeta, 0.0, 0.0]], KP, dt, 1, [0.15])[0]
     assert np.max(np.abs(model[5:] - y[5:])) < 2e-4 * 0.01 + 1e-9
 
 
@@ -111,7 +111,7 @@ def test_rows_of_skipped_ticks_are_handled(record):
     keep[rng.choice(np.arange(100, len(t) - 100), 40, replace=False)] = False
     rows = np.flatnonzero(keep)
     steps = np.append(np.diff(t[rows]), 0.01)
-    truth = [16.5, 0.65, 14.0, 0.72, 0.0]
+    truth = [16.5, 0.65, 14.0, 0.72, 0.0, 0.0]
     model = simulate_p_loop_fast(ref[rows], [truth], KP, steps, 1, [ref[0]])[0]
     measured = model + 3e-5 * rng.standard_normal(len(rows))
     est = identify_arrays(t[rows], ref[rows], measured, None, KP, 1, period_samples=2048)
