@@ -1,8 +1,6 @@
 """Fast (numba) counts <-> SI conversions for the plants' per-tick I/O, identical to hal.calibration.Calibration."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from sim_backend.jit import njit
@@ -37,4 +35,3 @@ def stroke_to_adc(stroke, m_at_zero, m_per_count, full, out):
     for i in range(stroke.shape[0]):
         raw = np.rint((stroke[i] - m_at_zero) / m_per_count)
         out[i] = int(min(max(raw, 0.0), float(full)))
-    _ = math

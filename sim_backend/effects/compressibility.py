@@ -35,11 +35,3 @@ def pressure_rates(p1, p2, x_sv, v, stroke_pos, k1, k2, flow_gain, r0, area1, ar
 def time_constants_s(beta, v01, v02, area1, area2, stroke, k1, k2, r0) -> tuple[float, float]:
     """Relaxation time constants V K R0 / beta of both chambers at mid-stroke."""
     return ((v01 + area1 * stroke / 2) * k1 * r0 / beta, (v02 + area2 * stroke / 2) * k2 * r0 / beta)
-
-
-def hydraulic_frequency_rad_s(beta, v01, v02, area1, area2, stroke, mass_kg) -> float:
-    """Oil-spring natural frequency at mid-stroke for a moving mass (for choosing the integration step)."""
-    vol1 = v01 + area1 * stroke / 2
-    vol2 = v02 + area2 * stroke / 2
-    stiffness = beta * (area1**2 / vol1 + area2**2 / vol2)
-    return (stiffness / mass_kg) ** 0.5
