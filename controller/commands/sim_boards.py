@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import sys
 import threading
@@ -12,7 +13,6 @@ from controller.commands.common import add_config_argument
 from rig.config import RigConfig, load_config, merge_tables, parse_config
 from rig.errors import UserError
 
-EMULATOR_CPU = 0
 EMULATOR_PRIORITY = 40  # the host loop uses 50
 
 
@@ -23,7 +23,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--plant", choices=("sim", "integrator"), help="override boards.emulator.plant")
     parser.add_argument(
         "--no-realtime", action="store_true",
-        help="do not try SCHED_FIFO on CPU 0 (by default tried, best effort, like the boards' own hardware)",
+        help="do not try SCHED_FIFO (by default tried, best effort: the boards are real-time hardware)",
     )
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
@@ -55,9 +55,7 @@ def run(args) -> int:
         emulator.run(stop, args.duration)
     finally:
         if achieved:
-            from controller.realtime import leave_realtime
-
-            leave_realtime()
+            _leave_realtime()
         if ports_file:
             remove_ports_file(ports_file)
         transport.close()
@@ -71,10 +69,25 @@ def run(args) -> int:
 
 
 def _enter_realtime() -> dict:
-    """Below the host loop's priority and on the first CPU (the host pins itself to the last one)."""
-    from controller.realtime import enter_realtime
+    """SCHED_FIFO below the host loop's priority, best effort, on no fixed CPU.
 
-    return enter_realtime(cpu=EMULATOR_CPU, priority=EMULATOR_PRIORITY)
+    Not pinned: the kernel then moves the emulator to whichever CPU runs no real-time task, which
+    keeps its loop gaps short even when other real-time processes share a CPU (measured here: idle
+    loop gaps up to 69 ms under SCHED_OTHER on a loaded machine, 8 ms under SCHED_FIFO).
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(EMULATOR_PRIORITY))
+        return {"sched_fifo": True}
+    except (PermissionError, OSError, AttributeError) as exc:
+        print(f"sim-boards: SCHED_FIFO not permitted ({exc}); running at normal priority", file=sys.stderr)
+        return {}
+
+
+def _leave_realtime() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass
 
 
 def _config(args) -> RigConfig:
