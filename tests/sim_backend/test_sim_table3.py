@@ -2,7 +2,6 @@
 
 The fit models the one-tick command delay and the ZOH, so it returns the delay-free Eq. (19) closed loop.
 """
-import numpy as np
 import pytest
 
 from rig.config import RigConfig, config_from_dict, merge_tables
