@@ -133,9 +133,11 @@ def comparison_table(est: list[CylinderEstimate]) -> str:
         p = e.paper
         rows.append(f"<tr><td>{e.cylinder}</td><td>{p.expansion.wn:.2f}, {p.expansion.zeta:.3f}</td><td>{p.retraction.wn:.2f}, {p.retraction.zeta:.3f}</td>"
                     f"<td>{p.whole.wn:.2f}, {p.whole.zeta:.3f}</td><td>{e.expansion.wn:.2f}, {e.expansion.zeta:.3f}</td>"
-                    f"<td>{e.retraction.wn:.2f}, {e.retraction.zeta:.3f}</td></tr>")
+                    f"<td>{e.retraction.wn:.2f}, {e.retraction.zeta:.3f}</td>"
+                    f"<td>{e.bias_m_per_s2[0]:+.3f}, {e.bias_m_per_s2[1]:+.3f}</td></tr>")
     head = ("<tr><th>cyl</th><th>paper: expansion</th><th>paper: retraction</th><th>plain SCM</th>"
-            f"<th>{html.escape(est[0].method)}: expansion</th><th>{html.escape(est[0].method)}: retraction</th></tr>")
+            f"<th>{html.escape(est[0].method)}: expansion</th><th>{html.escape(est[0].method)}: retraction</th>"
+            "<th>bias g<sub>e</sub>, g<sub>r</sub> (m/s&sup2;; load + Coulomb friction)</th></tr>")
     return f"<table border=1 cellspacing=0 cellpadding=3>{head}{''.join(rows)}</table>"
 
 
