@@ -143,10 +143,14 @@ class BoardSetBackend(Backend):
             log.info("boards_closed", transport=self.transport_name, link=self.link_stats())
 
     def clear_faults(self) -> None:
+        """Re-send the watchdog configuration (a board that reset has lost it), then clear-fault."""
         for i in range(N_BOARDS):
+            if self.disconnected[i]:
+                continue
+            self._request(i, MsgType.CONFIGURE, {"watchdog_ms": self.watchdog_ms}, MsgType.CONFIGURE_ACK)
             reply = self._request(i, MsgType.CLEAR_FAULT, {}, MsgType.CLEAR_FAULT_ACK)
-            if reply is not None:
-                log.info("board_fault_cleared", board=self.board_ids[i], status=int(reply.values["status"]))
+            status = int(reply.values["status"]) if reply is not None else None
+            log.info("board_fault_clear", board=self.board_ids[i], answered=reply is not None, status=status)
 
     def link_stats(self) -> dict:
         out = {}
