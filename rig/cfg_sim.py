@@ -58,6 +58,7 @@ class HydraulicsSection(Section):
     rod_mass_kg: NonNegSix = Field((31.2, 36.3, 36.9, 31.8, 30.8, 39.9), description="moving mass of each rod + oil column (M_A), kg")
     rod_damping_expansion_n_s_per_m: NonNegSix = Field((667.4, 666.0, 654.5, 650.4, 618.7, 630.4), description="C_A expanding per cylinder, N s/m")
     rod_damping_retraction_n_s_per_m: NonNegSix = Field((775.8, 786.6, 735.1, 724.7, 736.1, 751.3), description="C_A retracting per cylinder, N s/m")
+    direction_rule: Literal["spool", "motion"] = Field("spool", description="coefficient set by the spool sign, or by the motion direction while faster than the hysteresis (spool sign when slower)")
     direction_hysteresis_m_per_s: float = Field(0.001, ge=0, description="with the spool exactly at null, a speed beyond this selects the coefficient set by motion direction, m/s")
     end_stop_stiffness_n_per_m: float = Field(1.0e7, gt=0, description="end stop contact stiffness, N/m")
     end_stop_damping_n_s_per_m: float = Field(2.0e4, ge=0, description="end stop contact damping, N s/m")

@@ -29,8 +29,8 @@ NPARAM = 35
 # global parameters of gp
 G_MASS, G_IX, G_IY, G_IZ, G_COM, G_GRAV, G_HOME, G_LMIN, G_LMAX = 0, 1, 2, 3, 4, 5, 6, 7, 8
 G_KSV, G_A1, G_A2, G_K1E, G_K2E, G_K1R, G_K2R, G_KI, G_R0 = 9, 10, 11, 12, 13, 14, 15, 16, 17
-G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON, G_H = 18, 19, 20, 21, 22
-NGLOBAL = 23
+G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON, G_H, G_MOTION_RULE = 18, 19, 20, 21, 22, 23
+NGLOBAL = 24
 
 NSTATE = 36
 
@@ -478,11 +478,14 @@ def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
         xs = y[12 + i] if cp[VD_ON, i] > 0.0 else u[i]
         xe = effective_spool(xs, cp, i)
         new_dir = direction[i]
-        if xe > 0.0:
+        moving = abs(speed[i]) > gp[G_HYST]
+        if gp[G_MOTION_RULE] > 0.0 and moving:
+            new_dir = 1.0 if speed[i] > 0 else -1.0
+        elif xe > 0.0:
             new_dir = 1.0
         elif xe < 0.0:
             new_dir = -1.0
-        elif abs(speed[i]) > gp[G_HYST]:
+        elif moving:
             new_dir = 1.0 if speed[i] > 0 else -1.0
         if new_dir != direction[i]:
             direction[i] = new_dir

@@ -102,6 +102,7 @@ class Plant:
         gp[K.G_KI], gp[K.G_R0], gp[K.G_HYST] = hyd.flow_gain, hyd.resistance_r0, hyd.direction_hysteresis_m_per_s
         gp[K.G_KSTOP], gp[K.G_CSTOP] = hyd.end_stop_stiffness_n_per_m, hyd.end_stop_damping_n_s_per_m
         gp[K.G_HYD_ON] = 1.0 if hydraulics_on else 0.0
+        gp[K.G_MOTION_RULE] = 1.0 if hyd.direction_rule == "motion" else 0.0
         # The valve null is linearised about the loaded operating point: at null the chamber pressures
         # hold the platform's weight at home (see docs/sim.md); pose-dependent changes remain.
         if hydraulics_on:
