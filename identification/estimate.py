@@ -184,17 +184,10 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
     ref_raw, pos_raw = ref, pos
     ref, pos = grid.regular(ref_raw), grid.regular(pos_raw)
     labels = list(cylinders) if cylinders is not None else list(range(1, ref.shape[1] + 1))
-    layouts = []
-    for col, label in enumerate(labels):
-        try:
-            layouts.append(find_layout(ref[:, col], period_samples, lead_in_samples))
-        except LayoutError as exc:
-            raise LayoutError(f"cylinder {label}: {exc}") from None
+    layouts = [layout_of(ref[:, c], label, period_samples, lead_in_samples) for c, label in enumerate(labels)]
     papers = [run_paper_pipeline(ref[:, c], pos[:, c], layouts[c], rate, window_s) for c in range(len(labels))]
-    init = np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0, 0.0] for p in papers])
-    scm_init = np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0, 0.0] for p in papers])
-    if method == "scm":
-        init = scm_init
+    starts = {"paper": np.array([[p.expansion.wn, p.expansion.zeta, p.retraction.wn, p.retraction.zeta, 0.0, 0.0] for p in papers]),
+              "scm": np.array([[p.whole.wn, p.whole.zeta, p.whole.wn, p.whole.zeta, 0.0, 0.0] for p in papers])}
     groups: dict[tuple[int, int, int], list[int]] = {}
     for c, lay in enumerate(layouts):
         groups.setdefault(fit_span(lay, len(ref), rate), []).append(c)
@@ -206,12 +199,7 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
         problem = problem_from_record(loop_input(ref_raw, pos_raw, u, kp)[:, cols], pos_raw[:, cols],
                                       None if u is None else u[:, cols], kp, steps, command_delay_ticks, start, score_from, end,
                                       None if valid is None else valid[:, cols])
-        if method == "oe":
-            params, stds, model, rms = best_oe_fit(problem, [init[cols], scm_init[cols]])
-        else:
-            params, stds = init[cols], None
-            model = simulate(problem, params)
-            rms = np.sqrt(np.mean((model - problem.pos)[:, problem.score_from:] ** 2, axis=1))
+        params, stds, model, rms = fit_group(problem, method, {k: v[cols] for k, v in starts.items()})
         for i, c in enumerate(cols):
             est = make_estimate(labels[c], method, params[i], None if stds is None else stds[i], float(rms[i]),
                                 layouts[c], papers[c], slice(start, end), model[i])
@@ -219,6 +207,23 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
             est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
             out[c] = est
     return out
+
+
+def layout_of(ref: np.ndarray, label: int, period: int | None, lead_in: int | None) -> SignalLayout:
+    try:
+        return find_layout(ref, period, lead_in)
+    except LayoutError as exc:
+        raise LayoutError(f"cylinder {label}: {exc}") from None
+
+
+def fit_group(problem, method: str, starts: dict[str, np.ndarray]):
+    """(params, stds or None, model positions, rms) of one span's cylinders by the method."""
+    if method == "oe":
+        return best_oe_fit(problem, [starts["paper"], starts["scm"]])
+    params = starts[method]
+    model = simulate(problem, params)
+    rms = np.sqrt(np.mean((model - problem.pos)[:, problem.score_from:] ** 2, axis=1))
+    return params, None, model, rms
 
 
 def best_oe_fit(problem, inits: list[np.ndarray]):
