@@ -105,7 +105,8 @@ def main() -> int:
             finally:
                 os.chdir(here)
                 proc.terminate()
-                proc.wait(timeout=10)
+                emulator_said = proc.communicate(timeout=10)[1].strip().splitlines()
+                results.setdefault(name, {})["emulator"] = emulator_said[-1] if emulator_said else ""
     budget = wire_budget_us(load_config(CONFIGS["serial_pty"]).boards.baud)
     print_table(results, budget)
     out = {
@@ -127,7 +128,10 @@ def print_table(results: dict, budget: dict) -> None:
         print(f"{name:<11} {r['ticks']:>6} {r['p50_us']:>9.1f} {r['p99_us']:>9.1f} {r['max_us']:>9.1f} {r['ticks_not_all_ok']:>7} "
               f"{r['misses']:>7} {r['late_replies']:>5} {r['crc_errors']:>4} {str(r['sched_fifo']):>5}")
     print(f"real line at 115200 8N1: command {budget['command_bytes']} B + feedback {budget['feedback_bytes']} B "
-          f"= {budget['round_trip_wire_us']:.0f} us of wire time per board (boards on separate ports run in parallel)\n")
+          f"= {budget['round_trip_wire_us']:.0f} us of wire time per board (boards on separate ports run in parallel)")
+    for name, r in results.items():
+        print(f"{name} emulator: {r['emulator']}")
+    print()
 
 
 if __name__ == "__main__":
