@@ -85,3 +85,14 @@ def test_csv_without_kp_needs_a_config(tmp_path, capsys):
     (tmp_path / "anon.csv").write_text(text)
     assert main(["identify", "--from-log", str(tmp_path / "anon.csv"), "--out", str(tmp_path / "o")]) == 2
     assert "kp_v_per_m" in capsys.readouterr().err
+
+
+def test_from_log_on_the_committed_identify_run(tmp_path):
+    """The recorded identify run of tests/logs (run-log format, segments, stated period)."""
+    log = Path(__file__).resolve().parents[1] / "logs" / "identify-tsp.arrows"
+    assert main(["identify", "--from-log", str(log), "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "identification.json").read_text())
+    assert [c["cylinder"] for c in doc["cylinders"]] == [1, 2, 3, 4, 5, 6]
+    for entry in doc["cylinders"]:
+        assert entry["fit_rms_m"] < 3e-4
+        assert entry["expansion"]["wn_std"] > 0 and entry["expansion"]["M_TL"] > 0
