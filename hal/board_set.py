@@ -79,6 +79,10 @@ class BoardSetBackend(Backend):
     def _crc_errors(self, index: int) -> int:
         return 0
 
+    def _missing_link(self, index: int) -> LinkError:
+        """What a board that did not answer this tick counts as (CAN: DISCONNECTED while bus-off)."""
+        return LinkError.MISS
+
     # --- Backend ---------------------------------------------------------------------------
     def open(self) -> list[dict]:
         self._open_transport()
@@ -283,6 +287,7 @@ class BoardSetBackend(Backend):
                 link[i] = LinkError.STALE
                 self.stats[i].stale += 1
             else:
+                link[i] = self._missing_link(i)
                 self.stats[i].misses += 1
 
     def _copy_last(self, dac: np.ndarray) -> Feedback:

@@ -6,14 +6,15 @@ import time
 import can
 import cantools
 
-from hal.backend import N_BOARDS, BackendError
-from hal.board_set import BoardSetBackend
+from hal.backend import N_BOARDS, BackendError, LinkError
+from hal.board_set import BoardSetBackend, log
 from hal.dbc import load_dbc
 from hal.ports_file import wait_for_ports_file
 from hal.protocol import Message, MsgType, can_id, split_can_id
 
 
 SEND_TIMEOUT_S = 0.003
+CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit in an error frame's id (socketcan reports bus-off so)
 
 
 class CanBackend(BoardSetBackend):
@@ -35,6 +36,8 @@ class CanBackend(BoardSetBackend):
         self.error_frames = 0
         self.foreign_frames = 0
         self.decode_errors = [0] * N_BOARDS
+        self.bus_off = False
+        self.bus_off_events = 0
 
     def _open_transport(self) -> None:
         bus_cfg = self.boards.can
@@ -112,7 +115,12 @@ class CanBackend(BoardSetBackend):
     def _decode(self, frame: can.Message) -> tuple[int, Message] | None:
         if frame.is_error_frame:
             self.error_frames += 1
+            if frame.arbitration_id & CAN_ERR_BUSOFF and not self.bus_off:
+                self.bus_off = True
+                self.bus_off_events += 1
+                log.error("can_bus_off", interface=self.boards.can.interface, channel=self.channel)
             return None
+        self.bus_off = False  # any frame received: the bus is back
         board, code = split_can_id(frame.arbitration_id)
         index = self.index_of_board.get(board)
         if index is None or frame.is_extended_id or code not in MsgType._value2member_map_:
@@ -125,6 +133,10 @@ class CanBackend(BoardSetBackend):
             return None
         return index, Message(board, MsgType(code), values)
 
+    def _missing_link(self, index: int) -> LinkError:
+        """While the bus is off, a board without a reply is unreachable, not merely late."""
+        return LinkError.DISCONNECTED if self.bus_off else LinkError.MISS
+
     def _crc_errors(self, index: int) -> int:
         return self.decode_errors[index]
 
@@ -136,4 +148,5 @@ class CanBackend(BoardSetBackend):
         for entry in out.values():  # bus-wide counters, repeated so every entry has the same keys
             entry["bus_error_frames"] = self.error_frames
             entry["bus_foreign_frames"] = self.foreign_frames
+            entry["bus_off_events"] = self.bus_off_events
         return out

@@ -41,6 +41,8 @@ class EmulatorFaults(Section):
     estop_at_s: float = Field(0.0, ge=0, description="emulator time the e-stop input goes active (0 = never), s")
     silent_board: int = Field(0, ge=0, le=15, description="board id that stops replying at silent_at_s (0 = none)")
     silent_at_s: float = Field(0.0, ge=0, description="emulator time that board stops replying, s")
+    bus_off_at_s: float = Field(0.0, ge=0, description="CAN: emulator time the bus goes bus-off (error frame, then silence; 0 = never), s")
+    bus_off_s: float = Field(0.5, gt=0, le=60, description="CAN: how long the bus stays off before it recovers, s")
 
 
 class EmulatorSection(Section):

@@ -281,6 +281,8 @@ class BoardEmulator:
                 self.transport.disconnect(board_id)
             elif kind == "estop":
                 self.rig.extra_dio_in |= DioIn.ESTOP
+            elif kind in ("bus_off", "bus_on") and hasattr(self.transport, "set_bus_off"):
+                self.transport.set_bus_off(kind == "bus_off")
 
 
 class EmulatorThread:

@@ -33,6 +33,9 @@ class FaultInjector:
             events.append((f.silent_at_s, "silent", f.silent_board))
         if f.estop_at_s > 0:
             events.append((f.estop_at_s, "estop", 0))
+        if f.bus_off_at_s > 0:
+            events.append((f.bus_off_at_s, "bus_off", 0))
+            events.append((f.bus_off_at_s + f.bus_off_s, "bus_on", 0))
         return sorted(events)
 
     def start(self, now: float) -> None:

@@ -15,6 +15,8 @@ import can
 import numpy as np
 
 from hal.dbc import load_dbc
+
+CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit of an error frame's id
 from hal.protocol import FrameDecoder, Message, MsgType, can_id, encode_frame, split_can_id
 
 
@@ -105,9 +107,16 @@ class CanBusTransport:
         self.board_ids = set(board_ids)
         self.db = load_dbc()
         self.unplugged: set[int] = set()
+        self.bus_off = False
 
     def ports_entry(self) -> dict:
         return {"transport": "can", "interface": self.interface, "channel": self.channel}
+
+    def set_bus_off(self, off: bool) -> None:
+        """Bus-off: one error frame flagged CAN_ERR_BUSOFF (as socketcan reports it), then no traffic."""
+        if off and not self.bus_off:
+            self.bus.send(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF, data=bytes(8)))
+        self.bus_off = off
 
     def receive(self, wait_s: float) -> list[tuple[int, Message]]:
         out, timeout = [], wait_s
@@ -116,12 +125,12 @@ class CanBusTransport:
             if frame is None:
                 return out
             decoded = decode_can(self.db, frame.arbitration_id, bytes(frame.data), self.board_ids)
-            if decoded is not None and decoded[0] not in self.unplugged:
+            if decoded is not None and decoded[0] not in self.unplugged and not self.bus_off:
                 out.append(decoded)
             timeout = 0.0
 
     def send(self, board_id: int, mtype: MsgType, values: dict, action: str = "ok") -> None:
-        if board_id in self.unplugged:
+        if board_id in self.unplugged or self.bus_off:
             return
         if action == "corrupt":
             self.bus.send(can.Message(is_error_frame=True, arbitration_id=0, data=b""))

@@ -88,3 +88,17 @@ def test_estop_latches_every_board_and_clear_is_refused_while_pressed(can_boards
     backend.clear_faults()
     assert np.all(run_ticks(backend, enabled(2.0), 2)[-1].link == LinkError.FAULT)
     backend.close()
+
+
+def test_can_bus_off_reads_as_disconnected_then_recovers_to_latched_faults(can_boards):
+    cfg, _emulator = can_boards(emulator_extra=faults(bus_off_at_s=0.05, bus_off_s=0.2))
+    backend = CanBackend(cfg)
+    backend.open()
+    fbs = run_ticks(backend, enabled(0.0), 40)
+    links = np.array([fb.link for fb in fbs])
+    assert np.any(np.all(links == LinkError.DISCONNECTED, axis=1))  # during bus-off
+    assert np.all(links[-1] == LinkError.FAULT)  # after: the boards' watchdogs tripped meanwhile
+    assert backend.link_stats()["board1"]["bus_off_events"] == 1
+    backend.clear_faults()
+    assert np.all(run_ticks(backend, enabled(0.0), 2)[-1].link == LinkError.OK)
+    backend.close()
