@@ -77,6 +77,8 @@ class CylinderEstimate:
     model_pos: np.ndarray = field(default_factory=lambda: np.zeros(0))
     window_rows: slice = field(default_factory=lambda: slice(0))  # rows of the analysed period
     span_steps: float | np.ndarray = 0.01  # row durations over span (s)
+    span_input: np.ndarray = field(default_factory=lambda: np.zeros(0))  # what the model's P law followed over span
+    span_u_before: np.ndarray | None = None  # commands pending at the span's start
 
 
 def eq21(kp_v_per_m: float, k_ksv_n_per_v: float, wn: float, zeta: float) -> tuple[float, float]:
@@ -205,6 +207,8 @@ def identify_record(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
                                 layouts[c], papers[c], slice(start, end), model[i])
             w = layouts[c].window
             est.window_rows, est.span_steps = slice(grid.row(w.start), grid.row(w.stop)), steps
+            est.span_input = problem.ref[i]
+            est.span_u_before = None if problem.u_before is None else problem.u_before[i]
             out[c] = est
     return out
 

@@ -82,12 +82,13 @@ def fig_bode(est, direction: str, out: Path, number: int) -> str:
     return _save(fig, out, f"fig0{number}_bode_{direction}.png")
 
 
-def model_response(e: CylinderEstimate, ref, pos, params, kp, dt, delay) -> tuple[slice, np.ndarray]:
-    """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) over the estimate's span."""
+def model_response(e: CylinderEstimate, pos, params, kp, delay) -> tuple[slice, np.ndarray]:
+    """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) over the estimate's span,
+    driven as the estimator drives it (the logged commands with the P law's correction, or the reference)."""
     span = e.span
-    r = ref[e.cylinder][span]
     y0 = np.array([pos[e.cylinder][span][0]])
-    y = simulate_p_loop(r[None, :], np.asarray(params, float)[None, :], kp, e.span_steps, delay, y0)[0]
+    u_before = None if e.span_u_before is None else e.span_u_before[None, :]
+    y = simulate_p_loop(e.span_input[None, :], np.asarray(params, float)[None, :], kp, e.span_steps, delay, y0, u_before)[0]
     return span, y
 
 
@@ -101,7 +102,7 @@ def fig_model(est, ref, pos, t, kp, dt, delay, out: Path, which: str) -> str:
         else:
             whole = e.paper.whole
             params = [whole.wn, whole.zeta, whole.wn, whole.zeta, 0.0, 0.0]
-        span, y = model_response(e, ref, pos, params, kp, dt, delay)
+        span, y = model_response(e, pos, params, kp, delay)
         w = e.window_rows
         sel = slice(w.start - span.start, w.stop - span.start)
         measured = pos[e.cylinder][w]
@@ -109,7 +110,10 @@ def fig_model(est, ref, pos, t, kp, dt, delay, out: Path, which: str) -> str:
         ax.plot(t[w], measured * 1e3, lw=0.7, label="measured")
         ax.plot(t[w], y[sel] * 1e3, lw=0.7, label=f"model (RMS error {rms * 1e3:.3f} mm)")
         ax.set(title=f"cylinder {e.cylinder}", xlabel="t (s)", ylabel="stroke (mm)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper right")
+        err_ax = ax.twinx()
+        err_ax.plot(t[w], (measured - y[sel]) * 1e3, lw=0.4, color="gray")
+        err_ax.set_ylabel("measured - model (mm, grey)")
     return _save(fig, out, f"fig{number:02d}_{which}_response.png")
 
 
