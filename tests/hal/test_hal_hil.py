@@ -76,7 +76,8 @@ def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
     cfg = load_config(config)
     backend = make_backend(cfg)
     backend.open()
-    period, ticks, kp = cfg.period_s, 300, 200.0  # integrator plant: 0.02 m/s per V -> 4 rad/s loop
+    # integrator plant, 0.015-0.02 m/s per V: a 7.5-10 rad/s loop, so about 2 mm of lag on this sine
+    period, ticks, kp = cfg.period_s, 300, 500.0
     cmd = Command(dio_out=np.full(3, int(DioOut.VALVE_ENABLE | DioOut.PUMP_ENABLE), dtype=np.uint8))
     errors = []
     start_m = None
@@ -95,7 +96,7 @@ def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
     stats = backend.link_stats()
     backend.close()
     worst_mm = 1e3 * np.max(np.abs(errors))
-    assert worst_mm < 5.0, f"tracking error {worst_mm:.2f} mm"
+    assert worst_mm < 4.0, f"tracking error {worst_mm:.2f} mm"
     for name, s in stats.items():
         assert s["crc_errors"] == 0, name
         assert s["frames_received"] >= s["frames_sent"] - 1, (name, s)  # late perhaps, lost never
