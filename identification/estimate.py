@@ -7,14 +7,16 @@ Python API (used by the diagnosis):
     est.expansion.wn, est.expansion.zeta, est.expansion.wn_std, est.expansion.zeta_std
     est.retraction.wn, ...; est.fit_rms_m
 
-t (n,) s at a constant rate; ref, pos (n,) stroke positions in m; u (n,) valve commands in V or
-None. The record must hold a periodic test signal (TSP or multisine, >= 1 full period, better 2);
-give period_samples / lead_in_samples when known, otherwise they are found from ref. Methods:
+t (n,) s on the tick grid (rows of skipped ticks may be missing); ref, pos (n,) stroke positions
+in m; u (n,) valve commands in V, or None (then the controller is taken to be u = Kp (ref - pos)).
+The record must hold a periodic test signal (TSP or multisine, >= 1 full period, better 2); give
+period_samples / lead_in_samples when known, otherwise they are found from ref. Also returned:
+est.bias_m_per_s2 (g_e, g_r; load + Coulomb friction per direction, 'oe' only). Methods:
 - 'paper': pre-processor + compression + Bode comparison + cross-correlation maximisation
   (paper section 2.2), one model per direction; ignores the loop's sampling and delay.
 - 'scm': compression of the whole response, one model for both directions (Table 1's baseline).
-- 'oe': switched output-error fit of the exact sampled loop (identification.oe), initialised from
-  'paper'; returns the plant's Eq. (19) values per direction with standard deviations.
+- 'oe': switched output-error fit of the exact sampled loop (identification.oe), started from
+  'paper' and 'scm'; returns the plant's Eq. (19) values per direction with standard deviations.
 `identify_record` does the same for several cylinders of one record at once (faster for 'oe').
 """
 from __future__ import annotations
