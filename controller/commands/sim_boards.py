@@ -34,38 +34,48 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     cfg = _config(args)
     ports_file = args.ports_file or cfg.boards.ports_file
-    from hal.ports_file import remove_ports_file, write_ports_file
     from sim_backend.emulator import BoardEmulator, make_plant
 
     transport = _make_transport(cfg)
     emulator = BoardEmulator(cfg, _plant(cfg, make_plant), transport)
-    entry = transport.ports_entry()
-    _announce(entry, ports_file)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        _serve(emulator, transport, ports_file, stop, args)
+    finally:
+        transport.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def _serve(emulator, transport, ports_file: str, stop: threading.Event, args) -> None:
+    """Prepare (priority, JIT warm-up, frozen GC), announce the ports, run until stopped, clean up."""
+    from hal.ports_file import remove_ports_file, write_ports_file
+
     achieved = _enter_realtime() if not args.no_realtime else {}
     emulator.warm_up()
     gc.collect()
     gc.freeze()  # numba & co. leave ~10^5 objects: a full collection of them stalls the boards for tens of ms
+    entry = transport.ports_entry()
     if ports_file:  # only now: the boards answer from the moment the host can find them
         write_ports_file(ports_file, entry)
+    _announce(entry, ports_file)
     started = time.monotonic()
     try:
         emulator.run(stop, args.duration)
     finally:
+        gc.unfreeze()
         if achieved:
             _leave_realtime()
         if ports_file:
             remove_ports_file(ports_file)
-        transport.close()
     print(
         f"sim-boards: stopped after {time.monotonic() - started:.1f} s, {emulator.commands_received} commands, "
         f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms, {emulator.stalls} stalls > 5 ms, "
         f"longest plant advance {emulator.rig.max_advance_s * 1e3:.1f} ms",
         file=sys.stderr,
     )
-    return 0
 
 
 def _enter_realtime() -> dict:
