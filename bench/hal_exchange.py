@@ -1,7 +1,9 @@
 """Benchmark: one tick's exchange with three emulated boards, over pseudo-terminals and over CAN (slcan on a pty).
 
 Starts `platformd sim-boards` as its own process (as in a HIL run), then times backend.exchange()
-at the control rate. Goal: serial-over-pty p99 <= 2 ms. Prints a table; the last line is one JSON object.
+at the control rate. Goal: serial-over-pty p99 <= 2 ms. A third run holds each reply back by the
+wire time of a real 115200-baud line (boards.emulator.line_baud), what a rig on USB-serial would see at
+best. Prints a table; the last line is one JSON object.
 
     python bench/hal_exchange.py [--ticks 500] [--plant sim|integrator]
 """
@@ -28,13 +30,18 @@ from hal.protocol import MsgType, frame_length  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
 GOAL_P99_US = 2000.0
-CONFIGS = {"serial_pty": ROOT / "config" / "hil-serial.toml", "can_slcan": ROOT / "config" / "hil-can.toml"}
+# name -> (config, extra sim-boards arguments)
+RUNS = {
+    "serial_pty": (ROOT / "config" / "hil-serial.toml", ()),
+    "can_slcan": (ROOT / "config" / "hil-can.toml", ()),
+    "serial_115200": (ROOT / "config" / "hil-serial.toml", ("--set", "boards.emulator.line_baud=115200")),
+}
 
 
-def start_boards(config: Path, workdir: Path, plant: str) -> subprocess.Popen:
+def start_boards(config: Path, workdir: Path, plant: str, extra: tuple) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "controller.cli", "sim-boards", "--config", str(config), "--plant", plant, "--duration", "300"],
+        [sys.executable, "-m", "controller.cli", "sim-boards", "--config", str(config), "--plant", plant, "--duration", "300", *extra],
         cwd=workdir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     ports_file = workdir / load_config(config).boards.ports_file
@@ -96,10 +103,10 @@ def main() -> int:
     parser.add_argument("--plant", choices=("sim", "integrator"), default="sim", help="plant behind the emulated boards")
     args = parser.parse_args()
     results = {}
-    for name, config in CONFIGS.items():
+    for name, (config, extra) in RUNS.items():
         with tempfile.TemporaryDirectory() as tmp:
             here = os.getcwd()
-            proc = start_boards(config, Path(tmp), args.plant)
+            proc = start_boards(config, Path(tmp), args.plant, extra)
             try:
                 results[name] = measure(config, args.ticks, Path(tmp))
             finally:
@@ -107,7 +114,7 @@ def main() -> int:
                 proc.terminate()
                 emulator_said = proc.communicate(timeout=10)[1].strip().splitlines()
                 results.setdefault(name, {})["emulator"] = emulator_said[-1] if emulator_said else ""
-    budget = wire_budget_us(load_config(CONFIGS["serial_pty"]).boards.baud)
+    budget = wire_budget_us(load_config(RUNS["serial_pty"][0]).boards.baud)
     print_table(results, budget)
     out = {
         "bench": "hal_exchange",
@@ -123,9 +130,9 @@ def main() -> int:
 
 def print_table(results: dict, budget: dict) -> None:
     print(f"\none tick's exchange with three emulated boards (sim-boards in its own process), goal p99 <= {GOAL_P99_US:.0f} us")
-    print(f"{'transport':<11} {'ticks':>6} {'p50 us':>9} {'p99 us':>9} {'max us':>9} {'not ok':>7} {'misses':>7} {'late':>5} {'crc':>4} {'fifo':>5}")
+    print(f"{'transport':<13} {'ticks':>6} {'p50 us':>9} {'p99 us':>9} {'max us':>9} {'not ok':>7} {'misses':>7} {'late':>5} {'crc':>4} {'fifo':>5}")
     for name, r in results.items():
-        print(f"{name:<11} {r['ticks']:>6} {r['p50_us']:>9.1f} {r['p99_us']:>9.1f} {r['max_us']:>9.1f} {r['ticks_not_all_ok']:>7} "
+        print(f"{name:<13} {r['ticks']:>6} {r['p50_us']:>9.1f} {r['p99_us']:>9.1f} {r['max_us']:>9.1f} {r['ticks_not_all_ok']:>7} "
               f"{r['misses']:>7} {r['late_replies']:>5} {r['crc_errors']:>4} {str(r['sched_fifo']):>5}")
     print(f"real line at 115200 8N1: command {budget['command_bytes']} B + feedback {budget['feedback_bytes']} B "
           f"= {budget['round_trip_wire_us']:.0f} us of wire time per board (boards on separate ports run in parallel)")

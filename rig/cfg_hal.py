@@ -51,6 +51,7 @@ class EmulatorSection(Section):
     plant: Literal["sim", "integrator"] = Field("sim", description="'sim': sim_backend.plant.Plant; 'integrator': a simple test plant")
     fw_version: tuple[int, int] = Field((1, 0), description="firmware version the emulated boards report (major, minor)")
     reply_delay_s: float = Field(0.0, ge=0, le=0.01, description="firmware processing time before a reply, s")
+    line_baud: int = Field(0, ge=0, description="serial: hold each reply back by the 8N1 wire time of request and reply at this baud (0 = pty speed)")
     faults: EmulatorFaults = EmulatorFaults()
 
 

@@ -15,7 +15,7 @@ import structlog
 
 from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
 from hal.calibration import Calibration
-from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType
+from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, frame_length
 from rig.config import RigConfig
 from sim_backend.emulator_faults import FaultInjector
 
@@ -217,6 +217,8 @@ class BoardEmulator:
         self.rig.warm_up(self.clock())
 
     def step(self, wait_s: float = IDLE_WAIT_S) -> None:
+        if self._delayed:  # wake in time for the next held-back reply
+            wait_s = max(0.0, min(wait_s, min(d[0] for d in self._delayed) - self.clock()))
         for board_id, msg in self.transport.receive(wait_s):
             self._on_message(board_id, msg)
         now = self.clock()
@@ -251,13 +253,21 @@ class BoardEmulator:
             self.commands_received += 1
             self.faults.start(now)
         self.rig.sync(now)
-        for reply in fw.handle(msg, now):
-            self._emit(board_id, *reply, now)
+        for mtype, values in fw.handle(msg, now):
+            self._emit(board_id, mtype, values, now, self._wire_time_s(msg.type, mtype))
 
-    def _emit(self, board_id: int, mtype: MsgType, values: dict, now: float) -> None:
+    def _wire_time_s(self, request: MsgType, reply: MsgType) -> float:
+        """8N1 line time of a request and its reply at [boards.emulator] line_baud (ptys have none)."""
+        baud = self.cfg.boards.emulator.line_baud
+        if not baud or self.cfg.boards.transport != "serial":
+            return 0.0
+        return 10 * (frame_length(request) + frame_length(reply)) / baud
+
+    def _emit(self, board_id: int, mtype: MsgType, values: dict, now: float, wire_s: float = 0.0) -> None:
         action, send_at = self.faults.route(board_id, mtype, now)
         if action == "drop":
             return
+        send_at += wire_s
         if send_at > now:
             self._delayed.append((send_at, board_id, mtype, values, action))
             return

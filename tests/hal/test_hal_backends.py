@@ -198,3 +198,15 @@ def test_can_raw_log_is_readable_by_python_can(can_boards, tmp_path, suffix):
     frames = list(can.LogReader(str(path)))
     ids = [f.arbitration_id for f in frames]
     assert ids.count(0x113) == 11 and ids.count(0x11B) == 11  # board 1 COMMAND and FEEDBACK
+
+
+def test_line_baud_holds_replies_back_by_the_wire_time(pty_boards):
+    cfg, _emulator = pty_boards(emulator_extra={"boards": {"emulator": {"line_baud": 115200}}})
+    backend = SerialBackend(cfg)
+    backend.open()
+    run_ticks(backend, enabled(0.0), 20)
+    stats = backend.link_stats()
+    backend.close()
+    wire_us = 10 * (12 + 14) / 115200 * 1e6  # COMMAND + FEEDBACK frames, 8N1
+    for s in stats.values():
+        assert wire_us <= s["rtt_us"]["p50"] < wire_us + 3000
