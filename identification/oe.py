@@ -20,7 +20,8 @@ from identification.loop_jit import simulate_p_loop_fast as simulate_p_loop
 
 N_PARAMS = 6  # wn_e, zeta_e, wn_r, zeta_r, g_e, g_r
 LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0, -50.0])
-UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0, 50.0])
+UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0, 50.0])  # clip of the starting point
+LOG_SCALED = np.array([True, True, True, True, False, False])
 REL_STEP = 1e-6
 
 
@@ -85,34 +86,53 @@ def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> O
 
 
 def fit_one(problem: OeProblem, c: int, init: np.ndarray, max_evaluations: int):
-    """(params, stds, model, rms, evaluations) of cylinder column c."""
+    """(params, stds, model, rms, evaluations) of cylinder column c.
+
+    Levenberg-Marquardt (MINPACK) on x = (ln wn_e, ln zeta_e, ln wn_r, ln zeta_r, g_e, g_r): the logs
+    keep wn and zeta positive without bounds, and MINPACK's own QR avoids LAPACK calls, which are
+    slow when BLAS threads contend on a loaded machine.
+    """
     one = OeProblem(problem.ref[c:c + 1], problem.pos[c:c + 1],
                     None if problem.u_before is None else problem.u_before[c:c + 1],
                     problem.kp, problem.dt, problem.delay, problem.score_from)
     measured = one.pos[0, one.score_from:]
     weight = np.ones(len(measured)) if problem.weight is None else problem.weight[c, one.score_from:]
-    steps = np.maximum(np.abs(init) * REL_STEP, 1e-7)
+    x0 = to_search(np.clip(init, LOWER, UPPER))
+    steps = np.where(LOG_SCALED, REL_STEP, np.maximum(np.abs(x0) * REL_STEP, 1e-7))
     cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
-    def evaluate(theta):
-        key = theta.tobytes()
+    def evaluate(x):
+        key = x.tobytes()
         if key not in cache:
             # the base and the forward-difference perturbations in one batch
-            batch = np.repeat(theta[None, :], N_PARAMS + 1, axis=0)
+            batch = np.repeat(x[None, :], N_PARAMS + 1, axis=0)
             batch[1:] += np.diag(steps)
-            whole = simulate(one, batch)
-            sim = whole[:, one.score_from:]
+            whole = simulate(one, np.apply_along_axis(from_search, 1, batch))
+            sim = np.nan_to_num(whole[:, one.score_from:], nan=1e3, posinf=1e3, neginf=-1e3)  # an unstable trial loop
             cache.clear()
             cache[key] = ((sim[0] - measured) * weight, ((sim[1:] - sim[:1]) * weight / steps[:, None]).T, whole[0])
         return cache[key]
 
-    x0 = np.clip(init, LOWER + 1e-9, UPPER - 1e-9)
-    result = least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1], bounds=(LOWER, UPPER),
+    result = least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1], method="lm",
                            x_scale="jac", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
     residual, jac, model = evaluate(result.x)
     used = weight > 0
     residual, jac = residual[used], jac[used]
-    return result.x, parameter_std(residual, jac.T), model, float(np.sqrt(np.mean(residual**2))), int(result.nfev)
+    params = from_search(result.x)
+    stds = parameter_std(residual, jac.T) * np.where(LOG_SCALED, params, 1.0)  # d wn = wn d ln wn
+    return params, stds, model, float(np.sqrt(np.mean(residual**2))), int(result.nfev)
+
+
+def to_search(params: np.ndarray) -> np.ndarray:
+    x = np.array(params, float)
+    x[LOG_SCALED] = np.log(x[LOG_SCALED])
+    return x
+
+
+def from_search(x: np.ndarray) -> np.ndarray:
+    params = np.array(x, float)
+    params[LOG_SCALED] = np.exp(np.clip(params[LOG_SCALED], -20, 20))
+    return params
 
 
 def parameter_std(residual: np.ndarray, jac_rows: np.ndarray) -> np.ndarray:
