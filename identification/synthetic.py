@@ -11,12 +11,15 @@ import numpy as np
 
 def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retraction: tuple[float, float], kp: float,
                          rate_hz: float = 100.0, delay_ticks: int = 1, noise_m: float = 5e-5, adc_lsb_m: float = 0.33 / 4096,
-                         substeps: int = 10, seed: int = 0, continuous: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                         substeps: int = 10, seed: int = 0, continuous: bool = False,
+                         coulomb_m_per_s2: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Measured positions and commands (both (n, c)) of P-controlled cylinders following ref (n, c) in m.
 
     expansion / retraction: (wn rad/s, zeta) of Eq. 19 per direction (the same for every column).
     continuous=True is the paper's own simulation setting: the P law acts on the true position at
     every sub-step without delay (reference interpolated), so Eq. (20) holds exactly.
+    coulomb_m_per_s2: Coulomb friction (as acceleration) opposing the motion; at rest the rod sticks
+    until the drive a_d u exceeds it, and a velocity reversal inside a sub-step stops the rod there.
     """
     ref = np.atleast_2d(np.asarray(ref, float).T).T
     n, cols = ref.shape
@@ -47,8 +50,12 @@ def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retrac
             a_s = np.where(out, a[1], a[-1])
             b_s = np.where(out, b[1], b[-1])
             dec = np.where(out, decay[1], decay[-1])
-            v_inf = a_s * u / b_s
-            new_vel = v_inf + (vel - v_inf) * dec
-            pos = pos + v_inf * h + (vel - v_inf) * (1 - dec) / b_s
+            drive = a_s * u - coulomb_m_per_s2 * sign
+            stuck = (vel == 0) & (np.abs(a_s * u) <= coulomb_m_per_s2)
+            v_inf = np.where(stuck, 0.0, drive / b_s)
+            new_vel = np.where(stuck, 0.0, v_inf + (vel - v_inf) * dec)
+            pos = pos + np.where(stuck, 0.0, v_inf * h + (vel - v_inf) * (1 - dec) / b_s)
+            if coulomb_m_per_s2 > 0:
+                new_vel = np.where(new_vel * vel < 0, 0.0, new_vel)  # friction stops the rod at a reversal
             vel = new_vel
     return measured, commands

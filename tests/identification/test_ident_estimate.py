@@ -118,3 +118,14 @@ def test_rows_of_skipped_ticks_are_handled(record):
     assert est.expansion.wn == pytest.approx(16.5, rel=2e-3) and est.retraction.zeta == pytest.approx(0.72, rel=5e-3)
     with pytest.raises(EstimateError, match="tick grid"):
         identify_arrays(np.sort(rng.uniform(0, 40, len(t))), ref, pos, u, KP)
+
+
+def test_coulomb_friction_lands_in_the_direction_biases():
+    """Friction opposing the motion (rod sticking at rest) is the per-direction constant of Eq. 16: wn, zeta stay right."""
+    ref = identify_reference(SPEC, np.full(6, 0.15), 0.15, (1,), 2, 1.0, 0.05).stroke_m[:, :1]
+    pos, u = simulate_nominal_rig(ref, EXPANSION, RETRACTION, KP, noise_m=5e-5, seed=8, coulomb_m_per_s2=0.7)
+    est = identify_arrays(np.arange(len(ref)) / SPEC.rate_hz, ref[:, 0], pos[:, 0], u[:, 0], KP)
+    assert est.expansion.wn == pytest.approx(EXPANSION[0], rel=0.005) and est.retraction.wn == pytest.approx(RETRACTION[0], rel=0.005)
+    assert est.expansion.zeta == pytest.approx(EXPANSION[1], rel=0.01) and est.retraction.zeta == pytest.approx(RETRACTION[1], rel=0.01)
+    g_e, g_r = est.bias_m_per_s2
+    assert g_e == pytest.approx(0.7, abs=0.05) and g_r == pytest.approx(-0.7, abs=0.05)
