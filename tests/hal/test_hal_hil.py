@@ -5,9 +5,11 @@ temporary working directory, where the ports file and run logs land).
 """
 import json
 import os
+import re
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -41,25 +43,15 @@ def start_boards(config, tmp_path, *extra):
 
 
 @pytest.fixture(params=["serial", "can"])
-def hil(request, tmp_path, monkeypatch):
-    """(config, sim-boards process with the physical plant) with the emulated boards up."""
-    config = CONFIGS[request.param]
-    boards, ports_file = start_boards(config, tmp_path)
-    yield config, boards
-    err = stop(boards)
-    assert boards.returncode == 0, err
-    assert not ports_file.exists()  # removed on exit
-
-
-@pytest.fixture(params=["serial", "can"])
 def hil_integrator(request, tmp_path, monkeypatch):
-    """As `hil`, with the simple integrator plant: the transport under test, not the physics."""
+    """(config, sim-boards process) with the simple integrator plant: the transport under test, not the physics."""
     config = CONFIGS[request.param]
-    boards, _ports_file = start_boards(config, tmp_path, "--plant", "integrator")
+    boards, ports_file = start_boards(config, tmp_path, "--plant", "integrator")
     monkeypatch.chdir(tmp_path)
     yield config, boards
     err = stop(boards)
     assert boards.returncode == 0, err
+    assert not ports_file.exists()  # removed on exit
 
 
 def stop(boards) -> str:
@@ -104,13 +96,40 @@ def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
         assert s["rtt_us"]["p50"] < 4000, (name, s)
 
 
-def test_unchanged_main_job_runs_over_hil(hil, tmp_path):
-    """`platformd --config config/hil-*.toml --duration 3 --summary-json s.json` against sim-boards."""
-    config, boards = hil
-    host = platformd("--config", str(config), "--duration", "3", "--summary-json", "s.json", cwd=tmp_path)
-    out, err = host.communicate(timeout=120)
-    assert host.returncode == 0, err[-2000:] + "\n--- sim-boards:\n" + stop(boards)[-2000:]
-    summary = json.loads((tmp_path / "s.json").read_text())
+def run_main_job(config, workdir: Path) -> tuple[int, str, str]:
+    """sim-boards, then `platformd --config C --duration 3 --summary-json s.json`: (exit code, host stderr, boards stderr)."""
+    workdir.mkdir()
+    boards, _ports_file = start_boards(config, workdir)
+    host = platformd("--config", str(config), "--duration", "3", "--summary-json", "s.json", cwd=workdir)
+    _out, err = host.communicate(timeout=120)
+    return host.returncode, err, stop(boards)
+
+
+def emulator_starved(boards_stderr: str, window_ms: float) -> bool:
+    """sim-boards' own loop stalled longer than the supervisor's comms window (the machine, not the link)."""
+    gap = re.search(r"longest loop gap ([0-9.]+) ms", boards_stderr)
+    return bool(gap) and float(gap.group(1)) >= window_ms
+
+
+@pytest.mark.parametrize("transport", ["serial", "can"])
+def test_unchanged_main_job_runs_over_hil(transport, tmp_path):
+    """The lead's unchanged loop over the real serial / CAN code path against sim-boards (physical plant).
+
+    On a shared CI machine the emulator process itself can be starved of CPU for longer than the
+    comms window; the run then ends in a (correct) COMMS fault. Such a run is repeated once, with a
+    warning; a fault without an emulator stall, or twice in a row, fails the test.
+    """
+    config = CONFIGS[transport]
+    cfg = load_config(config)
+    window_ms = 1e3 * cfg.safety.comms_miss_limit * cfg.period_s
+    rc, err, boards_err = run_main_job(config, tmp_path / "run1")
+    workdir = tmp_path / "run1"
+    if rc != 0 and emulator_starved(boards_err, window_ms):
+        warnings.warn(f"HIL {transport}: emulator starved ({boards_err.strip().splitlines()[-1]}); run repeated")
+        rc, err, boards_err = run_main_job(config, tmp_path / "run2")
+        workdir = tmp_path / "run2"
+    assert rc == 0, err[-2000:] + "\n--- sim-boards:\n" + boards_err[-2000:]
+    summary = json.loads((workdir / "s.json").read_text())
     assert summary["final_state"] != "FAULT" and summary["faults"] == []  # --duration stops it mid-trajectory
     assert summary["ticks"] >= 250
     assert set(summary["link"]) == {"board1", "board2", "board3"}
