@@ -104,8 +104,8 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     n_run, n_hold = int(run_s * rate), int(holdout_s * rate)
     # heave: every cylinder follows the same stroke (see docs/diagnosis.md, limits: the full sim couples the
     # cylinders so strongly in tilting and yawing motion that no per-cylinder model fits them)
-    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.02, 0.03), 1.5)[:, None], (1, 6))
-    hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.025)[:, None], (1, 6))
+    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.012, 0.02), 1.2)[:, None], (1, 6))
+    hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.02)[:, None], (1, 6))
     out = []
     with tempfile.TemporaryDirectory(dir=work_dir) as tmp, quiet_stdout(quiet):
         for name, ref, law in (("ident", ident_ref, "p"), ("run", run_ref, "smc"), ("holdout", hold_ref, "smc")):
