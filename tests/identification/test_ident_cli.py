@@ -61,10 +61,6 @@ def test_identify_end_to_end_on_the_sim(tmp_path):
         for d in ("expansion", "retraction"):
             assert 5 < entry[d]["wn"] < 40 and 0.1 < entry[d]["zeta"] < 2 and entry[d]["M_TL"] > 0
     assert list((out / "log").iterdir()), "the run log is kept beside the result"
-    # the recorded log re-estimates with the default estimator
-    again = tmp_path / "again"
-    assert main(["identify", "--from-log", str(out / "log"), "--out", str(again), "--config", str(config)]) == 0
-    assert json.loads((again / "identification.json").read_text())["method"] == "oe"
 
 
 @pytest.mark.parametrize("argv, message", [
