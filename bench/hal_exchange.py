@@ -30,6 +30,7 @@ from hal.protocol import MsgType, frame_length  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
 GOAL_P99_US = 2000.0
+FIGURE = ROOT / "out" / "hal_exchange.png"
 # name -> (config, extra sim-boards arguments)
 RUNS = {
     "serial_pty": (ROOT / "config" / "hil-serial.toml", ()),
@@ -53,7 +54,7 @@ def start_boards(config: Path, workdir: Path, plant: str, extra: tuple) -> subpr
     return proc
 
 
-def measure(config: Path, ticks: int, workdir: Path) -> dict:
+def measure(config: Path, ticks: int, workdir: Path) -> tuple[np.ndarray, dict]:
     cfg = load_config(config)
     os.chdir(workdir)
     backend = make_backend(cfg)
@@ -77,7 +78,7 @@ def measure(config: Path, ticks: int, workdir: Path) -> dict:
         stats = backend.link_stats()
         backend.close()
     us = durations * 1e6
-    return {
+    return us, {
         "ticks": ticks,
         "p50_us": round(float(np.percentile(us, 50)), 1),
         "p99_us": round(float(np.percentile(us, 99)), 1),
@@ -102,13 +103,13 @@ def main() -> int:
     parser.add_argument("--ticks", type=int, default=500, help="exchanges per transport (at the control rate)")
     parser.add_argument("--plant", choices=("sim", "integrator"), default="sim", help="plant behind the emulated boards")
     args = parser.parse_args()
-    results = {}
+    results, samples = {}, {}
     for name, (config, extra) in RUNS.items():
         with tempfile.TemporaryDirectory() as tmp:
             here = os.getcwd()
             proc = start_boards(config, Path(tmp), args.plant, extra)
             try:
-                results[name] = measure(config, args.ticks, Path(tmp))
+                samples[name], results[name] = measure(config, args.ticks, Path(tmp))
             finally:
                 os.chdir(here)
                 proc.terminate()
@@ -116,6 +117,8 @@ def main() -> int:
                 results.setdefault(name, {})["emulator"] = emulator_said[-1] if emulator_said else ""
     budget = wire_budget_us(load_config(RUNS["serial_pty"][0]).boards.baud)
     print_table(results, budget)
+    plot(samples, FIGURE)
+    print(f"figure: {FIGURE}")
     out = {
         "bench": "hal_exchange",
         "plant": args.plant,
@@ -139,6 +142,31 @@ def print_table(results: dict, budget: dict) -> None:
     for name, r in results.items():
         print(f"{name} emulator: {r['emulator']}")
     print()
+
+
+def plot(samples: dict[str, np.ndarray], path: Path) -> None:
+    """Distribution of the exchange time per run, with the goal and the reply deadline marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, us in samples.items():
+        ordered = np.sort(us)
+        ax.plot(ordered, np.arange(1, len(ordered) + 1) / len(ordered), label=name)
+    ax.axvline(GOAL_P99_US, color="k", linestyle="--", linewidth=1, label="goal p99 (2 ms)")
+    ax.axhline(0.99, color="grey", linestyle=":", linewidth=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("exchange time of one tick, three boards (us)")
+    ax.set_ylabel("fraction of ticks")
+    ax.set_title("backend.exchange() against sim-boards in its own process")
+    ax.legend(loc="lower right")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
