@@ -21,7 +21,15 @@ def main() -> None:
     configure_logging("warning")
     path = sys.argv[1] if len(sys.argv) > 1 else "config/sim.toml"
     base = load_config(path)
-    cfg = config_from_dict(merge_tables(base.raw, {"payload": {"mass_kg": 250.0}}), base.source)
+    overlay = {"payload": {"mass_kg": 250.0}}
+    friction = base.raw.get("sim", {}).get("effects", {}).get("friction", {})
+    if not friction.get("cylinders"):
+        # the bench always runs with seal friction: the mild default of docs/sim.md if the config has none
+        overlay["sim"] = {"effects": {"friction": {"cylinders": [1, 2, 3, 4, 5, 6], "coulomb_n": 60.0, "static_n": 90.0,
+                                                   "stribeck_velocity_m_per_s": 0.01}}}
+    cfg = config_from_dict(merge_tables(base.raw, overlay), base.source)
+    effects = sorted(k for k, v in cfg.raw.get("sim", {}).get("effects", {}).items() if isinstance(v, dict) and v.get("cylinders"))
+    print(f"effects on: {', '.join(effects) or 'none'}", file=sys.stderr)
     results = {}
     for law in ("smc", "p", "pid"):
         print(f"running {law} ...", file=sys.stderr)
@@ -36,7 +44,7 @@ def main() -> None:
     ratio_pid = max(results["pid"]["rms_mm"]) / worst_rms
     print(f"SMC worst rms {worst_rms:.3f} mm (goal <= 0.5), worst max {worst_max:.3f} mm (goal <= 1.5); "
           f"P/SMC rms ratio {ratio_p:.2f}, PID/SMC {ratio_pid:.2f}")
-    print(json.dumps({"config": path, "payload_kg": 250.0, "smc_rms_mm": smc["rms_mm"], "smc_max_mm": smc["max_mm"],
+    print(json.dumps({"config": path, "payload_kg": 250.0, "effects": effects, "smc_rms_mm": smc["rms_mm"], "smc_max_mm": smc["max_mm"],
                       "smc_worst_rms_mm": worst_rms, "smc_worst_max_mm": worst_max,
                       "p_worst_rms_mm": max(results["p"]["rms_mm"]), "pid_worst_rms_mm": max(results["pid"]["rms_mm"]),
                       "p_over_smc_rms": round(ratio_p, 3), "pid_over_smc_rms": round(ratio_pid, 3),

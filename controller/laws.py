@@ -44,6 +44,8 @@ class SlidingMode:
         }
         self.phi = smc.boundary_layer_m_per_s
         self.band = smc.direction_hysteresis_m_per_s
+        self.friction_v = smc.friction_comp_v
+        self.friction_speed = smc.friction_comp_velocity_m_per_s
         self.direction = np.ones(N)
 
     def reset(self, pos, vel) -> None:
@@ -68,6 +70,10 @@ class SlidingMode:
         switching = np.clip(s / self.phi, -1.0, 1.0) if self.phi > 0 else np.sign(s)
         u = (self._switched("alpha", e, switching, expanding) + (self.m1 + self.m2 * np.abs(e)) * switching
              + self._switched("beta", ref_vel, switching, expanding) + self._switched("gamma", ref_acc, switching, expanding))
+        if self.friction_v:
+            # Known seal friction (e.g. from `platformd diagnose`) as feedforward: psi_f alone leaves an error of
+            # about F_c / (K Ksv |alpha_1|) wherever the platform moves.
+            u = u + self.friction_v * np.tanh(ref_vel / self.friction_speed)
         return u, s, self.direction
 
 

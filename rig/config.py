@@ -104,6 +104,8 @@ class SmcSection(Section):
 
     boundary_layer_m_per_s: float = Field(0.0, ge=0, description="phi of sat(s/phi) instead of sign(s); 0 = pure switching, m/s")
     direction_hysteresis_m_per_s: float = Field(0.002, ge=0, description="desired-velocity band around zero that keeps the previous gain set, m/s")
+    friction_comp_v: float = Field(0.0, ge=0, le=2, description="Coulomb friction feedforward F_c / (K Ksv) on the sign of the desired velocity, V (0 = off)")
+    friction_comp_velocity_m_per_s: float = Field(0.005, gt=0, description="desired speed at which the friction feedforward reaches 76 % (tanh scale), m/s")
     cylinder: tuple[SmcCylinder, SmcCylinder, SmcCylinder, SmcCylinder, SmcCylinder, SmcCylinder] = (SmcCylinder(),) * 6
 
 
