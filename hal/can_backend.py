@@ -1,6 +1,7 @@
 """CAN transport: three boards on one python-can bus (any interface), messages encoded with hal/boards.dbc."""
 from __future__ import annotations
 
+import errno
 import time
 
 import can
@@ -15,6 +16,22 @@ from hal.protocol import Message, MsgType, can_id, split_can_id
 
 SEND_TIMEOUT_S = 0.003
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit in an error frame's id (socketcan reports bus-off so)
+
+
+GONE_ERRNOS = {errno.EIO, errno.ENXIO, errno.ENODEV, errno.EBADF, errno.ENETDOWN}
+
+
+def device_gone(exc: BaseException) -> bool:
+    """Whether an error (python-can wraps the OS error it met) says the device or bus no longer exists."""
+    seen = 0
+    while exc is not None and seen < 8:
+        if isinstance(exc, OSError) and exc.errno in GONE_ERRNOS:
+            return True
+        if isinstance(exc, OSError) and exc.args and "Input/output error" in str(exc.args[0]):
+            return True  # pyserial re-raises EIO as SerialException with the message only
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return False
 
 
 class CanBackend(BoardSetBackend):
@@ -78,7 +95,8 @@ class CanBackend(BoardSetBackend):
         try:
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
         except (can.CanError, OSError) as exc:
-            self._send_failed(index, str(exc))  # a full tx queue or a slow adapter: lasting failure = gone
+            # a full tx queue or a slow adapter is a miss; a device that is gone (EIO, ENODEV...) is a disconnect
+            self._send_failed(index, str(exc), permanent=device_gone(exc))
             return False
         self._send_ok(index)
         if self.recorder is not None:

@@ -102,3 +102,25 @@ def test_can_bus_off_reads_as_disconnected_then_recovers_to_latched_faults(can_b
     backend.clear_faults()
     assert np.all(run_ticks(backend, enabled(0.0), 2)[-1].link == LinkError.OK)
     backend.close()
+
+
+def test_slcan_adapter_gone_reads_as_disconnected():
+    from rig.config import parse_config
+    from sim_backend.emulator import BoardEmulator, EmulatorThread
+    from sim_backend.emulator_plant import IntegratorPlant
+    from sim_backend.emulator_transport import SlcanTransport
+
+    transport = SlcanTransport([1, 2, 3])
+    table = {"boards": {"transport": "can", "reply_timeout_s": 0.009, "emulator": {"plant": "integrator"},
+                        "can": {"interface": "slcan", "channel": transport.pty.path, "options": {"sleep_after_open": 0}}}}
+    cfg = parse_config("", "<test>", table)
+    thread = EmulatorThread(BoardEmulator(cfg, IntegratorPlant(cfg), transport))
+    thread.thread.start()
+    backend = CanBackend(cfg)
+    backend.open()
+    assert any(fb.all_ok for fb in run_ticks(backend, enabled(0.0), 5))
+    thread.stop()  # the adapter's pty closes, as when a USB-CAN adapter is unplugged
+    fb = run_ticks(backend, enabled(0.0), 3)[-1]
+    assert fb.link.tolist() == [LinkError.DISCONNECTED] * 3
+    assert all(s["disconnects"] == 1 for s in backend.link_stats().values())
+    backend.close()
