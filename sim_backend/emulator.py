@@ -22,9 +22,10 @@ from sim_backend.emulator_faults import FaultInjector
 log = structlog.get_logger("emulator")
 
 DEFAULT_WATCHDOG_MS = 30
-IDLE_WAIT_S = 0.001  # longest wait for input before the plant is advanced again
+IDLE_WAIT_S = 0.001  # longest wait for input while a watchdog runs (its resolution)
+QUIET_WAIT_S = 0.005  # longest wait while no watchdog runs (no host, or every board latched): less idle CPU
 CHANNELS = 2
-STALL_S = 0.005  # a loop iteration longer than this counts as an emulator stall
+STALL_S = 0.005  # an iteration this much longer than its planned wait counts as an emulator stall
 
 
 class EmulatedRig:
@@ -116,6 +117,11 @@ class BoardFirmware:
         self.rig.apply(self.cylinders, [self.zero_counts] * CHANNELS)
         return self._latch(BoardStatus.FAULT_LATCHED, FaultCode.BOARD_RESET, now)
 
+    @property
+    def watching(self) -> bool:
+        """The watchdog is armed and has not tripped yet."""
+        return self.armed and not self.status & BoardStatus.WATCHDOG_TRIPPED
+
     def handle(self, msg: Message, now: float) -> list[tuple[MsgType, dict]]:
         handler = {
             MsgType.IDENTIFY: self._identify,
@@ -128,7 +134,7 @@ class BoardFirmware:
     def poll(self, now: float) -> list[tuple[MsgType, dict]]:
         """Checks a firmware runs from its timer interrupt: watchdog expiry and the e-stop input."""
         out = self._check_estop(now)
-        if self.armed and not self.status & BoardStatus.WATCHDOG_TRIPPED and now - self.last_command_t > self.watchdog_s:
+        if self.watching and now - self.last_command_t > self.watchdog_s:
             out += self._latch(BoardStatus.WATCHDOG_TRIPPED | BoardStatus.FAULT_LATCHED, FaultCode.WATCHDOG, now)
         return out
 
@@ -216,7 +222,10 @@ class BoardEmulator:
     def warm_up(self) -> None:
         self.rig.warm_up(self.clock())
 
-    def step(self, wait_s: float = IDLE_WAIT_S) -> None:
+    def step(self, wait_s: float | None = None) -> float:
+        """One pass: wait for input (at most wait_s), answer it, run the timers, advance the plant; the wait planned."""
+        if wait_s is None:
+            wait_s = IDLE_WAIT_S if any(fw.watching for fw in self.boards.values()) else QUIET_WAIT_S
         if self._delayed:  # wake in time for the next held-back reply
             wait_s = max(0.0, min(wait_s, min(d[0] for d in self._delayed) - self.clock()))
         for board_id, msg in self.transport.receive(wait_s):
@@ -228,20 +237,21 @@ class BoardEmulator:
         self._timed_faults(now)
         self._flush_delayed(now)
         self.rig.sync(now)
+        return wait_s
 
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
         end = None if duration_s is None else self.clock() + duration_s
         last = self.clock()
         while not (stop is not None and stop.is_set()) and (end is None or self.clock() < end):
-            self.step()
+            waited = self.step()
             now = self.clock()
-            self._note_gap(now - last)
+            self._note_gap(now - last - waited)
             last = now
 
-    def _note_gap(self, gap_s: float) -> None:
-        """Loop iterations longer than a few ms mean the emulator itself was late (CPU starved)."""
-        self.max_loop_gap_s = max(self.max_loop_gap_s, gap_s)
-        if gap_s > STALL_S:
+    def _note_gap(self, late_s: float) -> None:
+        """An iteration longer than its planned wait by a few ms means the emulator itself was late (CPU starved)."""
+        self.max_loop_gap_s = max(self.max_loop_gap_s, late_s)
+        if late_s > STALL_S:
             self.stalls += 1
 
     def _on_message(self, board_id: int, msg: Message) -> None:

@@ -72,7 +72,7 @@ def _serve(emulator, transport, ports_file: str, stop: threading.Event, args) ->
             remove_ports_file(ports_file)
     print(
         f"sim-boards: stopped after {time.monotonic() - started:.1f} s, {emulator.commands_received} commands, "
-        f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms, {emulator.stalls} stalls > 5 ms, "
+        f"longest loop gap {emulator.max_loop_gap_s * 1e3:.1f} ms (beyond its planned wait), {emulator.stalls} stalls > 5 ms, "
         f"longest plant advance {emulator.rig.max_advance_s * 1e3:.1f} ms",
         file=sys.stderr,
     )
