@@ -89,3 +89,13 @@ def test_crc_errors_are_counted():
 
 def test_every_body_fits_a_classic_can_frame():
     assert all(1 <= spec.length <= 8 for spec in MESSAGES.values())
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=64), max_size=20))
+def test_arbitrary_bytes_never_raise_and_only_yield_valid_messages(chunks):
+    decoder = FrameDecoder()
+    for chunk in chunks:
+        for msg in decoder.feed(chunk):
+            assert msg.type in MESSAGES and pack_body(msg.type, msg.values)  # a decodable, re-encodable body
+    assert len(decoder.buffer) < frame_length(MsgType.FEEDBACK)  # never holds more than one frame's worth
