@@ -31,8 +31,10 @@ class Scenario:
 
     def overrides(self) -> dict:
         sim = {"seed": self.seed, "sensor": {"noise_std_m": 2e-5}}
+        # a clean rig underneath: config/sim.toml's own effects (its mild seal friction) are switched off
+        sim["effects"] = {name: {"cylinders": []} for name in EFFECTS}
         if self.effect != "none":
-            sim["effects"] = {self.effect: {"cylinders": list(self.cylinders), **self.params}}
+            sim["effects"][self.effect] = {"cylinders": list(self.cylinders), **self.params}
         return {"sim": sim}
 
 
