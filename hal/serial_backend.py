@@ -47,7 +47,8 @@ class SerialBackend(BoardSetBackend):
 
     def _open_port(self, name: str, i: int) -> serial.SerialBase:
         try:
-            port = serial.serial_for_url(name, baudrate=self.boards.baud, timeout=0, write_timeout=0.005)
+            # exclusive: a second host on the same boards would be a hazard, so its open() fails
+            port = serial.serial_for_url(name, baudrate=self.boards.baud, timeout=0, write_timeout=0.005, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BackendError(f"boards.board[{i}].port = {name!r}: cannot open: {exc}") from None
         self.low_latency[i] = False

@@ -210,3 +210,12 @@ def test_line_baud_holds_replies_back_by_the_wire_time(pty_boards):
     wire_us = 10 * (12 + 14) / 115200 * 1e6  # COMMAND + FEEDBACK frames, 8N1
     for s in stats.values():
         assert wire_us <= s["rtt_us"]["p50"] < wire_us + 3000
+
+
+def test_a_second_host_cannot_open_the_same_ports(pty_boards):
+    cfg, _emulator = pty_boards()
+    first = SerialBackend(cfg)
+    first.open()
+    with pytest.raises(BackendError, match="cannot open"):
+        SerialBackend(cfg).open()
+    first.close()
