@@ -96,7 +96,8 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     fits = {}
     for name, candidate in CANDIDATES.items():
         progress(settings, f"fitting {name} with the nominal parameters")
-        fits[name] = fit(ws_fit, refit.theta[:, :N_NOM], candidate, settings.iterations)
+        # start from the model before the refit: the refit nominal has absorbed part of the effect
+        fits[name] = fit(ws_fit, start, candidate, settings.iterations)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,

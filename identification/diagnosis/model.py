@@ -16,8 +16,8 @@ from scipy.signal import lfilter
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
 # acceleration g0 + g1 (l - MID_STROKE_M), bounded to a small null range so that a real load bias stays an effect
 NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2")
-NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -8.0])
-NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 8.0])
+NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0])
 NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0])
 N_NOM = len(NOMINAL_PARAMS)
 MID_STROKE_M = 0.15
