@@ -20,7 +20,7 @@ HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short 
 FIT_STRIDE_S = 0.12
 EVAL_STRIDE_S = 0.05
 GAP_FACTOR = 3.0  # a nominal gap above 3x the noise floor is real (the full sim alone leaves up to ~2.4x in heave)
-MIN_SHRINK = 0.25  # the chosen effect must remove this share of a cylinder's gap above its floor
+MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
 
 
@@ -127,7 +127,7 @@ def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarr
 
 def default_start(n_cyl: int) -> np.ndarray:
     """Table 3 of the paper at Kp = 25 V/m: a = wn^2 / Kp, b = 2 zeta wn."""
-    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2, 0.0, 0.0], (n_cyl, 1))
+    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2] + [0.0] * (N_NOM - 4), (n_cyl, 1))
 
 
 def split_logs(ident, runs, holdout):
@@ -169,7 +169,7 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     best = order[0]
     share = np.where(gappy, closed_share(diag, best), 0.0)
     # a cylinder disturbed only through the platform keeps most of its gap: keep those the effect explains well
-    located = gappy & (share >= max(settings.min_shrink, 0.5 * share.max()))
+    located = gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
     if not gappy.any():
         diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():

@@ -15,10 +15,13 @@ from scipy.signal import lfilter
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
 # acceleration g0 + g1 (l - MID_STROKE_M), bounded to a small null range so that a real load bias stays an effect
-NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2")
-NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0])
-NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0])
-NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0])
+# plus the platform's pull on a leg that runs ahead of or behind the others (the Psi coupling of Eqs. 17-18 in
+# its simplest form): k (mean stroke - own stroke) + c (mean speed - own speed), both measured
+NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2",
+                  "coupling_stiffness_per_s2", "coupling_damping_per_s")
+NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0, -800.0, -60.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0, 800.0, 60.0])
+NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0, 50.0, 5.0])
 N_NOM = len(NOMINAL_PARAMS)
 MID_STROKE_M = 0.15
 SUBSTEPS = 2
@@ -80,6 +83,8 @@ class WindowSet:
     velocity: np.ndarray  # (C, M, H) smoothed measured velocity there (for direction / regime)
     log_of_window: np.ndarray  # (M,) which log a window comes from
     v_series: np.ndarray  # (C, Ntot) smoothed measured velocity over the concatenated logs
+    x_dev: np.ndarray  # (C, Ntot) mean measured stroke of all cylinders minus this one's, m
+    v_dev: np.ndarray  # (C, Ntot) the same for the smoothed velocities, m/s
     last_direction: np.ndarray  # (C, Ntot) sign of the last clear motion (+1 expanding, -1 retracting)
     direction_rule: str = "motion"
 
@@ -133,10 +138,11 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     name = candidate.name if candidate else None
     extra = theta[:, N_NOM][:, None] if candidate is not None else None
     null0, null_slope = theta[:, 4][:, None], theta[:, 5][:, None]
+    pull = theta[:, 6][:, None, None] * ws.x_dev[:, ws.index] + theta[:, 7][:, None, None] * ws.v_dev[:, ws.index]
     ds = ws.dt / SUBSTEPS
     decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
     x, v = ws.x0.copy(), ws.v0.copy()
-    bias = extra if name == "load_bias" else 0.0
+    extra_bias = extra if name == "load_bias" else 0.0
     coulomb = extra if name == "friction" else None
     breakaway = extra * theta[:, N_NOM + 1][:, None] if name == "friction" else None
     tau_p = extra if name == "compressibility" else None
@@ -152,6 +158,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         ue = u_eff[:, :, h]
         gain = np.where(ue >= 0, ae, ar) * ue  # per-direction gain once per tick; damping per substep
         gain_other = np.where(ue >= 0, ar, ae) * ue
+        bias = extra_bias + pull[:, :, h]
         for _ in range(SUBSTEPS):
             if rule == "spool":
                 expanding, drive = ue >= 0, gain + bias + null0 + null_slope * (x - MID_STROKE_M)

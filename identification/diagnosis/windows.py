@@ -27,7 +27,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
     """Windows of `horizon` ticks every `stride` ticks in each log, never crossing a log boundary."""
     dt = logs[0].dt
     w_x, w_v = start_filters(dt)
-    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir")}
+    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir", "x_dev", "v_dev")}
     u_all, seg_start, offset = [], [], 0
     for number, log in enumerate(logs):
         starts = np.arange(START_HALF, log.n - horizon - 1, stride)
@@ -40,6 +40,8 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
         velocity = smoothed_velocity(log.pos, dt)
         parts["vel"].append(velocity[:, starts[:, None] + steps[None, :] + 1])
         parts["v_series"].append(velocity)
+        parts["x_dev"].append(log.pos.mean(axis=0, keepdims=True) - log.pos)
+        parts["v_dev"].append(velocity.mean(axis=0, keepdims=True) - velocity)
         parts["last_dir"].append(last_clear_direction(velocity))
         parts["log"].append(np.full(len(starts), number))
         u_all.append(log.applied_u())
@@ -50,6 +52,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
                      x0=np.concatenate(parts["x0"], axis=1), v0=np.concatenate(parts["v0"], axis=1),
                      y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
                      log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
+                     x_dev=np.concatenate(parts["x_dev"], axis=1), v_dev=np.concatenate(parts["v_dev"], axis=1),
                      last_direction=np.concatenate(parts["last_dir"], axis=1))
 
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis.engine import default_start
-from identification.diagnosis.model import CANDIDATES, delayed, simulate
+from identification.diagnosis.model import CANDIDATES, N_NOM, delayed, simulate
 from identification.diagnosis.patch import patch_dict, to_toml
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
 from rig.config import merge_tables, parse_config
@@ -46,11 +46,12 @@ def test_nominal_model_predicts_its_own_loop_at_the_noise_floor():
     log = nominal_log()
     ws = build_windows([log], 40, 10)
     ws.direction_rule = "spool"
-    theta = np.array([[9.0, 9.0, 21.0, 21.0, 0.0, 0.0]])
+    theta = np.c_[[[9.0, 9.0, 21.0, 21.0]], np.zeros((1, N_NOM - 4))]
     err = simulate(ws, theta, None) - ws.y
     floor = window_floor(measurement_sigma([log]), np.array([21.0]), 40, 0.01)
     assert np.sqrt(np.mean(err**2)) < 1.3 * floor[0]
-    wrong = theta * [[0.8, 0.8, 1, 1, 1, 1]]
+    wrong = theta.copy()
+    wrong[:, :2] *= 0.8
     assert np.sqrt(np.mean((simulate(ws, wrong, None) - ws.y) ** 2)) > 3 * floor[0]
 
 
@@ -71,7 +72,7 @@ def test_every_candidate_reduces_to_the_nominal_at_its_neutral_parameters():
 
 
 def test_patch_for_every_effect_is_valid_sim_config():
-    nominal = np.array([[9.5, 7.0, 21.5, 21.0, 0.0, 0.0], [9.4, 7.1, 21.3, 20.9, 0.0, 0.0]])
+    nominal = default_start(2)
     fitted = {"friction": (2.0, 1.4), "deadband": (0.1, 0.2), "valve_dynamics": (0.01,), "delay": (0.012,),
               "compressibility": (0.01,), "saturation": (0.3, 10.0), "backlash": (0.0008,), "load_bias": (-1.2,)}
     for name in CANDIDATES:
