@@ -37,6 +37,7 @@ class FaultFlag(enum.IntFlag):
 
 _OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)
 _ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(BoardStatus.FAULT_LATCHED)
+_ESTOP_LATCHED = int(BoardStatus.ESTOP_LATCHED)
 LATCHING = FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER
 
 
@@ -118,10 +119,12 @@ class Supervisor:
     def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
         """The first fault condition in this feedback (vectorised; messages built only when something is wrong)."""
         link_ok = fb.link == _OK
+        replied = link_ok | (fb.link == _FAULT)
         self.misses = np.where(link_ok, 0, self.misses + 1)
         dio, status = fb.dio_in.astype(np.int64), fb.status.astype(np.int64)
         board_checks = (
-            (link_ok & ((dio & _ESTOP) != 0), FaultFlag.ESTOP, lambda b: f"e-stop pressed (board {b + 1})"),
+            # a board that latched the e-stop replies with link FAULT: its reply still names the cause
+            (replied & (((dio & _ESTOP) != 0) | ((status & _ESTOP_LATCHED) != 0)), FaultFlag.ESTOP, lambda b: f"e-stop pressed (board {b + 1})"),
             (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost (board {b + 1})"),
             ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
              lambda b: f"board {b + 1} reports a latched fault (status 0x{int(fb.status[b]):02x})"),
