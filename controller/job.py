@@ -112,6 +112,8 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
             try:
                 with FrozenGc():  # the clock starts after the collection, so tick 0 is on time
                     clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
+                    if hasattr(backend, "tick_clock"):  # a replay follows the tick grid it was recorded on
+                        clock = backend.tick_clock()
                     stats = run_ticks(backend, core, writer, clock, max_ticks, stop, StatusLine(status))
             finally:
                 if realtime and cfg.controller.realtime:

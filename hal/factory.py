@@ -19,4 +19,8 @@ def make_backend(cfg: RigConfig, **options) -> Backend:
         from hal.can_backend import CanBackend
 
         return CanBackend(cfg, **options)
+    if transport == "replay":
+        from hal.replay_backend import ReplayBackend
+
+        return ReplayBackend(cfg, **options)
     raise BackendError(f"boards.transport = {transport!r}: unknown transport")

@@ -58,7 +58,7 @@ class EmulatorSection(Section):
 class BoardsSection(Section):
     """Transport and board table."""
 
-    transport: Literal["sim", "serial", "can"] = "sim"
+    transport: Literal["sim", "serial", "can", "replay"] = "sim"
     baud: int = Field(115200, gt=0, description="serial baud rate, bit/s")
     reply_timeout_s: float = Field(0.004, gt=0, lt=0.01, description="wait for a board reply within the tick, s")
     ports_file: str = Field("", description="JSON file written by `platformd sim-boards` naming the devices to open (relative to the working directory); overrides port / can.channel")
@@ -66,6 +66,7 @@ class BoardsSection(Section):
     config_retries: int = Field(5, ge=1, le=100, description="attempts for each acknowledged message (identify, configure, clear-fault)")
     config_reply_timeout_s: float = Field(0.05, gt=0, le=5, description="wait for an acknowledgement, s")
     low_latency: bool = Field(True, description="ask the serial driver for low-latency mode where the adapter supports it")
+    replay_log: str = Field("", description="transport 'replay': a run log recorded with [logging] raw_traffic = true; the daemon runs on its recorded traffic")
     clear_faults_on_open: bool = Field(True, description="open() clears faults latched before this session (e.g. the watchdog trip after the last run)")
     can: CanBus = CanBus()
     emulator: EmulatorSection = EmulatorSection()
