@@ -74,6 +74,8 @@ def from_runlog(log, name: str) -> LogArrays:
                        controller=str(getattr(log, "controller", "unknown") or "unknown"),
                        kp_v_per_m=float(kp) if kp else None, cylinders=cylinders,
                        metadata=dict(getattr(log, "metadata", {}) or {}))
+    if getattr(log, "has", lambda name: False)("segment"):
+        arrays.metadata["main_rows"] = np.flatnonzero(np.asarray(log.column("segment")) == 2)
     check_usable(arrays)
     return arrays
 

@@ -19,7 +19,7 @@ log = structlog.get_logger("diagnosis")
 HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short enough not to drift
 FIT_STRIDE_S = 0.12
 EVAL_STRIDE_S = 0.05
-GAP_FACTOR = 3.0  # a nominal gap above 3x the noise floor is real (the full sim alone leaves up to ~2.4x in heave)
+GAP_FACTOR = 2.0  # a nominal gap above 2x the noise floor is real (clean full-sim heave runs stay below ~1.5x)
 MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
 

@@ -11,17 +11,19 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.signal import lfilter
+from scipy.signal import lfilter, lfilter_zi, ss2tf
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
 # acceleration g0 + g1 (l - MID_STROKE_M), bounded to a small null range so that a real load bias stays an effect
 # plus the platform's pull on a leg that runs ahead of or behind the others (the Psi coupling of Eqs. 17-18 in
 # its simplest form): k (mean stroke - own stroke) + c (mean speed - own speed), both measured
+# (all six, and the two neighbours on the joint circle, which share joint pairs with it)
 NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2",
-                  "coupling_stiffness_per_s2", "coupling_damping_per_s")
-NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0, -800.0, -60.0])
-NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0, 800.0, 60.0])
-NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0, 50.0, 5.0])
+                  "coupling_stiffness_per_s2", "coupling_damping_per_s", "neighbour_stiffness_per_s2",
+                  "neighbour_damping_per_s")
+NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0, -800.0, -60.0, -800.0, -60.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0, 800.0, 60.0, 800.0, 60.0])
+NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0, 50.0, 5.0, 50.0, 5.0])
 N_NOM = len(NOMINAL_PARAMS)
 MID_STROKE_M = 0.15
 SUBSTEPS = 2
@@ -51,8 +53,9 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     Candidate("deadband", ("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
               ((0.02, 0.1, 0.3), (0.02, 0.1, 0.3)),
               "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
-    Candidate("valve_dynamics", ("time_constant_s",), (0.0005,), (0.08,), ((0.003, 0.008, 0.02),),
-              "tau u_eff' + u_eff = u (first-order spool lag)"),
+    Candidate("valve_dynamics", ("natural_frequency_rad_s", "damping_ratio"), (30.0, 0.3), (3000.0, 2.0),
+              ((60.0, 120.0, 300.0), (0.6, 1.2)),
+              "u_eff'' + 2 zeta wn u_eff' + wn^2 u_eff = wn^2 u (second-order spool)"),
     Candidate("delay", ("delay_s",), (0.0,), (0.1,), ((0.004, 0.01, 0.02),),
               "u_eff(t) = u(t - T), fractional ticks by interpolation"),
     Candidate("compressibility", ("time_constant_s",), (0.0005,), (0.06,), ((0.003, 0.008, 0.02),),
@@ -83,8 +86,8 @@ class WindowSet:
     velocity: np.ndarray  # (C, M, H) smoothed measured velocity there (for direction / regime)
     log_of_window: np.ndarray  # (M,) which log a window comes from
     v_series: np.ndarray  # (C, Ntot) smoothed measured velocity over the concatenated logs
-    x_dev: np.ndarray  # (C, Ntot) mean measured stroke of all cylinders minus this one's, m
-    v_dev: np.ndarray  # (C, Ntot) the same for the smoothed velocities, m/s
+    x_dev: np.ndarray  # (2, C, Ntot) mean measured stroke of all six / of the two neighbours minus this one's, m
+    v_dev: np.ndarray  # (2, C, Ntot) the same for the smoothed velocities, m/s
     last_direction: np.ndarray  # (C, Ntot) sign of the last clear motion (+1 expanding, -1 retracting)
     direction_rule: str = "motion"
 
@@ -105,7 +108,7 @@ def effective_input(ws: WindowSet, theta: np.ndarray, candidate: Candidate | Non
     if name == "delay":
         return delayed(u, theta[:, N_NOM] / ws.dt, ws.segment_start)
     if name == "valve_dynamics":
-        return lagged(u, theta[:, N_NOM], ws.dt, ws.segment_start)
+        return spool(u, theta[:, N_NOM], theta[:, N_NOM + 1], ws.dt, ws.segment_start)
     return u
 
 
@@ -119,11 +122,21 @@ def delayed(u: np.ndarray, delay_ticks: np.ndarray, segment_start: np.ndarray) -
     return (1 - frac) * np.take_along_axis(u, i0, 1) + frac * np.take_along_axis(u, i1, 1)
 
 
-def lagged(u: np.ndarray, tau: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
-    """Tick average of a first-order lag of a zero-order-held u (state restarted at each log start)."""
-    state = lagged_state(u, tau, dt, segment_start)
-    alpha = np.exp(-dt / np.maximum(tau, 1e-6))[:, None]
-    return u + (state - u) * (tau[:, None] / dt) * (1 - alpha)
+def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
+    """Tick average of a second-order spool driven by a zero-order-held u (at rest on u[0] at each log start)."""
+    out = np.empty_like(u)
+    starts = np.flatnonzero(np.r_[True, segment_start[1:] != segment_start[:-1]])
+    ends = np.r_[starts[1:], u.shape[1]]
+    for c in range(u.shape[0]):
+        system = np.zeros((4, 4))  # states: spool, spool rate, integral of spool; input column last
+        system[0, 1], system[1, 0], system[1, 1], system[1, 3], system[2, 0] = 1.0, -wn[c] ** 2, -2 * zeta[c] * wn[c], wn[c] ** 2, 1.0
+        step = expm(system * dt)
+        b, a = ss2tf(step[:2, :2], step[:2, 3:4], step[2:3, :2] / dt, step[2:3, 3:4] / dt)
+        b, a = b[0], a
+        for lo, hi in zip(starts, ends):
+            seg = u[c, lo:hi]
+            out[c, lo:hi] = lfilter(b, a, seg, zi=lfilter_zi(b, a) * seg[0])[0]
+    return out
 
 
 def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
@@ -138,7 +151,8 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     name = candidate.name if candidate else None
     extra = theta[:, N_NOM][:, None] if candidate is not None else None
     null0, null_slope = theta[:, 4][:, None], theta[:, 5][:, None]
-    pull = theta[:, 6][:, None, None] * ws.x_dev[:, ws.index] + theta[:, 7][:, None, None] * ws.v_dev[:, ws.index]
+    pull = sum(theta[:, 6 + 2 * i][:, None, None] * ws.x_dev[i][:, ws.index]
+               + theta[:, 7 + 2 * i][:, None, None] * ws.v_dev[i][:, ws.index] for i in range(2))
     ds = ws.dt / SUBSTEPS
     decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
     x, v = ws.x0.copy(), ws.v0.copy()

@@ -6,7 +6,6 @@ import numpy as np
 from identification.diagnosis.model import N_NOM
 
 DEFAULT_K_KSV = (878.8, 630.3)  # N/V expanding, retracting: rig.toml [cylinders] defaults (Eq. 16)
-VALVE_DAMPING = 0.7
 DEAD_VOLUME_M3 = 5.0e-5
 R0_PA_S_PER_M3 = 8.10e8
 
@@ -28,9 +27,7 @@ def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tup
     elif effect == "deadband":
         table.update(positive_v=p[:, 0].tolist(), negative_v=p[:, 1].tolist())
     elif effect == "valve_dynamics":
-        # a second-order spool with the same low-frequency lag as the fitted first-order one: 2 zeta / wn = tau
-        table.update(natural_frequency_rad_s=(2 * VALVE_DAMPING / p[:, 0]).tolist(),
-                     damping_ratio=[VALVE_DAMPING] * len(cylinders))
+        table.update(natural_frequency_rad_s=p[:, 0].tolist(), damping_ratio=p[:, 1].tolist())
     elif effect == "delay":
         table.update(delay_s=p[:, 0].tolist())
     elif effect == "compressibility":

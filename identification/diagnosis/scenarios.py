@@ -112,7 +112,9 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     with tempfile.TemporaryDirectory(dir=work_dir) as tmp, quiet_stdout(quiet):
         for name, ref, law in (("ident", ident_ref, "p"), ("run", run_ref, "smc"), ("holdout", hold_ref, "smc")):
             result = run_offline(cfg, stroke_reference=ref, law=law, log_dir=str(Path(tmp) / name))
-            out.append(from_runlog(read_log(result.log_path), f"{name}.arrows"))
+            arrays = from_runlog(read_log(result.log_path), f"{name}.arrows")
+            arrays.metadata["stroke_reference"] = ref
+            out.append(arrays)
     return out[0], out[1], out[2], cfg
 
 

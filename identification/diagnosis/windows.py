@@ -40,8 +40,8 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
         velocity = smoothed_velocity(log.pos, dt)
         parts["vel"].append(velocity[:, starts[:, None] + steps[None, :] + 1])
         parts["v_series"].append(velocity)
-        parts["x_dev"].append(log.pos.mean(axis=0, keepdims=True) - log.pos)
-        parts["v_dev"].append(velocity.mean(axis=0, keepdims=True) - velocity)
+        parts["x_dev"].append(deviations(log.pos))
+        parts["v_dev"].append(deviations(velocity))
         parts["last_dir"].append(last_clear_direction(velocity))
         parts["log"].append(np.full(len(starts), number))
         u_all.append(log.applied_u())
@@ -52,8 +52,15 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
                      x0=np.concatenate(parts["x0"], axis=1), v0=np.concatenate(parts["v0"], axis=1),
                      y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
                      log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
-                     x_dev=np.concatenate(parts["x_dev"], axis=1), v_dev=np.concatenate(parts["v_dev"], axis=1),
+                     x_dev=np.concatenate(parts["x_dev"], axis=2), v_dev=np.concatenate(parts["v_dev"], axis=2),
                      last_direction=np.concatenate(parts["last_dir"], axis=1))
+
+
+def deviations(values: np.ndarray) -> np.ndarray:
+    """(2, C, N): mean of all cylinders minus each one, and mean of its two neighbours (c - 1, c + 1) minus it."""
+    everyone = values.mean(axis=0, keepdims=True) - values
+    neighbours = 0.5 * (np.roll(values, 1, axis=0) + np.roll(values, -1, axis=0)) - values
+    return np.stack([everyone, neighbours])
 
 
 def last_clear_direction(velocity: np.ndarray, threshold_m_per_s: float = 0.003) -> np.ndarray:

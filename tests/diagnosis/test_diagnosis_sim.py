@@ -92,13 +92,13 @@ def test_outputs_have_the_issue_keys_and_the_patch_reproduces_the_rig(diagnosed,
 
     patch = tomllib.loads(paths["patch"].read_text())
     clean_raw = merge_tables(cfg.raw, {"sim": {"effects": {"load_bias": {"cylinders": []}}}})
-    main = slice(1, 1 + int(SHORT[2] * hold.rate_hz))  # the rows after the one approach tick, before the home move
     errors = {}
     for label, raw in (("clean", clean_raw), ("patched", merge_tables(clean_raw, patch))):
         with quiet_stdout(True):
-            result = run_offline(parse_config("", "patched", raw), stroke_reference=hold.ref[:, main].T, law="smc",
-                                 log_dir=str(tmp_path / label))
-        errors[label] = from_runlog(read_log(result.log_path), label).pos[:, main] - hold.pos[:, main]
+            result = run_offline(parse_config("", "patched", raw), stroke_reference=hold.metadata["stroke_reference"],
+                                 law="smc", log_dir=str(tmp_path / label))
+        replay = from_runlog(read_log(result.log_path), label)
+        errors[label] = replay.pos[:, replay.metadata["main_rows"]] - hold.pos[:, hold.metadata["main_rows"]]
     cols = [c - 1 for c in doc["location"]["cylinders"]]
     rms = {k: float(np.sqrt(np.mean(v[cols] ** 2))) for k, v in errors.items()}
     assert rms["patched"] < 0.3 * rms["clean"], rms
