@@ -149,7 +149,8 @@ def build_summary(core: ControlCore, stats: LoopStats, clock, backend, log_path,
     }
 
 
-def print_summary_table(summary: dict, stream=sys.stdout) -> None:
+def print_summary_table(summary: dict, stream=None) -> None:
+    stream = stream or sys.stdout  # looked up per call: a default bound at import outlives a redirected stdout
     w = stream.write
     w("\n== run summary ==\n")
     w(f"final state        {summary['final_state']}   law {summary['law']}   ticks {summary['ticks']}   duration {summary['duration_s']} s\n")
