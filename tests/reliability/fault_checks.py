@@ -102,3 +102,20 @@ def with_settings(text: str, settings: dict[str, dict]) -> str:
             else:
                 lines.insert(start + 1, line)
     return "\n".join(lines) + "\n"
+
+
+def longest_loss_runs(log: RunLog) -> list[int]:
+    """Per board, the longest run of consecutive ticks without a valid reply in the log."""
+    out = []
+    for board in (1, 2, 3):
+        bad = log.column(f"link_{board}") != LinkError.OK
+        longest = run = 0
+        for b in bad:
+            run = run + 1 if b else 0
+            longest = max(longest, run)
+        out.append(longest)
+    return out
+
+
+def loss_ticks(log: RunLog, board: int) -> int:
+    return int(np.sum(log.column(f"link_{board}") != LinkError.OK))
