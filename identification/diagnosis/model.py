@@ -122,6 +122,19 @@ def delayed(u: np.ndarray, delay_ticks: np.ndarray, segment_start: np.ndarray) -
     return (1 - frac) * np.take_along_axis(u, i0, 1) + frac * np.take_along_axis(u, i1, 1)
 
 
+def delayed_average(u: np.ndarray, delay_ticks: np.ndarray, lo: float, hi: float, segment_start: np.ndarray) -> np.ndarray:
+    """Average of the delayed staircase u(t - T) over [k + lo, k + hi) of every tick k (fractions of a tick)."""
+    k = np.arange(u.shape[1])[None, :]
+    integral = np.concatenate([np.zeros((u.shape[0], 1)), np.cumsum(u, axis=1)], axis=1)
+
+    def at(t):
+        j = np.clip(np.floor(t).astype(int), segment_start[None, :], u.shape[1] - 1)
+        return np.take_along_axis(integral, j, 1) + np.take_along_axis(u, j, 1) * (t - j)
+
+    shift = delay_ticks[:, None]
+    return (at(k + hi - shift) - at(k + lo - shift)) / (hi - lo)
+
+
 def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
     """Tick average of a second-order spool driven by a zero-order-held u (at rest on u[0] at each log start)."""
     out = np.empty_like(u)
@@ -147,6 +160,9 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     """
     rule = ws.direction_rule
     u_eff = effective_input(ws, theta, candidate)[:, ws.index]  # (C, M, H)
+    if candidate is not None and candidate.name == "delay":  # the delayed staircase steps inside a tick
+        u_parts = [delayed_average(ws.u_applied, theta[:, N_NOM] / ws.dt, s / SUBSTEPS, (s + 1) / SUBSTEPS,
+                                   ws.segment_start)[:, ws.index] for s in range(SUBSTEPS)]
     ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
     name = candidate.name if candidate else None
     extra = theta[:, N_NOM][:, None] if candidate is not None else None
@@ -162,8 +178,12 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     tau_p = extra if name == "compressibility" else None
     width = extra if name == "backlash" else None
     if width is not None:
-        shown = x.copy()  # the play takes up the last clear motion: the rod leads the sensor by w/2
-        x = x + 0.5 * width * ws.last_direction[:, ws.index[:, 0]]
+        # where the rod sits in the play: at the side the sensor is about to move to (the start state already
+        # looks 4 ticks ahead), else where the last clear motion left it
+        shown = x.copy()
+        ahead = ws.y[:, :, 3] - ws.x0
+        side = np.where(np.abs(ahead) > 1e-4, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
+        x = x + 0.5 * width * side
     if tau_p is not None:
         w = pressure_lag_start(ws, theta, u_eff_full=effective_input(ws, theta, None))
         coef_e, coef_r = lag_coefficients(be[:, 0], tau_p[:, 0], ds), lag_coefficients(br[:, 0], tau_p[:, 0], ds)
@@ -173,7 +193,10 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         gain = np.where(ue >= 0, ae, ar) * ue  # per-direction gain once per tick; damping per substep
         gain_other = np.where(ue >= 0, ar, ae) * ue
         bias = extra_bias + pull[:, :, h]
-        for _ in range(SUBSTEPS):
+        for part in range(SUBSTEPS):
+            if candidate is not None and candidate.name == "delay":
+                ue = u_parts[part][:, :, h]
+                gain, gain_other = np.where(ue >= 0, ae, ar) * ue, np.where(ue >= 0, ar, ae) * ue
             if rule == "spool":
                 expanding, drive = ue >= 0, gain + bias + null0 + null_slope * (x - MID_STROKE_M)
             else:

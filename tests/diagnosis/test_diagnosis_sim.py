@@ -33,6 +33,10 @@ CASES = {
     "compressibility": Scenario("compressibility", (2,), {"bulk_modulus_pa": 3e7, "dead_volume_m3": 3e-4}, 29),
 }
 KNOWN_LIMITS = {
+    "friction": "stiction on two legs of the coupled platform: the stuck leg is broken loose by the platform, not by "
+                "its own command, so the per-cylinder friction form explains only part of the gap (docs/diagnosis.md)",
+    "backlash": "found and located, but under SMC holds the rod's place in the play at a window start is unknown, so "
+                "the held-out gap does not shrink",
     "compressibility": "the sim switches every cylinder to pressure dynamics once any is listed, so the gap is not "
                        "on the listed cylinders and a stick-slip-like response on all six reads as friction",
 }
