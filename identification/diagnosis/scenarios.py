@@ -88,8 +88,11 @@ def waypoints(n: int, rate_hz: float, rng, amplitude_m: float, dwell_s: float = 
 
 
 def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float = 60.0, holdout_s: float = 60.0,
-             work_dir: str | None = None, quiet: bool = True) -> tuple[LogArrays, LogArrays, LogArrays, object]:
-    """(ident, run, holdout, cfg): an SCM identify run under P control, a multisine and a waypoint run under SMC."""
+             keep_logs_in: str | Path | None = None, quiet: bool = True) -> tuple[LogArrays, LogArrays, LogArrays, object]:
+    """(ident, run, holdout, cfg): an SCM identify run under P control, a multisine and a waypoint run under SMC.
+
+    With keep_logs_in the run logs stay there (ident/, run/, holdout/) and metadata['path'] names each.
+    """
     from controller.offline import run_offline
     from identification.session import build_reference
     from rig.config import load_config, merge_tables, parse_config
@@ -109,11 +112,12 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.012, 0.02), 1.2)[:, None], (1, 6))
     hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.02)[:, None], (1, 6))
     out = []
-    with tempfile.TemporaryDirectory(dir=work_dir) as tmp, quiet_stdout(quiet):
+    with tempfile.TemporaryDirectory() as tmp, quiet_stdout(quiet):
+        root = Path(keep_logs_in) if keep_logs_in is not None else Path(tmp)
         for name, ref, law in (("ident", ident_ref, "p"), ("run", run_ref, "smc"), ("holdout", hold_ref, "smc")):
-            result = run_offline(cfg, stroke_reference=ref, law=law, log_dir=str(Path(tmp) / name))
+            result = run_offline(cfg, stroke_reference=ref, law=law, log_dir=str(root / name))
             arrays = from_runlog(read_log(result.log_path), f"{name}.arrows")
-            arrays.metadata["stroke_reference"] = ref
+            arrays.metadata.update(stroke_reference=ref, path=str(result.log_path))
             out.append(arrays)
     return out[0], out[1], out[2], cfg
 

@@ -43,12 +43,12 @@ KNOWN_LIMITS = {
 
 
 @pytest.fixture(scope="module")
-def diagnosed():
+def diagnosed(tmp_path_factory):
     cache = {}
 
     def get(name):
         if name not in cache:
-            ident, run, hold, cfg = generate(CASES[name], *SHORT)
+            ident, run, hold, cfg = generate(CASES[name], *SHORT, keep_logs_in=tmp_path_factory.mktemp(name))
             cache[name] = (diagnose(ident, [run], hold, settings=Settings(progress=False)), (ident, run, hold, cfg))
         return cache[name]
     return get
@@ -108,7 +108,7 @@ def test_outputs_have_the_issue_keys_and_the_patch_reproduces_the_rig(diagnosed,
     assert rms["patched"] < 0.3 * rms["clean"], rms
 
 
-def test_command_on_csv_from_another_tool_and_on_run_logs(diagnosed, tmp_path):
+def test_command_on_csv_from_another_tool_and_on_its_own_run_logs(diagnosed, tmp_path):
     _, (ident, run, hold, _) = diagnosed("delay")
     paths = []
     for log in (ident, run, hold):  # a minimal CSV as another tool writes it: no metadata, t and three columns per cylinder
@@ -125,6 +125,12 @@ def test_command_on_csv_from_another_tool_and_on_run_logs(diagnosed, tmp_path):
     doc = json.loads((out / "diagnosis.json").read_text())
     assert doc["effect"] == "delay"
     assert "time split" in doc["holdout"]
+    own = subprocess.run([sys.executable, "-m", "controller.cli", "diagnose", "--ident", ident.metadata["path"], "--real",
+                          run.metadata["path"], "--holdout", hold.metadata["path"], "--out", str(tmp_path / "own"), "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert own.returncode == 0, own.stderr
+    own_doc = json.loads((tmp_path / "own" / "diagnosis.json").read_text())
+    assert own_doc["effect"] == "delay" and own_doc["holdout"] == Path(hold.metadata["path"]).name
     bad = subprocess.run([sys.executable, "-m", "controller.cli", "diagnose", "--ident", str(tmp_path / "missing.csv"),
                           "--real", str(paths[1]), "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "missing.csv" in bad.stderr and "Traceback" not in bad.stderr
