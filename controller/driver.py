@@ -68,6 +68,12 @@ class StatusLine:
             self.stream.write("\n")
 
 
+def link_summary(stats: dict) -> dict:
+    """The few link counters worth a once-a-second event, per board."""
+    keep = ("frames_sent", "frames_received", "crc_errors", "misses", "late_replies")
+    return {board: {k: v[k] for k in keep if k in v} for board, v in stats.items() if isinstance(v, dict)}
+
+
 def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int, stop_requested=lambda: False,
               status: StatusLine | None = None, stats_period_s: float = 1.0) -> LoopStats:
     """Run until SAFE/FAULT or max_ticks; the caller opened the backend and closes it."""
@@ -81,9 +87,11 @@ def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int
         lateness_ns = clock.wait(tick)
         start = time.perf_counter_ns()
         fb = backend.exchange(pending)
-        if not stop_sent and stop_requested():
-            core.request_stop(tick, "signal")
-            stop_sent = True
+        if not stop_sent:
+            cause = stop_requested()
+            if cause:
+                core.request_stop(tick, cause if isinstance(cause, str) else "signal")
+                stop_sent = True
         was_fault = core.state == State.FAULT
         pending = core.step(tick, fb)
         if core.state == State.FAULT and not was_fault:
@@ -96,7 +104,8 @@ def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int
         stats.add(lateness_ns / 1000, compute_us)
         if stats.ticks % stats_every == 0:
             log.info("loop.stats", ticks=stats.ticks, overruns=clock.skipped, state=core.state.name,
-                     wake_lateness_us=stats.percentiles("lateness_us"), compute_us=stats.percentiles("compute_us"))
+                     wake_lateness_us=stats.percentiles("lateness_us"), compute_us=stats.percentiles("compute_us"),
+                     link=link_summary(backend.link_stats()))
         status.maybe(core, tick, stats, clock.skipped)
         if core.state in TERMINAL:
             break

@@ -86,9 +86,10 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
     law_name = law or cfg.controller.law
     core = ControlCore(cfg, reference, law_name)
     rate = cfg.controller.rate_hz
-    approach_margin_s = 3.0 * cfg.cylinders.stroke_m / cfg.safety.home_speed_m_per_s + 2.0
-    limit_s = duration_s if duration_s is not None else reference.t[-1] + approach_margin_s
+    move_margin_s = 3.0 * cfg.cylinders.stroke_m / cfg.safety.home_speed_m_per_s + 2.0  # approach or home move
+    limit_s = (duration_s if duration_s is not None else reference.t[-1] + move_margin_s) + move_margin_s
     max_ticks = int(math.ceil(limit_s * rate)) + 1
+    stop_tick = int(math.ceil(duration_s * rate)) if duration_s is not None else None
     backend = make_backend(cfg, **(backend_options or {}))
     writer = None
     if write_log:
@@ -114,12 +115,13 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
                     clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
                     if hasattr(backend, "tick_clock"):  # a replay follows the tick grid it was recorded on
                         clock = backend.tick_clock()
-                    stats = run_ticks(backend, core, writer, clock, max_ticks, stop, StatusLine(status))
+                    stats = run_ticks(backend, core, writer, clock, max_ticks, _stop_condition(stop, core, stop_tick),
+                                      StatusLine(status))
             finally:
                 if realtime and cfg.controller.realtime:
                     leave_realtime()
-            if duration_s is not None and core.state not in (State.SAFE, State.FAULT):
-                log.info("run.duration_reached", seconds=duration_s)
+            if core.state not in (State.SAFE, State.FAULT):
+                log.warning("run.tick_limit_reached", ticks=max_ticks, state=core.state.name)
     finally:
         backend.close()
         log_path = str(writer.close()) if writer is not None else None
@@ -127,6 +129,20 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
     if summary_path:
         Path(summary_path).write_text(json.dumps(summary, indent=2) + "\n")
     return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)
+
+
+def _stop_condition(signal_flag, core: ControlCore, stop_tick: int | None):
+    """Stop cause for run_ticks: a signal, or --duration reached (then the move home still runs)."""
+    from controller.core import COL
+
+    def cause():
+        if signal_flag():
+            return "signal"
+        if stop_tick is not None and core.row[COL["tick"]] + 1 >= stop_tick:
+            return f"--duration {stop_tick * core.dt:g} s reached"
+        return ""
+
+    return cause
 
 
 def build_summary(core: ControlCore, stats: LoopStats, clock, backend, log_path, achieved) -> dict:
