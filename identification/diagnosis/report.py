@@ -87,7 +87,7 @@ def write_figures(diag: Diagnosis, out: Path) -> list[tuple[str, str]]:
 
     figures = [("residual_by_cylinder.png", "Held-out gap of the nominal model by cylinder and direction, with each noise floor"),
                ("spectra.png", "Residual spectra (10-step-ahead prediction error) before and after the chosen effect"),
-               ("holdout_overlay.png", "Held-out run: measured position against the nominal and the patched model"),
+               ("holdout_overlay.png", "Held-out run: measured minus model (nominal and patched) over restarted windows"),
                ("ranking.png", "Held-out gap after adding each candidate (located cylinders)")]
     plot_residuals(diag, plt, out / figures[0][0])
     plot_spectra(diag, plt, out / figures[1][0])
@@ -140,10 +140,10 @@ def plot_overlay(diag, plt, path):
     for ax, c in zip(axes[:, 0], picks):
         for m in chosen:
             t = (ws.index[m] + 1 - ws.segment_start[ws.index[m]]) * ws.dt
-            ax.plot(t, 1e3 * ws.y[c, m], "k", lw=1.2, label="measured" if m == 0 else None)
-            ax.plot(t, 1e3 * before[c, m], "C0--", lw=1, label="nominal" if m == 0 else None)
-            ax.plot(t, 1e3 * after[c, m], "C1", lw=1, label=f"with {diag.effect}" if m == 0 and fitted else None)
-        ax.set_ylabel(f"cyl {diag.cylinder_ids[c]} stroke, mm")
+            ax.plot(t, 1e6 * (ws.y[c, m] - before[c, m]), "C0", lw=1, label="nominal" if m == 0 else None)
+            ax.plot(t, 1e6 * (ws.y[c, m] - after[c, m]), "C1", lw=1, label=f"with {diag.effect}" if m == 0 and fitted else None)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(f"cyl {diag.cylinder_ids[c]}: measured - model, um", fontsize=8)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel(f"time in {diag.holdout_name}, s (windows of {ws.horizon} ticks from measured states)")
     fig.tight_layout()
