@@ -17,7 +17,7 @@ from identification.diagnosis.windows import build_windows, measurement_sigma, w
 log = structlog.get_logger("diagnosis")
 
 HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short enough not to drift
-FIT_STRIDE_S = 0.12
+FIT_STRIDE_S = 0.2
 EVAL_STRIDE_S = 0.05
 GAP_FACTOR = 2.0  # a nominal gap above 2x the noise floor is real (clean full-sim heave runs stay below ~1.5x)
 MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
@@ -31,7 +31,7 @@ class Settings:
     eval_stride_s: float = EVAL_STRIDE_S
     gap_factor: float = GAP_FACTOR
     min_shrink: float = MIN_SHRINK
-    iterations: int = 12
+    iterations: int = 10
     progress: bool = True
 
 
@@ -96,8 +96,10 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     fits = {}
     for name, candidate in CANDIDATES.items():
         progress(settings, f"fitting {name} with the nominal parameters")
-        # start from the model before the refit: the refit nominal has absorbed part of the effect
-        fits[name] = fit(ws_fit, start, candidate, settings.iterations)
+        # a, b start from the model before the refit (the refit has absorbed part of the effect) and are refit
+        # with the effect; the null and coupling terms stay as the nominal refit set them
+        begin = np.c_[start[:, :4], refit.theta[:, 4:N_NOM]]
+        fits[name] = fit(ws_fit, begin, candidate, settings.iterations, held=tuple(range(4, N_NOM)))
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
@@ -116,11 +118,12 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
 def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarray, settings: Settings) -> FitResult:
     """Refit the nominal under both direction rules and keep the one that fits better (sets both window sets)."""
     results = {}
-    for rule in ("motion", "spool"):
+    for rule in ("motion", "spool"):  # a short fit decides, the chosen rule's fit then continues
         ws_fit.direction_rule = rule
-        results[rule] = fit(ws_fit, start, None, settings.iterations)
+        results[rule] = fit(ws_fit, start, None, max(3, settings.iterations // 2))
     best = min(results, key=lambda r: float(np.sum(results[r].rms**2)))
     ws_fit.direction_rule = ws_held.direction_rule = best
+    results[best] = fit(ws_fit, results[best].theta, None, max(3, settings.iterations // 2))
     progress(settings, f"direction rule '{best}' (nominal refit RMS {1e6 * np.sqrt(np.mean(results[best].rms**2)):.0f} um)")
     return results[best]
 

@@ -37,13 +37,18 @@ def bounds(candidate: Candidate | None, n_cyl: int) -> tuple[np.ndarray, np.ndar
     return (np.tile(lower, (n_cyl, 1)), np.tile(upper, (n_cyl, 1)), scale)
 
 
-def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterations: int = 12) -> FitResult:
-    """Fit nominal parameters (start `nominal`, (C, N_NOM)) jointly with the candidate's, per cylinder."""
+def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterations: int = 12,
+        held: tuple[int, ...] = ()) -> FitResult:
+    """Fit nominal parameters (start `nominal`, (C, N_NOM)) jointly with the candidate's, per cylinder.
+
+    Columns in `held` keep their start values (the coupling and null terms, once the nominal refit set them).
+    """
     n_cyl = nominal.shape[0]
     lower, upper, scale = bounds(candidate, n_cyl)
     theta = nominal.copy() if candidate is None else grid_start(ws, nominal, candidate)
     theta = np.clip(theta, lower, upper)
-    theta = levenberg_marquardt(ws, theta, candidate, lower, upper, scale, iterations)
+    free = [j for j in range(theta.shape[1]) if j not in held]
+    theta = levenberg_marquardt(ws, theta, candidate, lower, upper, scale, iterations, free)
     r = residuals(ws, theta, candidate)
     return FitResult(candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
 
@@ -62,26 +67,27 @@ def grid_start(ws: WindowSet, nominal: np.ndarray, candidate: Candidate) -> np.n
     return best
 
 
-def levenberg_marquardt(ws, theta, candidate, lower, upper, scale, iterations):
+def levenberg_marquardt(ws, theta, candidate, lower, upper, scale, iterations, free):
     """Projected LM with forward-difference Jacobians; one simulation per parameter serves all cylinders."""
     r = residuals(ws, theta, candidate)
     cost = np.sum(r**2, axis=1)
     damping = np.full(theta.shape[0], 1e-2)
-    n_par = theta.shape[1]
+    n_par = len(free)
     for _ in range(iterations):
         jac = np.empty(r.shape + (n_par,))
-        for j in range(n_par):
+        for col, j in enumerate(free):
             step = 1e-3 * scale[j]
             probe = theta.copy()
             sign = np.where(probe[:, j] + step > upper[:, j], -1.0, 1.0)
             probe[:, j] += sign * step
-            jac[:, :, j] = (residuals(ws, probe, candidate) - r) / (sign * step)[:, None]
+            jac[:, :, col] = (residuals(ws, probe, candidate) - r) / (sign * step)[:, None]
         jtj = np.einsum("cnp,cnq->cpq", jac, jac)
         grad = np.einsum("cnp,cn->cp", jac, r)
         diag = np.einsum("cpp->cp", jtj) + 1e-12
         system = jtj + damping[:, None, None] * np.einsum("cp,pq->cpq", diag, np.eye(n_par))
         delta = -np.linalg.solve(system, grad[:, :, None])[:, :, 0]
-        trial = np.clip(theta + delta, lower, upper)
+        trial = theta.copy()
+        trial[:, free] = np.clip(theta[:, free] + delta, lower[:, free], upper[:, free])
         r_trial = residuals(ws, trial, candidate)
         cost_trial = np.sum(r_trial**2, axis=1)
         better = cost_trial < cost
