@@ -42,7 +42,12 @@ def from_identification_json(path: str | Path, cylinders: tuple[int, ...]) -> np
 
 
 def from_config(cfg, cylinders: tuple[int, ...]) -> np.ndarray:
-    """Nominal of a sim config: K Ksv per direction from [cylinders] over the Table 3 masses and damping."""
+    """Nominal of a sim config: its [sim.nominal] (wn, zeta) at [controller] kp_v_per_m, else K Ksv over Table 3."""
+    nominal = getattr(getattr(cfg, "sim", None), "nominal", None)
+    if nominal is not None:
+        pairs = [(nominal.expansion_wn_rad_s[c - 1], nominal.expansion_zeta[c - 1], nominal.retraction_wn_rad_s[c - 1],
+                  nominal.retraction_zeta[c - 1]) for c in cylinders]
+        return rows_from_wn_zeta(pairs, cfg.controller.kp_v_per_m)
     kksv = (cfg.cylinders.k_ksv_expansion_n_per_v, cfg.cylinders.k_ksv_retraction_n_per_v)
     rows = []
     for c in cylinders:
