@@ -18,6 +18,7 @@ from fault_checks import assert_complete_log, assert_envelope, assert_valves_zer
 import numpy as np
 
 from rig.config import load_config
+from runlog.reader import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = {"serial": ROOT / "config" / "hil-serial.toml", "can": ROOT / "config" / "hil-can.toml"}
@@ -75,16 +76,32 @@ def emulator_starved(run: HilRun, transport: str) -> bool:
 
 
 def hil_run_with_retry(transport: str, tmp_path: Path, faults: dict, expect_faults: list[str], **kwargs) -> HilRun:
-    """hil_run, repeated once (with a warning) only when it ended otherwise AND sim-boards reports its own stall.
+    """hil_run, repeated once (with a warning) only when it ended otherwise AND the machine stalled a process.
 
     A real lab runs the boards on their own hardware; here they share two busy cores with everything
     else. A wrong outcome without an emulator stall, or twice in a row, is returned as it is.
     """
     run = hil_run(transport, tmp_path / "run1", faults, **kwargs)
-    if run.fault_names != expect_faults and emulator_starved(run, transport):
-        warnings.warn(f"HIL {transport}: sim-boards starved ({run.boards_err.strip().splitlines()[-1]}); run repeated")
-        run = hil_run(transport, tmp_path / "run2", faults, **kwargs)
+    if run.fault_names != expect_faults:
+        stall = machine_stall(run, transport)
+        if stall:
+            warnings.warn(f"HIL {transport}: {stall}; run repeated")
+            run = hil_run(transport, tmp_path / "run2", faults, **kwargs)
     return run
+
+
+def machine_stall(run: HilRun, transport: str) -> str:
+    """Why this machine, not the code under test, may have decided the run: sim-boards' own stall, or the host's."""
+    if emulator_starved(run, transport):
+        return f"sim-boards starved ({run.boards_err.strip().splitlines()[-1]})"
+    path = Path(run.summary.get("log_path") or "")
+    if not run.summary or not path.name:
+        return ""
+    log = read_log(path if path.is_absolute() else run.workdir / path)
+    starts = log.column("t") + log.column("wake_lateness_us") / 1e6
+    longest = float(np.max(np.diff(starts))) if len(starts) > 1 else 0.0
+    watchdog = CFG[transport].safety.watchdog_timeout_s
+    return f"host loop stalled {1e3 * longest:.0f} ms between exchanges (board watchdog {1e3 * watchdog:.0f} ms)" if longest >= watchdog else ""
 
 
 def describe(run: HilRun) -> str:
