@@ -8,7 +8,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from fault_checks import assert_envelope, assert_valves_zero_from, first_link_loss_tick, first_tick_where, link_totals  # noqa: E402
 from hil_runs import CFG, check_fault_run, check_noise_run, hil_run_with_retry, log_of  # noqa: E402
 
-from hal.backend import BoardStatus, LinkError  # noqa: E402
+from hal.backend import BoardStatus, DioIn, LinkError  # noqa: E402
 
 
 def test_serial_noise_is_ridden_through_and_counted(tmp_path):
@@ -43,3 +43,14 @@ def test_serial_board_disconnect_latches_comms_within_the_miss_limit(tmp_path):
     assert_valves_zero_from(log, run.summary["faults"][0]["tick"])
     assert_envelope(log, CFG["serial"])
     assert np.all(log.column("link_1")[-3:] == LinkError.OK)  # the other boards kept answering
+
+
+def test_serial_estop_on_the_boards_latches_estop_in_the_same_tick(tmp_path):
+    run = hil_run_with_retry("serial", tmp_path, {"estop_at_s": 1.0}, expect_faults=["ESTOP"])
+    log = log_of(run)
+    dio = np.column_stack([log.column(f"dio_in_{b}") for b in (1, 2, 3)]).astype(int)
+    status = np.column_stack([log.column(f"status_{b}") for b in (1, 2, 3)]).astype(int)
+    onset = first_tick_where(log, np.any((dio & DioIn.ESTOP) | (status & BoardStatus.ESTOP_LATCHED), axis=1))
+    check_fault_run(run, "ESTOP", onset, 0)  # the boards latch it and answer FAULT; the host still names the e-stop
+    assert_valves_zero_from(log, run.summary["faults"][0]["tick"])
+    assert_envelope(log, CFG["serial"])
