@@ -6,7 +6,7 @@ from controller.commands.common import config_from_args
 
 def add_arguments(parser) -> None:
     parser.add_argument("--config", required=True, metavar="FILE", help="rig.toml")
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--duration", type=float, metavar="S", help="after S seconds move home and stop (SAFE)")
     parser.add_argument("--summary-json", metavar="PATH", help="write the run summary as JSON")
 
 
