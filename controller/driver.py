@@ -82,7 +82,7 @@ def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int
     pending = Command.safe()
     tick = 0
     stop_sent = False
-    stats_every = max(1, int(round(stats_period_s / core.dt)))
+    next_stats = time.monotonic() + stats_period_s
     while tick < max_ticks:
         lateness_ns = clock.wait(tick)
         start = time.perf_counter_ns()
@@ -102,7 +102,8 @@ def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int
         if writer is not None:
             writer.append(core.row)
         stats.add(lateness_ns / 1000, compute_us)
-        if stats.ticks % stats_every == 0:
+        if time.monotonic() >= next_stats:  # once a second of wall time, live or offline
+            next_stats += stats_period_s
             log.info("loop.stats", ticks=stats.ticks, overruns=clock.skipped, state=core.state.name,
                      wake_lateness_us=stats.percentiles("lateness_us"), compute_us=stats.percentiles("compute_us"),
                      link=link_summary(backend.link_stats()))
