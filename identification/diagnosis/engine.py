@@ -169,6 +169,7 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     diag.per_cylinder = per_cylinder_gaps(diag)
     scores = {name: score(diag, name, gappy) for name in diag.fits} if gappy.any() else {n: 0.0 for n in diag.fits}
     order = sorted(scores, key=scores.get, reverse=True)
+    order = parsimonious_first(order, scores)
     best = order[0]
     share = np.where(gappy, closed_share(diag, best), 0.0)
     # a cylinder disturbed only through the platform keeps most of its gap: keep those the effect explains well
@@ -221,6 +222,20 @@ def summary(diag: Diagnosis) -> dict:
                     for row in diag.ranking],
         "per_cylinder": diag.per_cylinder,
     }
+
+
+NEAR_TIE = 0.03  # scores this close are a tie the data cannot break
+
+
+def parsimonious_first(order: list[str], scores: dict) -> list[str]:
+    """On a near tie of the top two, the candidate with fewer parameters first (delay before a two-parameter spool)."""
+    if len(order) < 2 or scores[order[0]] <= 0:
+        return order
+    first, second = order[0], order[1]
+    tie = scores[first] - scores[second] <= NEAR_TIE * abs(scores[first])
+    if tie and CANDIDATES[second].k < CANDIDATES[first].k:
+        return [second, first, *order[2:]]
+    return order
 
 
 def closed_share(diag: Diagnosis, name: str) -> np.ndarray:

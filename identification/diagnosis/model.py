@@ -61,7 +61,7 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     Candidate("compressibility", ("time_constant_s",), (0.0005,), (0.06,), ((0.003, 0.008, 0.02),),
               "tau w' + w = a u - b l', l'' = w (oil pressure lag acting on the whole force)"),
     Candidate("saturation", ("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
-              ((0.3, 0.6, 1.0), (0.3, 0.6, 1.0)),
+              ((0.15, 0.3, 0.6, 10.0), (0.15, 0.3, 0.6, 10.0)),
               "u_eff = clip(u, -s_r, s_e)"),
     Candidate("backlash", ("width_m",), (0.0,), (0.01,), ((0.0002, 0.0006, 0.0015),),
               "measured position follows l with play of total width w"),

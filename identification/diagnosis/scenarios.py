@@ -79,11 +79,11 @@ def multisine(n: int, rate_hz: float, rng, amplitude_m: float, top_hz: float) ->
     return amplitude_m * fade * signal / np.max(np.abs(signal))
 
 
-def waypoints(n: int, rate_hz: float, rng, amplitude_m: float, dwell_s: float = 2.5) -> np.ndarray:
+def waypoints(n: int, rate_hz: float, rng, amplitude_m: float, dwell_s: float = 2.0, move_s: float = 0.6) -> np.ndarray:
     t = np.arange(n) / rate_hz
     levels = np.r_[0.0, rng.uniform(-amplitude_m, amplitude_m, int(t[-1] // dwell_s) + 2)]
     k = (t // dwell_s).astype(int)
-    s = np.clip((t % dwell_s) / (0.5 * dwell_s), 0, 1)
+    s = np.clip((t % dwell_s) / move_s, 0, 1)
     return levels[k] + (levels[k + 1] - levels[k]) * s * s * (3 - 2 * s)
 
 
