@@ -69,6 +69,10 @@ class Supervisor:
         self.misses = np.zeros(3, dtype=int)
         self.last_counts = np.full(6, -1, dtype=np.int64)
         self.frozen_ticks = np.zeros(6, dtype=int)
+        self.frozen_travel = np.zeros(6)
+        self.dt = cfg.period_s
+        self.speed_per_volt = sf.valve_speed_m_per_s_per_v
+        self.breakaway_v = sf.valve_breakaway_v
         self.last_pos = np.full(6, np.nan)
         self.faults: list[Fault] = []
         self.transitions: list[tuple[int, State, State, str]] = []
@@ -97,6 +101,7 @@ class Supervisor:
             return True
         self.misses[:] = 0
         self.frozen_ticks[:] = 0
+        self.frozen_travel[:] = 0.0
         self.last_pos[:] = np.nan
         saved = self.state
         self.state = State.READY  # evaluate the checks as if running
@@ -149,10 +154,17 @@ class Supervisor:
             hard = np.abs(last_u) > 0.05 * self.valve_limit
             same = (counts == self.last_counts) & fresh_cyl & hard
             self.frozen_ticks = np.where(same, self.frozen_ticks + 1, 0)
-            stuck = self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks
+            # Expected travel with an unchanged reading: the command above the breakaway level would move the
+            # rod at least speed_per_volt per volt. Dips of the command do not reset it; a changed reading does.
+            unchanged = (counts == self.last_counts) & fresh_cyl
+            drive = np.maximum(np.abs(last_u) - self.breakaway_v, 0.0)
+            self.frozen_travel = np.where(unchanged, self.frozen_travel + drive * self.speed_per_volt * self.dt,
+                                          np.where(fresh_cyl, 0.0, self.frozen_travel))
+            stuck = (self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks) | (self.frozen_travel > self.cfg.safety.lvdt_frozen_travel_m)
             if stuck.any():
                 c = int(np.argmax(stuck))
-                return self._raise(tick, FaultFlag.LVDT_FROZEN, f"cylinder {c + 1}: LVDT frozen at {int(counts[c])} counts for {self.frozen_ticks[c]} ticks while commanded {last_u[c]:+.2f} V", dry_run)
+                return self._raise(tick, FaultFlag.LVDT_FROZEN, f"cylinder {c + 1}: LVDT frozen at {int(counts[c])} counts for {self.frozen_ticks[c]} ticks "
+                                   f"while commanded {last_u[c]:+.2f} V (expected travel {1000 * self.frozen_travel[c]:.1f} mm)", dry_run)
             self.last_counts = np.where(fresh_cyl, counts, self.last_counts)
             self.last_pos = np.where(fresh_cyl, fb.position_m, self.last_pos)
         return ""

@@ -153,6 +153,9 @@ class SafetySection(Section):
     watchdog_timeout_s: float = Field(0.03, gt=0, le=1, description="board watchdog: outputs to zero without a valid command, s")
     lvdt_jump_m: float = Field(0.02, gt=0, description="largest plausible position change in one tick, m")
     lvdt_frozen_ticks: int = Field(200, ge=10, description="identical raw counts for this many ticks while commanded hard -> FAULT")
+    lvdt_frozen_travel_m: float = Field(0.02, gt=0, description="rod travel the commands imply while the LVDT reading stays identical -> FAULT, m")
+    valve_speed_m_per_s_per_v: float = Field(0.3, gt=0, description="lower bound of the rod speed per volt of valve command (K Ksv / C_TL is about 0.44), m/s/V")
+    valve_breakaway_v: float = Field(0.15, ge=0, description="command below which a rod may stand still (friction, dead-band), V")
     home_speed_m_per_s: float = Field(0.05, gt=0, description="cylinder speed of the stop move home, m/s")
 
 

@@ -89,7 +89,21 @@ def test_frozen_lvdt_faults_while_commanded_hard():
     core, _, _ = run("[safety]\nlvdt_frozen_ticks = 20\n[trajectory]\nkind = 'sine'\namplitude = [0, 0, 0.08, 0, 0, 0]\n",
                      hook=freeze, law="p")
     fault = core.supervisor.faults[0]
-    assert fault.flag == FaultFlag.LVDT_FROZEN and "frozen" in fault.cause and 139 <= fault.tick <= 141
+    assert fault.flag == FaultFlag.LVDT_FROZEN and "frozen" in fault.cause and 121 <= fault.tick <= 141
+
+
+def test_frozen_lvdt_with_default_settings_faults_before_a_soft_limit():
+    true_strokes = []
+
+    def freeze(tick, be):
+        if tick == 150:
+            be.frozen = be.cal.m_to_counts(be.x)
+        true_strokes.append(be.x.copy())
+    core, _, _ = run("[trajectory]\nkind = 'sine'\namplitude = [0, 0, 0.08, 0, 0, 0]\n", hook=freeze)
+    fault = core.supervisor.faults[0]
+    assert fault.flag == FaultFlag.LVDT_FROZEN and "expected travel" in fault.cause
+    x = np.array(true_strokes)
+    assert x.min() > 0.01 and x.max() < 0.29  # never past the soft limits while the sensor lied
 
 
 def test_stop_request_moves_home_then_safe():
