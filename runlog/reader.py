@@ -140,8 +140,13 @@ def read_arrow_log(path: Path) -> RunLog:
     except (pa.ArrowInvalid, OSError) as exc:
         raise LogError(path, f"not a readable run log (Arrow IPC stream): {exc}") from None
     metadata = _schema_metadata(path, schema)
-    table = pa.Table.from_batches(batches, schema=schema)
-    data = {name: table.column(name).to_numpy().astype(np.float64, copy=False) for name in schema.names}
+    if len(set(schema.names)) != len(schema.names):
+        raise LogError(path, "run log schema names a column twice: the file is damaged")
+    try:
+        table = pa.Table.from_batches(batches, schema=schema)
+        data = {name: table.column(name).to_numpy().astype(np.float64, copy=False) for name in schema.names}
+    except (pa.ArrowException, KeyError, TypeError, ValueError) as exc:
+        raise LogError(path, f"run log columns are damaged: {exc}") from None
     return RunLog(path=path, data=data, metadata=metadata, source_format="arrow", truncated=truncated)
 
 
