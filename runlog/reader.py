@@ -140,12 +140,13 @@ def read_arrow_log(path: Path) -> RunLog:
     except (pa.ArrowInvalid, OSError) as exc:
         raise LogError(path, f"not a readable run log (Arrow IPC stream): {exc}") from None
     metadata = _schema_metadata(path, schema)
-    if len(set(schema.names)) != len(schema.names):
-        raise LogError(path, "run log schema names a column twice: the file is damaged")
     try:
+        names = schema.names
+        if len(set(names)) != len(names):
+            raise LogError(path, "run log schema names a column twice: the file is damaged")
         table = pa.Table.from_batches(batches, schema=schema)
-        data = {name: table.column(name).to_numpy().astype(np.float64, copy=False) for name in schema.names}
-    except (pa.ArrowException, KeyError, TypeError, ValueError) as exc:
+        data = {name: table.column(name).to_numpy().astype(np.float64, copy=False) for name in names}
+    except (pa.ArrowException, KeyError, TypeError, ValueError) as exc:  # ValueError includes bad UTF-8 names
         raise LogError(path, f"run log columns are damaged: {exc}") from None
     return RunLog(path=path, data=data, metadata=metadata, source_format="arrow", truncated=truncated)
 
@@ -181,6 +182,8 @@ def _schema_metadata(path: Path, schema) -> dict:
         metadata = json.loads(raw)
     except ValueError as exc:
         raise LogError(path, f"run log metadata is not valid JSON: {exc}") from None
+    if not isinstance(metadata, dict):
+        raise LogError(path, "run log metadata is not a JSON object")
     if "rate_hz" not in metadata:
         raise LogError(path, "run log metadata has no rate_hz")
     return metadata
