@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from hal.backend import N_BOARDS, DioIn
 from hal.calibration import Calibration
 from rig.config import RigConfig
 from rig.errors import UserError
@@ -234,11 +233,6 @@ class NominalPlant:
         return self._sample
 
     def dio_in(self) -> np.ndarray:
-        at_end = (self.x <= 0.0) | (self.x >= self.stroke_m)
-        out = np.full(N_BOARDS, int(DioIn.VALVE_POWER_OK), dtype=np.uint8)
-        for board, cylinders in enumerate(self.board_cylinders[:N_BOARDS]):
-            if any(at_end[c] for c in cylinders):
-                out[board] |= DioIn.LIMIT_SWITCH
-            if self.estop:
-                out[board] |= DioIn.ESTOP
-        return out
+        from sim_backend.plant import board_inputs
+
+        return board_inputs((self.x <= 0.0) | (self.x >= self.stroke_m), self.board_cylinders, self.estop)

@@ -249,11 +249,15 @@ class Plant:
 
     def dio_in(self) -> np.ndarray:
         stroke = self.true_stroke_m()
-        at_end = (stroke <= 0.0) | (stroke >= self.geom.stroke_m)
-        out = np.full(N_BOARDS, int(DioIn.VALVE_POWER_OK), dtype=np.uint8)
-        for board, cylinders in enumerate(self.board_cylinders[:N_BOARDS]):
-            if any(at_end[c] for c in cylinders):
-                out[board] |= DioIn.LIMIT_SWITCH
-            if self.estop:
-                out[board] |= DioIn.ESTOP
-        return out
+        return board_inputs((stroke <= 0.0) | (stroke >= self.geom.stroke_m), self.board_cylinders, self.estop)
+
+
+def board_inputs(at_end: np.ndarray, board_cylinders, estop: bool) -> np.ndarray:
+    """DIO inputs per board: valve power ok, the limit switch of a cylinder at an end stop, the e-stop."""
+    out = np.full(N_BOARDS, int(DioIn.VALVE_POWER_OK), dtype=np.uint8)
+    for board, cylinders in enumerate(board_cylinders[:N_BOARDS]):
+        if any(at_end[c] for c in cylinders):
+            out[board] |= DioIn.LIMIT_SWITCH
+        if estop:
+            out[board] |= DioIn.ESTOP
+    return out

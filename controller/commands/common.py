@@ -33,3 +33,24 @@ def number_list(text: str, count: int, what: str) -> list[float]:
 def print_json(obj) -> None:
     json.dump(obj, sys.stdout)
     sys.stdout.write("\n")
+
+
+def parse_set_overrides(items: list[str], example: str) -> dict:
+    """["a.b=1", ...] from --set options -> nested dict with TOML-typed values (a bare word is a string)."""
+    import tomllib
+
+    from rig.config import merge_tables
+
+    merged: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. {example}")
+        try:
+            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value.strip()
+        for part in reversed(key.strip().split(".")):
+            parsed = {part: parsed}
+        merged = merge_tables(merged, parsed)
+    return merged

@@ -111,26 +111,9 @@ def print_report(log: RunLog, result: ReplayResult, stream=sys.stdout) -> None:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """["a.b=1", ...] -> nested dict with TOML-typed values."""
-    import tomllib
+    from controller.commands.common import parse_set_overrides
 
-    from rig.config import merge_tables
-    from rig.errors import UserError
-
-    merged: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. controller.kp_v_per_m=30")
-        try:
-            parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            parsed = value.strip()
-        nested = parsed
-        for part in reversed(key.strip().split(".")):
-            nested = {part: nested}
-        merged = merge_tables(merged, nested)
-    return merged
+    return parse_set_overrides(items, "controller.kp_v_per_m=30")
 
 
 # --- the replay ----------------------------------------------------------------------------------

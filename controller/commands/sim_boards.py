@@ -7,9 +7,8 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 
-from controller.commands.common import add_config_argument
+from controller.commands.common import add_config_argument, parse_set_overrides
 from rig.config import RigConfig, load_config, merge_tables, parse_config
 from rig.errors import UserError
 
@@ -101,32 +100,13 @@ def _leave_realtime() -> None:
 
 
 def _config(args) -> RigConfig:
-    overrides: dict = {}
-    for item in args.set:
-        overrides = merge_tables(overrides, _override(item))
+    overrides = parse_set_overrides(args.set, "boards.emulator.faults.drop_rate=0.01")
     if args.plant:
         overrides = merge_tables(overrides, {"boards": {"emulator": {"plant": args.plant}}})
     if not overrides:
         return load_config(args.config)
     base = load_config(args.config)  # reports file errors with the file's own lines first
     return parse_config(open(args.config, encoding="utf-8").read(), base.source, overrides)
-
-
-def _override(item: str) -> dict:
-    key, sep, value = item.partition("=")
-    if not sep or not key.strip():
-        raise UserError(f"--set {item!r}: expected KEY=VALUE, e.g. boards.emulator.faults.drop_rate=0.01")
-    try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()  # a bare word is taken as a string
-    table: dict = {}
-    node = table
-    parts = key.strip().split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = parsed
-    return table
 
 
 def _make_transport(cfg: RigConfig):
