@@ -16,6 +16,11 @@ class FastIO:
     def volts(self, counts, out: np.ndarray) -> None:
         dac_to_volts(np.asarray(counts, dtype=np.int64).reshape(6), self.v_at_zero, self.v_per_count, self.limit, out)
 
+    def warm_up(self) -> None:
+        """Compile (or load from the cache) both conversions now, not in the first control tick."""
+        self.volts(np.zeros(6, dtype=np.int64), np.empty(6))
+        self.counts(np.zeros(6))
+
     def counts(self, stroke_m: np.ndarray) -> np.ndarray:
         out = np.empty(6, dtype=np.int64)
         stroke_to_adc(stroke_m, self.m_at_zero, self.m_per_count, self.adc_full, out)

@@ -224,6 +224,7 @@ class NominalPlant:
     def warm_up(self) -> None:
         """Load the compiled kernel now, leaving the state unchanged."""
         _advance_all(self.x, self.v, self.u, self.a_e, self.b_e, self.a_r, self.b_r, 0.0, 0.0, self.stroke_m)
+        self.io.warm_up()
 
     def adc_counts(self) -> np.ndarray:
         if self._sample_t != self.t:

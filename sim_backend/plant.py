@@ -211,6 +211,7 @@ class Plant:
         """Load the compiled kernels now (the first call costs tens of ms), leaving the state unchanged."""
         K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, 0, self.h,
                   self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
+        self.io.warm_up()
         self.true_stroke_m()
 
     # ---- inputs and sensors ----------------------------------------------------------------
