@@ -1,11 +1,11 @@
 """Switching-gain design of the paper's section 4: M_TL, C_TL (Eq. 21) and the limits of Eq. (25) per cylinder and direction."""
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 from rig.config import RigConfig
+from rig.ident_result import load_identification
 from rig.errors import UserError
 
 
@@ -44,15 +44,7 @@ def violations(lim: dict, c: float, gains) -> list[str]:
 
 
 def read_identification(path: str | Path) -> dict:
-    try:
-        data = json.loads(Path(path).read_text())
-    except OSError as exc:
-        raise GainsError(f"{path}: cannot read identification result: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise GainsError(f"{path}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("cylinders"), list):
-        raise GainsError(f"{path}: expected an object with a 'cylinders' list (identification.json format)")
-    return data
+    return load_identification(path, GainsError)[0]
 
 
 def design(ident: dict, cfg: RigConfig, origin: str = "identification") -> dict:

@@ -18,15 +18,14 @@ Two ways in:
 """
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 
 from hal.calibration import Calibration
 from rig.config import RigConfig
 from rig.errors import UserError
+from rig.ident_result import load_identification
 from sim_backend.convert import FastIO
 from sim_backend.jit import njit
 
@@ -165,17 +164,7 @@ class NominalPlant:
     @classmethod
     def from_identification(cls, source, cfg: RigConfig, seed: int | None = None) -> "NominalPlant":
         """From identification.json (a path or the parsed dict); cylinders it does not list keep [sim.nominal]."""
-        where = "identification result"
-        if not isinstance(source, dict):
-            where = str(source)
-            try:
-                source = json.loads(Path(source).read_text(encoding="utf-8"))
-            except OSError as exc:
-                raise NominalModelError(f"{where}: cannot read: {exc.strerror or exc}") from None
-            except json.JSONDecodeError as exc:
-                raise NominalModelError(f"{where}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}") from None
-        if not isinstance(source, dict) or not isinstance(source.get("cylinders"), list):
-            raise NominalModelError(f"{where}: expected an object with a 'cylinders' list")
+        source, where = load_identification(source, NominalModelError)
         nom = cfg.sim.nominal
         values = {"expansion": [list(nom.expansion_wn_rad_s), list(nom.expansion_zeta)],
                   "retraction": [list(nom.retraction_wn_rad_s), list(nom.retraction_zeta)]}
