@@ -1,12 +1,12 @@
 """Nominal model rows (a_e, a_r, b_e, b_r) per cylinder: from an identification result, a sim config or the ident log."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from identification.diagnosis.data import DiagnosisInputError, LogArrays
+from rig.ident_result import load_identification
 
 # Table 3 of the paper: (M_TL kg, C_TL kg/s) per cylinder, expansion then retraction
 TABLE3_MASS_DAMPING = [((92.6, 1997.2), (90.4, 1909.9)), ((95.1, 2032.5), (93.2, 1939.3)), ((95.1, 2032.5), (90.4, 1909.9)),
@@ -21,13 +21,11 @@ def rows_from_wn_zeta(pairs, kp: float) -> np.ndarray:
 def from_identification_json(path: str | Path, cylinders: tuple[int, ...]) -> np.ndarray:
     """identification.json (issue #7 layout) -> rows for the given cylinders."""
     path = Path(path)
+    doc, _ = load_identification(path, DiagnosisInputError)
     try:
-        doc = json.loads(path.read_text())
         kp = float(doc["kp_v_per_m"])
         by_cyl = {int(c["cylinder"]): c for c in doc["cylinders"]}
-    except FileNotFoundError:
-        raise DiagnosisInputError(f"{path}: no such identification result") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError) as exc:
         raise DiagnosisInputError(f"{path}: not an identification result (need kp_v_per_m and cylinders[].expansion/"
                                   f"retraction.wn/zeta): {exc}") from None
     missing = [c for c in cylinders if c not in by_cyl]
