@@ -43,9 +43,15 @@ def enter_realtime(cpu: int = -1, priority: int = 50) -> dict:
 
 
 def leave_realtime() -> None:
+    """Undo enter_realtime: normal scheduling, all CPUs, memory no longer locked (MCL_FUTURE would lock
+    every later allocation of this process, e.g. reading logs after an in-process run)."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (PermissionError, OSError, AttributeError):
+        pass
+    try:
+        ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").munlockall()
+    except (OSError, AttributeError):
         pass
     try:
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
