@@ -143,36 +143,6 @@ def body_matrices(R, nu, gp):
 
 
 @njit
-def solve_inplace(M, x):
-    """Gaussian elimination with partial pivoting; M is destroyed, x (n, k) becomes the solution."""
-    n = M.shape[0]
-    for col in range(n):
-        piv = col
-        for row in range(col + 1, n):
-            if abs(M[row, col]) > abs(M[piv, col]):
-                piv = row
-        if piv != col:
-            for k in range(n):
-                M[col, k], M[piv, k] = M[piv, k], M[col, k]
-            for k in range(x.shape[1]):
-                x[col, k], x[piv, k] = x[piv, k], x[col, k]
-        inv = 1.0 / M[col, col]
-        for row in range(col + 1, n):
-            f = M[row, col] * inv
-            if f != 0.0:
-                for k in range(col, n):
-                    M[row, k] -= f * M[col, k]
-                for k in range(x.shape[1]):
-                    x[row, k] -= f * x[col, k]
-    for col in range(n - 1, -1, -1):
-        for k in range(x.shape[1]):
-            s = x[col, k]
-            for j in range(col + 1, n):
-                s -= M[col, j] * x[j, k]
-            x[col, k] = s / M[col, col]
-
-
-@njit
 def cholesky_factor(M):
     """In-place lower Cholesky factor of a symmetric positive definite matrix (upper part left as is)."""
     n = M.shape[0]
@@ -227,14 +197,6 @@ def solve_leading(S, t, n):
         for j in range(col + 1, n):
             s -= S[col, j] * t[j]
         t[col] = s / S[col, col]
-
-
-@njit
-def solve(A, b):
-    """Solution of A x = b (b (n, k)) for a small dense system; A and b are left unchanged."""
-    x = b.copy()
-    solve_inplace(A.copy(), x)
-    return x
 
 
 @njit
@@ -564,10 +526,9 @@ def static_leg_forces(q, gp, base, top):
     M, h, wrench = body_matrices(R, nu, gp)
     A = wrench_matrix(n, r)
     AT = np.ascontiguousarray(A.T)
-    rhs = np.empty((6, 1))
-    for a in range(6):
-        rhs[a, 0] = -wrench[a]
-    return solve(AT, rhs)[:, 0]
+    rhs = -wrench
+    solve_leading(AT, rhs, 6)
+    return rhs
 
 
 @njit
