@@ -1,34 +1,23 @@
 """SerialBackend and CanBackend against in-process emulated boards: open, exchange, errors as values, records."""
+import sys
 import time
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
 
-from hal.backend import BackendError, BoardStatus, Command, DioOut, LinkError
+from hal.backend import BackendError, BoardStatus, LinkError
 from hal.can_backend import CanBackend
 from hal.raw_capture import read_serial_capture
 from hal.protocol import FrameDecoder, MsgType
 from hal.serial_backend import SerialBackend
 from rig.config import parse_config
 
+sys.path.insert(0, str(Path(__file__).parent))
+from hal_helpers import enabled, run_ticks  # noqa: E402
+
 BACKENDS = {"serial": SerialBackend, "can": CanBackend}
-
-
-def enabled(volts):
-    cmd = Command()
-    cmd.valve_v[:] = volts
-    cmd.dio_out[:] = int(DioOut.VALVE_ENABLE)
-    return cmd
-
-
-def run_ticks(backend, cmd, ticks, period=0.01):
-    t0 = time.perf_counter()
-    out = []
-    for k in range(ticks):
-        out.append(backend.exchange(cmd))
-        time.sleep(max(0.0, t0 + (k + 1) * period - time.perf_counter()))
-    return out
 
 
 def first_ok(backend, cmd, ticks=10):

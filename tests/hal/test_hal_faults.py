@@ -1,27 +1,15 @@
 """Injected transport faults (issue 9, transport side) reach the host as values: counted, never raised."""
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
 
-from hal.backend import BoardStatus, Command, DioOut, LinkError
+from hal.backend import BoardStatus, LinkError
 from hal.can_backend import CanBackend
 from hal.serial_backend import SerialBackend
 
-
-def enabled(volts):
-    cmd = Command()
-    cmd.valve_v[:] = volts
-    cmd.dio_out[:] = int(DioOut.VALVE_ENABLE)
-    return cmd
-
-
-def run_ticks(backend, cmd, ticks, period=0.01):
-    t0 = time.perf_counter()
-    out = []
-    for k in range(ticks):
-        out.append(backend.exchange(cmd))
-        time.sleep(max(0.0, t0 + (k + 1) * period - time.perf_counter()))
-    return out
+sys.path.insert(0, str(Path(__file__).parent))
+from hal_helpers import enabled, run_ticks  # noqa: E402
 
 
 def faults(**values):

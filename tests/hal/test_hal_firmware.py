@@ -1,5 +1,4 @@
 """Emulated board firmware: identify, configure, watchdog trips and latches, clear-fault, e-stop, reset, ADC rails."""
-import numpy as np
 import pytest
 
 from hal.backend import BoardStatus, DioIn, DioOut
