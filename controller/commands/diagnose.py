@@ -5,6 +5,7 @@ import sys
 import time
 
 from identification.diagnosis import nominal as nominal_source
+from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
@@ -29,6 +30,7 @@ def run(args) -> int:
     holdout = read_arrays(args.holdout) if args.holdout else None
     check_compatible([ident, real] + ([holdout] if holdout else []))
     k_ksv = (878.8, 630.3)
+    cfg = None
     if args.model:
         rows, note = nominal_source.from_identification_json(args.model, ident.cylinders), f"nominal from {args.model}"
     elif args.config:
@@ -41,8 +43,11 @@ def run(args) -> int:
         rows, note = nominal_source.from_ident_log(ident)
     if not args.quiet:
         print(f"diagnose: {note}", file=sys.stderr)
-    diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet))
-    diag.notes.append(note)
+    coupling = for_logs(ident, cfg, args.config or "")
+    if not args.quiet:
+        print(f"diagnose: platform coupling from {coupling.source}", file=sys.stderr)
+    diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet), coupling=coupling)
+    diag.notes += [note, f"platform coupling: {coupling.source}"]
     paths = write_outputs(diag, args.out, k_ksv)
     s = diag.summary
     print(f"effect {s['effect']} on cylinders {s['location']['cylinders']} ({s['location']['direction']}, "

@@ -10,8 +10,9 @@ import structlog
 
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
+from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit
-from identification.diagnosis.model import CANDIDATES, N_NOM, Candidate, WindowSet, simulate
+from identification.diagnosis.model import CANDIDATES, COUPLING_COLUMN, N_NOM, Candidate, WindowSet, simulate
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
 
 log = structlog.get_logger("diagnosis")
@@ -19,9 +20,12 @@ log = structlog.get_logger("diagnosis")
 HORIZON_S = 0.4  # prediction window: several closed-loop time constants, short enough not to drift
 FIT_STRIDE_S = 0.2
 EVAL_STRIDE_S = 0.05
-GAP_FACTOR = 2.0  # a nominal gap above 2x the noise floor is real (clean full-sim heave runs stay below ~1.5x)
+GAP_FACTOR = 1.5  # a nominal gap above 1.5x the noise floor is real (clean full-sim runs stay below ~1.25x)
 MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
+# the coupling scale stays at the kinematics' value: in heave the pull is collinear with the leg's own
+# acceleration, so a free scale trades against a and b and lets one leg's effect leak into its pull
+HELD_ALWAYS = (COUPLING_COLUMN,)
 
 
 @dataclass
@@ -45,7 +49,7 @@ class Diagnosis:
     holdout_name: str
     holdout_is_split: bool
     cylinder_ids: tuple[int, ...]
-    nominal_theta: np.ndarray  # (C, N_NOM) the model the user had (given or identified)
+    nominal_theta: np.ndarray  # (C, N_NOM) the model the user had (given or identified), in leg-local form
     refit: FitResult  # nominal refit without effect on the fit data
     fits: dict[str, FitResult]
     floor: np.ndarray  # (C,) window noise floor, m
@@ -68,6 +72,7 @@ class Diagnosis:
     segments: list[dict] = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    coupling: Coupling | None = None
 
 
 def progress(settings: Settings, message: str) -> None:
@@ -76,35 +81,42 @@ def progress(settings: Settings, message: str) -> None:
 
 
 def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None = None,
-             nominal: np.ndarray | None = None, settings: Settings | None = None) -> Diagnosis:
-    """Name the unmodelled effect behind the gap between logs and the nominal model, and check it held out."""
+             nominal: np.ndarray | None = None, settings: Settings | None = None,
+             coupling: Coupling | None = None) -> Diagnosis:
+    """Name the unmodelled effect behind the gap between logs and the nominal model, and check it held out.
+
+    nominal: (C, 4) rows (a_e, a_r, b_e, b_r) as identified in heave (all legs together); coupling: the
+    platform's leg coupling (identification.diagnosis.coupling), None for independent legs.
+    """
     settings = settings or Settings()
     started = time.perf_counter()
+    coupling = coupling or Coupling.none(ident.pos.shape[0])
     fit_logs, held_logs, held_name, is_split = split_logs(ident, runs, holdout)
     horizon = max(5, int(round(settings.horizon_s * ident.rate_hz)))
-    ws_fit = build_windows(fit_logs, horizon, max(1, int(round(settings.fit_stride_s * ident.rate_hz))))
-    ws_held = build_windows(held_logs, horizon, max(1, int(round(settings.eval_stride_s * ident.rate_hz))))
-    progress(settings, f"{ws_fit.x0.shape[1]} fit windows, {ws_held.x0.shape[1]} held-out windows of {horizon} ticks")
-    if nominal is not None and nominal.shape[1] < N_NOM:  # given models carry no null offset
-        nominal = np.c_[nominal, np.zeros((nominal.shape[0], N_NOM - nominal.shape[1]))]
-    start = nominal if nominal is not None else default_start(ws_fit.n_cyl)
+    ws_fit = build_windows(fit_logs, horizon, max(1, int(round(settings.fit_stride_s * ident.rate_hz))), coupling)
+    ws_held = build_windows(held_logs, horizon, max(1, int(round(settings.eval_stride_s * ident.rate_hz))), coupling)
+    progress(settings, f"{ws_fit.x0.shape[1]} fit windows, {ws_held.x0.shape[1]} held-out windows of {horizon} ticks; "
+                       f"coupling: {coupling.source}")
+    if nominal is not None:
+        nominal = leg_local(nominal, coupling)
+    start = nominal if nominal is not None else leg_local(default_start(ws_fit.n_cyl)[:, :4], coupling)
     refit = choose_direction_rule(ws_fit, ws_held, start, settings)
     if nominal is None:
         nominal = refit.theta.copy()
     sigma = measurement_sigma(fit_logs)
-    floor = window_floor(sigma, refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt)
+    floor = window_floor(sigma, refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt, coupling.rho)
     fits = {}
     for name, candidate in CANDIDATES.items():
         progress(settings, f"fitting {name} with the nominal parameters")
-        # a, b start from the model before the refit (the refit has absorbed part of the effect) and are refit
-        # with the effect; the null and coupling terms stay as the nominal refit set them
-        begin = np.c_[start[:, :4], refit.theta[:, 4:N_NOM]]
-        fits[name] = fit(ws_fit, begin, candidate, settings.iterations, held=tuple(range(4, N_NOM)))
+        # every nominal parameter starts from the model before the refit (which has absorbed part of the effect,
+        # its null terms too) and is refit with the effect
+        fits[name] = fit(ws_fit, start, candidate, settings.iterations, held=HELD_ALWAYS)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
-                     holdout_logs=held_logs, fit_logs=fit_logs)
-    diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt)
+                     holdout_logs=held_logs, fit_logs=fit_logs, coupling=coupling)
+    diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon,
+                                      ident.dt, coupling.rho)
     diag.holdout = holdout_gaps(ws_held, diag)
     decide(diag, settings)
     progress(settings, "locating the gap in direction, band, regime and time")
@@ -120,12 +132,19 @@ def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarr
     results = {}
     for rule in ("motion", "spool"):  # a short fit decides, the chosen rule's fit then continues
         ws_fit.direction_rule = rule
-        results[rule] = fit(ws_fit, start, None, max(3, settings.iterations // 2))
+        results[rule] = fit(ws_fit, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
     best = min(results, key=lambda r: float(np.sum(results[r].rms**2)))
     ws_fit.direction_rule = ws_held.direction_rule = best
-    results[best] = fit(ws_fit, results[best].theta, None, max(3, settings.iterations // 2))
+    results[best] = fit(ws_fit, results[best].theta, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
     progress(settings, f"direction rule '{best}' (nominal refit RMS {1e6 * np.sqrt(np.mean(results[best].rms**2)):.0f} um)")
     return results[best]
+
+
+def leg_local(rows: np.ndarray, coupling: Coupling) -> np.ndarray:
+    """Heave-identified (a_e, a_r, b_e, b_r) rows -> leg-local model rows (force per own mass), null 0, full pull."""
+    rows = np.asarray(rows, float)[:, :4] * coupling.heave_factor[:, None]
+    kappa = np.where(np.any(coupling.rho != 0, axis=1), 1.0, 0.0)
+    return np.c_[rows, np.zeros((rows.shape[0], N_NOM - 5)), kappa]
 
 
 def default_start(n_cyl: int) -> np.ndarray:
@@ -192,7 +211,7 @@ def locate_gap(diag: Diagnosis) -> None:
     after_theta = chosen.theta if chosen else diag.refit.theta
     candidate = chosen.candidate if chosen else None
     res = locate.dense_residuals(diag.fit_logs, diag.windows_fit.direction_rule, diag.refit.theta, after_theta,
-                                 candidate, mask)
+                                 candidate, mask, diag.coupling)
     band_hz, f, p_before, p_after = locate.band(res, explained=chosen is not None)
     regime, ratios = locate.regime(res, band_hz)
     diag.residuals, diag.spectra, diag.regime_ratios = res, (f, p_before, p_after), ratios

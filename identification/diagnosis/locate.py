@@ -30,9 +30,9 @@ class Residuals:
 
 
 def dense_residuals(logs: list[LogArrays], direction_rule: str, before: np.ndarray, after: np.ndarray,
-                    candidate: Candidate | None, mask: np.ndarray) -> Residuals:
+                    candidate: Candidate | None, mask: np.ndarray, coupling=None) -> Residuals:
     horizon = max(2, int(round(DENSE_HORIZON_S * logs[0].rate_hz)))
-    ws = build_windows(logs, horizon, 1)
+    ws = build_windows(logs, horizon, 1, coupling)
     ws.direction_rule = direction_rule
     e_before = (simulate(ws, before, None) - ws.y)[:, :, -1]
     e_after = (simulate(ws, after, candidate) - ws.y)[:, :, -1]

@@ -13,17 +13,16 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import lfilter, lfilter_zi, ss2tf
 
-# a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: null offset / static load as an
-# acceleration g0 + g1 (l - MID_STROKE_M), bounded to a small null range so that a real load bias stays an effect
-# plus the platform's pull on a leg that runs ahead of or behind the others (the Psi coupling of Eqs. 17-18 in
-# its simplest form): k (mean stroke - own stroke) + c (mean speed - own speed), both measured
-# (all six, and the two neighbours on the joint circle, which share joint pairs with it)
-NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_m_per_s2", "null_slope_per_s2",
-                  "coupling_stiffness_per_s2", "coupling_damping_per_s", "neighbour_stiffness_per_s2",
-                  "neighbour_damping_per_s")
-NOMINAL_LOWER = np.array([0.5, 0.5, 1.0, 1.0, -0.2, -3.0, -800.0, -60.0, -800.0, -60.0])
-NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.2, 3.0, 800.0, 60.0, 800.0, 60.0])
-NOMINAL_SCALE = np.array([9.0, 7.0, 21.0, 21.0, 0.05, 1.0, 50.0, 5.0, 50.0, 5.0])
+# a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
+# in valve volts (pose-dependent weight), bounded to ~25 mV so that a real load bias stays an effect;
+# the platform's pull, - kappa sum_j rho_ij l_j'' (identification.diagnosis.coupling), with rho from the
+# kinematics and the measured accelerations of the other legs; kappa near 1 corrects a payload not quite as configured
+NOMINAL_PARAMS = ("a_expansion", "a_retraction", "b_expansion", "b_retraction", "null_v", "null_slope_v_per_m",
+                  "coupling_scale")
+NOMINAL_LOWER = np.array([0.3, 0.3, 0.5, 0.5, -0.025, -0.4, 0.0])
+NOMINAL_UPPER = np.array([60.0, 60.0, 120.0, 120.0, 0.025, 0.4, 2.0])
+NOMINAL_SCALE = np.array([3.0, 3.0, 8.0, 8.0, 0.005, 0.1, 0.2])
+COUPLING_COLUMN = 6
 N_NOM = len(NOMINAL_PARAMS)
 MID_STROKE_M = 0.15
 SUBSTEPS = 2
@@ -51,7 +50,7 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
               ((0.1, 0.3, 0.8, 2.0, 5.0), (1.0, 1.5)),
               "l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc (viscous part refit in b)"),
     Candidate("deadband", ("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
-              ((0.02, 0.1, 0.3), (0.02, 0.1, 0.3)),
+              ((0.02, 0.06, 0.12, 0.2, 0.3), (0.02, 0.06, 0.12, 0.2, 0.3)),
               "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
     Candidate("valve_dynamics", ("natural_frequency_rad_s", "damping_ratio"), (30.0, 0.3), (3000.0, 2.0),
               ((60.0, 120.0, 300.0), (0.6, 1.2)),
@@ -86,8 +85,7 @@ class WindowSet:
     velocity: np.ndarray  # (C, M, H) smoothed measured velocity there (for direction / regime)
     log_of_window: np.ndarray  # (M,) which log a window comes from
     v_series: np.ndarray  # (C, Ntot) smoothed measured velocity over the concatenated logs
-    x_dev: np.ndarray  # (2, C, Ntot) mean measured stroke of all six / of the two neighbours minus this one's, m
-    v_dev: np.ndarray  # (2, C, Ntot) the same for the smoothed velocities, m/s
+    pull: np.ndarray  # (C, Ntot) sum_j rho_ij l_j'' over each tick from the measured positions, m/s^2
     last_direction: np.ndarray  # (C, Ntot) sign of the last clear motion (+1 expanding, -1 retracting)
     direction_rule: str = "motion"
 
@@ -166,9 +164,9 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
     name = candidate.name if candidate else None
     extra = theta[:, N_NOM][:, None] if candidate is not None else None
-    null0, null_slope = theta[:, 4][:, None], theta[:, 5][:, None]
-    pull = sum(theta[:, 6 + 2 * i][:, None, None] * ws.x_dev[i][:, ws.index]
-               + theta[:, 7 + 2 * i][:, None, None] * ws.v_dev[i][:, ws.index] for i in range(2))
+    null_gain = 0.5 * (ae + ar)
+    null0, null_slope = null_gain * theta[:, 4][:, None], null_gain * theta[:, 5][:, None]
+    pull = -theta[:, 6][:, None, None] * ws.pull[:, ws.index]
     ds = ws.dt / SUBSTEPS
     decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
     x, v = ws.x0.copy(), ws.v0.copy()
@@ -230,7 +228,7 @@ def pressure_lag_start(ws: WindowSet, theta: np.ndarray, u_eff_full: np.ndarray)
     expanding = u_eff_full >= 0
     if ws.direction_rule == "motion":
         expanding = np.where(np.abs(ws.v_series) > DIRECTION_SPEED, ws.v_series > 0, expanding)
-    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series + theta[:, 4:5]
+    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series + 0.5 * (ae + ar) * theta[:, 4:5]
     return lagged_state(target, tau[:, 0], ws.dt, ws.segment_start)[:, ws.index[:, 0]]
 
 

@@ -5,6 +5,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from identification.diagnosis.data import LogArrays
+from identification.diagnosis.coupling import Coupling, pull_series
 from identification.diagnosis.model import WindowSet
 
 START_HALF = 4  # start state: local cubic over the 9 ticks centred on the start (a causal fit is biased by jerk)
@@ -23,11 +24,12 @@ def smoothed_velocity(pos: np.ndarray, dt: float) -> np.ndarray:
     return savgol_filter(pos, 11, 2, deriv=1, delta=dt, axis=-1, mode="interp")
 
 
-def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet:
+def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Coupling | None = None) -> WindowSet:
     """Windows of `horizon` ticks every `stride` ticks in each log, never crossing a log boundary."""
     dt = logs[0].dt
+    coupling = coupling or Coupling.none(logs[0].pos.shape[0])
     w_x, w_v = start_filters(dt)
-    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir", "x_dev", "v_dev")}
+    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir", "pull")}
     u_all, seg_start, offset = [], [], 0
     for number, log in enumerate(logs):
         starts = np.arange(START_HALF, log.n - horizon - 1, stride)
@@ -40,8 +42,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
         velocity = smoothed_velocity(log.pos, dt)
         parts["vel"].append(velocity[:, starts[:, None] + steps[None, :] + 1])
         parts["v_series"].append(velocity)
-        parts["x_dev"].append(deviations(log.pos))
-        parts["v_dev"].append(deviations(velocity))
+        parts["pull"].append(pull_series(coupling, log.pos, dt))
         parts["last_dir"].append(last_clear_direction(velocity))
         parts["log"].append(np.full(len(starts), number))
         u_all.append(log.applied_u())
@@ -52,15 +53,8 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int) -> WindowSet
                      x0=np.concatenate(parts["x0"], axis=1), v0=np.concatenate(parts["v0"], axis=1),
                      y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
                      log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
-                     x_dev=np.concatenate(parts["x_dev"], axis=2), v_dev=np.concatenate(parts["v_dev"], axis=2),
+                     pull=np.concatenate(parts["pull"], axis=1),
                      last_direction=np.concatenate(parts["last_dir"], axis=1))
-
-
-def deviations(values: np.ndarray) -> np.ndarray:
-    """(2, C, N): mean of all cylinders minus each one, and mean of its two neighbours (c - 1, c + 1) minus it."""
-    everyone = values.mean(axis=0, keepdims=True) - values
-    neighbours = 0.5 * (np.roll(values, 1, axis=0) + np.roll(values, -1, axis=0)) - values
-    return np.stack([everyone, neighbours])
 
 
 def last_clear_direction(velocity: np.ndarray, threshold_m_per_s: float = 0.003) -> np.ndarray:
@@ -91,22 +85,45 @@ def lvdt_quantum(pos: np.ndarray) -> float:
     return float(np.percentile(steps, 5)) if steps.size else 0.0
 
 
-def window_floor(sigma: np.ndarray, damping: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+def window_floor(sigma: np.ndarray, damping: np.ndarray, horizon: int, dt: float, rho: np.ndarray | None = None) -> np.ndarray:
     """RMS window error a perfect model would still show from measurement noise alone, per cylinder, m.
 
-    The prediction at step h is linear in the start samples: x0 + v0 (1 - exp(-b t_h)) / b, so the error
-    (target minus prediction) carries sigma^2 |delta_h - w_x - g_h w_v|^2 of noise, delta_h picking the target
-    sample where it lies inside the start window.
+    The prediction at step h is linear in the noisy samples: x0 + v0 (1 - exp(-b t_h)) / b from the start
+    window, minus the pull of the other legs, whose measured accelerations (rho_ij-weighted) enter through the
+    response of l'' = -b l' + p. The error (target minus prediction) carries sigma_i^2 |delta_h - w_x - g_h w_v|^2
+    of the leg's own noise plus sum_j rho_ij^2 sigma_j^2 |pull weights_h|^2 of the others' (independent noise).
     """
+    rho = np.zeros((len(sigma), len(sigma))) if rho is None else rho
     w_x, w_v = start_filters(dt)
     t_h = (np.arange(horizon) + 1) * dt
     span = 2 * START_HALF + 1
-    picks = np.zeros((horizon, span + horizon))
-    picks[np.arange(horizon), START_HALF + 1 + np.arange(horizon)] = 1.0
     out = np.empty(len(sigma))
-    for c, (s, b) in enumerate(zip(sigma, damping)):
-        gain = (1 - np.exp(-b * t_h)) / b
-        weights = picks.copy()
-        weights[:, :span] -= w_x[None, :] + gain[:, None] * w_v[None, :]
-        out[c] = s * np.sqrt(np.mean(np.sum(weights**2, axis=1)))
+    for c, b in enumerate(damping):
+        own = np.zeros((horizon, span + horizon + 1))  # sample offsets -START_HALF .. horizon + 1 from the start
+        own[np.arange(horizon), START_HALF + 1 + np.arange(horizon)] = 1.0
+        own[:, :span] -= w_x[None, :] + ((1 - np.exp(-b * t_h)) / b)[:, None] * w_v[None, :]
+        pulled = pull_weights(b, horizon, dt, own.shape[1])
+        others = float(np.sum(rho[c] ** 2 * sigma**2))
+        variance = sigma[c] ** 2 * np.sum(own**2, axis=1) + others * np.sum(pulled**2, axis=1)
+        out[c] = np.sqrt(np.mean(variance))
+    return out
+
+
+def pull_weights(b: float, horizon: int, dt: float, width: int) -> np.ndarray:
+    """(horizon, width): position at the end of step h per unit sample of a pulling leg (offsets from -START_HALF).
+
+    The pull over tick k is (x[k+2] - x[k+1] - x[k] + x[k-1]) / (2 dt^2) (coupling.mean_tick_acceleration), and
+    an acceleration held over tick k moves the position at the end of tick h >= k by
+    G = (dt - (1 - e^(-b dt)) / b) / b + (1 - e^(-b dt)) / b * (1 - e^(-b (h - k) dt)) / b.
+    """
+    step_v = (1 - np.exp(-b * dt)) / b
+    step_x = (dt - step_v) / b
+    out = np.zeros((horizon, width))
+    for k in range(horizon):
+        tick = np.zeros(width)
+        for offset, weight in ((2, 1.0), (1, -1.0), (0, -1.0), (-1, 1.0)):
+            tick[START_HALF + k + offset] += weight / (2 * dt * dt)
+        lags = np.arange(horizon - k) * dt
+        response = step_x + step_v * (1 - np.exp(-b * lags)) / b
+        out[k:] += response[:, None] * tick[None, :]
     return out

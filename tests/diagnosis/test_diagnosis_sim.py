@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import ambiguity, write_outputs
 from identification.diagnosis.scenarios import Scenario, generate
@@ -52,7 +53,7 @@ def diagnosed(tmp_path_factory):
     def get(name):
         if name not in cache:
             ident, run, hold, cfg = generate(CASES[name], *SHORT, keep_logs_in=tmp_path_factory.mktemp(name))
-            cache[name] = (diagnose(ident, [run], hold, settings=Settings(progress=False)), (ident, run, hold, cfg))
+            cache[name] = (diagnose(ident, [run], hold, settings=Settings(progress=False), coupling=for_logs(ident)), (ident, run, hold, cfg))
         return cache[name]
     return get
 
