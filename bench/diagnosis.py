@@ -22,6 +22,7 @@ sys.path[0:0] = [str(Path(__file__).resolve().parents[1])]  # bench/identificati
 
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
+from identification.diagnosis.nominal import from_ident_log
 from identification.diagnosis.scenarios import EFFECTS, generate, random_scenario
 
 LABELS = EFFECTS + ("none", "unexplained")
@@ -34,7 +35,8 @@ def run_case(effect: str, rng, seed: int, short: bool) -> dict:
     ident, run, hold, _ = generate(scenario, *lengths)
     generated = time.perf_counter() - started
     started = time.perf_counter()
-    diag = diagnose(ident, [run], hold, settings=Settings(progress=False), coupling=for_logs(ident))
+    diag = diagnose(ident, [run], hold, nominal=from_ident_log(ident)[0], settings=Settings(progress=False),
+                     coupling=for_logs(ident))
     seconds = time.perf_counter() - started
     s = diag.summary
     return {"hidden": effect, "hidden_cylinders": list(scenario.cylinders), "params": scenario.params,

@@ -106,11 +106,13 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     sigma = measurement_sigma(fit_logs)
     floor = window_floor(sigma, refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt, coupling.rho)
     fits = {}
+    default_local = leg_local(default_start(ws_fit.n_cyl)[:, :4], coupling)
     for name, candidate in CANDIDATES.items():
         progress(settings, f"fitting {name} with the nominal parameters")
         # every nominal parameter starts from the model before the refit (which has absorbed part of the effect,
         # its null terms too) and is refit with the effect
-        fits[name] = fit(ws_fit, start, candidate, settings.iterations, held=HELD_ALWAYS)
+        fits[name] = fit(ws_fit, start, candidate, settings.iterations, held=HELD_ALWAYS,
+                         also_from=(refit.theta, default_local))
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,

@@ -38,14 +38,16 @@ def bounds(candidate: Candidate | None, n_cyl: int) -> tuple[np.ndarray, np.ndar
 
 
 def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterations: int = 12,
-        held: tuple[int, ...] = ()) -> FitResult:
+        held: tuple[int, ...] = (), also_from: tuple[np.ndarray, ...] = ()) -> FitResult:
     """Fit nominal parameters (start `nominal`, (C, N_NOM)) jointly with the candidate's, per cylinder.
 
-    Columns in `held` keep their start values (the coupling and null terms, once the nominal refit set them).
+    Columns in `held` keep their start values. The candidate's grid is tried on `nominal` and on every row set
+    of `also_from` (e.g. the refit nominal): non-smooth effects have local minima, and a start biased by the
+    effect can sit in the wrong one.
     """
     n_cyl = nominal.shape[0]
     lower, upper, scale = bounds(candidate, n_cyl)
-    theta = nominal.copy() if candidate is None else grid_start(ws, nominal, candidate)
+    theta = nominal.copy() if candidate is None else grid_start(ws, (nominal, *also_from), candidate)
     theta = np.clip(theta, lower, upper)
     free = [j for j in range(theta.shape[1]) if j not in held]
     theta = levenberg_marquardt(ws, theta, candidate, lower, upper, scale, iterations, free)
@@ -53,11 +55,11 @@ def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterati
     return FitResult(candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
 
 
-def grid_start(ws: WindowSet, nominal: np.ndarray, candidate: Candidate) -> np.ndarray:
-    """Best start per cylinder over the candidate's grid, nominal held: non-smooth effects need a good start."""
-    best_cost = np.full(nominal.shape[0], np.inf)
+def grid_start(ws: WindowSet, bases: tuple[np.ndarray, ...], candidate: Candidate) -> np.ndarray:
+    """Best start per cylinder over the candidate's grid on each base (nominal held): non-smooth effects need one."""
+    best_cost = np.full(bases[0].shape[0], np.inf)
     best = None
-    for point in itertools.product(*candidate.grid):
+    for nominal, point in itertools.product(bases, candidate.start_points()):
         theta = np.c_[nominal, np.tile(point, (nominal.shape[0], 1))]
         cost = np.sum(residuals(ws, theta, candidate) ** 2, axis=1)
         if best is None:

@@ -7,6 +7,7 @@ logged commands, so the prediction does not depend on the controller that produc
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,12 +38,20 @@ class Candidate:
     params: tuple[str, ...]
     lower: tuple[float, ...]
     upper: tuple[float, ...]
-    grid: tuple[tuple[float, ...], ...]  # start values tried per parameter
+    grid: tuple[tuple[float, ...], ...]  # start values tried per parameter (all combinations)
     form: str  # equation shown in the report
+    one_sided: bool = False  # two-sided limits: try each side alone (the other open) and both alike, not all pairs
 
     @property
     def k(self) -> int:
         return len(self.params)
+
+    def start_points(self) -> list[tuple[float, ...]]:
+        if not self.one_sided:
+            return list(itertools.product(*self.grid))
+        levels, open_side = self.grid[0][:-1], self.grid[0][-1]
+        return [(s, open_side) for s in levels] + [(open_side, s) for s in levels] + [(s, s) for s in levels] + [
+            (open_side, open_side)]
 
 
 CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
@@ -60,8 +69,8 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     Candidate("compressibility", ("time_constant_s",), (0.0005,), (0.06,), ((0.003, 0.008, 0.02),),
               "tau w' + w = a u - b l', l'' = w (oil pressure lag acting on the whole force)"),
     Candidate("saturation", ("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
-              ((0.15, 0.3, 0.6, 10.0), (0.15, 0.3, 0.6, 10.0)),
-              "u_eff = clip(u, -s_r, s_e)"),
+              ((0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0), (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0)),
+              "u_eff = clip(u, -s_r, s_e)", one_sided=True),
     Candidate("backlash", ("width_m",), (0.0,), (0.01,), ((0.0002, 0.0006, 0.0015),),
               "measured position follows l with play of total width w"),
     Candidate("load_bias", ("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, -0.3, 0.3, 1.0),),
@@ -81,6 +90,7 @@ class WindowSet:
     u_applied: np.ndarray  # (C, Ntot) u[k-d] over the concatenated logs
     x0: np.ndarray  # (C, M) start position estimate
     v0: np.ndarray  # (C, M) start velocity estimate
+    a0: np.ndarray  # (C, M) start acceleration estimate (the lagged force state of compressibility starts there)
     y: np.ndarray  # (C, M, H) measured positions at the ends of the H ticks
     velocity: np.ndarray  # (C, M, H) smoothed measured velocity there (for direction / regime)
     log_of_window: np.ndarray  # (M,) which log a window comes from
@@ -183,7 +193,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         side = np.where(np.abs(ahead) > 1e-4, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
         x = x + 0.5 * width * side
     if tau_p is not None:
-        w = pressure_lag_start(ws, theta, u_eff_full=effective_input(ws, theta, None))
+        w = ws.a0 - pull[:, :, 0]  # l'' = w + pull: the oil's force state read off the measured acceleration
         coef_e, coef_r = lag_coefficients(be[:, 0], tau_p[:, 0], ds), lag_coefficients(br[:, 0], tau_p[:, 0], ds)
     out = np.empty_like(ws.y)
     for h in range(ws.horizon):
@@ -202,11 +212,13 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
                 drive = (np.where(expanding == (ue >= 0), gain, gain_other) + bias + null0
                          + null_slope * (x - MID_STROKE_M))
             b = np.where(expanding, be, br)
-            if tau_p is not None:
+            if tau_p is not None:  # the oil lags the valve's force; the platform's pull acts at once
                 phi = [np.where(expanding, ce, cr) for ce, cr in zip(coef_e, coef_r)]
-                x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * drive,
-                           phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * drive,
-                           phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * drive)
+                direct = pull[:, :, h]
+                lagged = drive - direct
+                x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * lagged + phi[12] * direct,
+                           phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
+                           phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
                 continue
             decay = np.where(expanding, decay_e, decay_r)
             if coulomb is not None:
@@ -246,13 +258,17 @@ def lagged_state(signal: np.ndarray, tau: np.ndarray, dt: float, segment_start: 
 
 
 def lag_coefficients(b: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
-    """Exact step of x' = v, v' = w, tau w' = drive - b v - w: 9 transition and 3 input coefficients, (C, 1) each."""
-    out = np.empty((12, len(b)))
+    """Exact step of x' = v, v' = w + p, tau w' = drive - b v - w (p: a direct acceleration, the platform's pull).
+
+    15 coefficients, (C, 1) each: 9 of the state transition, 3 of the drive, 3 of p.
+    """
+    out = np.empty((15, len(b)))
     for c, (bc, tc) in enumerate(zip(b, tau)):
-        system = np.zeros((4, 4))
-        system[0, 1], system[1, 2], system[2, 1], system[2, 2], system[2, 3] = 1.0, 1.0, -bc / tc, -1.0 / tc, 1.0 / tc
+        system = np.zeros((5, 5))
+        system[0, 1], system[1, 2], system[1, 4] = 1.0, 1.0, 1.0
+        system[2, 1], system[2, 2], system[2, 3] = -bc / tc, -1.0 / tc, 1.0 / tc
         step = expm(system * ds)
-        out[:9, c], out[9:, c] = step[:3, :3].ravel(), step[:3, 3]
+        out[:9, c], out[9:12, c], out[12:, c] = step[:3, :3].ravel(), step[:3, 3], step[:3, 4]
     return [row[:, None] for row in out]
 
 

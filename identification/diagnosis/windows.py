@@ -19,6 +19,12 @@ def start_filters(dt: float) -> tuple[np.ndarray, np.ndarray]:
     return pinv[0], pinv[1]
 
 
+def start_acceleration_filter(dt: float) -> np.ndarray:
+    """Weights giving the acceleration at the centre from the same local cubic."""
+    tau = np.arange(-START_HALF, START_HALF + 1) * dt
+    return 2.0 * np.linalg.pinv(np.vander(tau, START_ORDER + 1, increasing=True))[2]
+
+
 def smoothed_velocity(pos: np.ndarray, dt: float) -> np.ndarray:
     """Centred Savitzky-Golay velocity, for labelling direction and regime only."""
     return savgol_filter(pos, 11, 2, deriv=1, delta=dt, axis=-1, mode="interp")
@@ -28,8 +34,9 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
     """Windows of `horizon` ticks every `stride` ticks in each log, never crossing a log boundary."""
     dt = logs[0].dt
     coupling = coupling or Coupling.none(logs[0].pos.shape[0])
+    w_a = start_acceleration_filter(dt)
     w_x, w_v = start_filters(dt)
-    parts = {k: [] for k in ("index", "x0", "v0", "y", "vel", "log", "v_series", "last_dir", "pull")}
+    parts = {k: [] for k in ("index", "x0", "v0", "a0", "y", "vel", "log", "v_series", "last_dir", "pull")}
     u_all, seg_start, offset = [], [], 0
     for number, log in enumerate(logs):
         starts = np.arange(START_HALF, log.n - horizon - 1, stride)
@@ -37,6 +44,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
         history = starts[:, None] + np.arange(-START_HALF, START_HALF + 1)[None, :]
         parts["x0"].append(log.pos[:, history] @ w_x)
         parts["v0"].append(log.pos[:, history] @ w_v)
+        parts["a0"].append(log.pos[:, history] @ w_a)
         parts["index"].append(offset + starts[:, None] + steps[None, :])
         parts["y"].append(log.pos[:, starts[:, None] + steps[None, :] + 1])
         velocity = smoothed_velocity(log.pos, dt)
@@ -51,6 +59,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
     return WindowSet(dt=dt, horizon=horizon, index=np.concatenate(parts["index"]),
                      segment_start=np.concatenate(seg_start), u_applied=np.concatenate(u_all, axis=1),
                      x0=np.concatenate(parts["x0"], axis=1), v0=np.concatenate(parts["v0"], axis=1),
+                     a0=np.concatenate(parts["a0"], axis=1),
                      y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
                      log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
                      pull=np.concatenate(parts["pull"], axis=1),

@@ -16,6 +16,7 @@ import pytest
 
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
+from identification.diagnosis.nominal import from_ident_log
 from identification.diagnosis.report import ambiguity, write_outputs
 from identification.diagnosis.scenarios import Scenario, generate
 
@@ -35,14 +36,11 @@ CASES = {
 }
 NEAR_EQUIVALENT = {"valve_dynamics": "delay"}
 KNOWN_LIMITS = {
-    "saturation": "the sim's 0.2 V expansion saturation on cylinder 4 leaves a gap of about 5x the floor that no clip "
-                  "of the command explains (the fit prefers 0.6 V); cause not found",
-    "friction": "stiction on two legs of the coupled platform: the stuck leg is broken loose by the platform, not by "
-                "its own command, so the per-cylinder friction form explains only part of the gap (docs/diagnosis.md)",
-    "backlash": "found and located, but under SMC holds the rod's place in the play at a window start is unknown, so "
-                "the held-out gap does not shrink",
-    "compressibility": "the sim switches every cylinder to pressure dynamics once any is listed, so the gap is not "
-                       "on the listed cylinders and a stick-slip-like response on all six reads as friction",
+    "backlash": "sensor play on one leg corrupts the measured acceleration the neighbours' models take as the "
+                "platform's pull, so the neighbours show gaps a command lag explains as well as the play explains "
+                "the leg itself (docs/diagnosis.md, limits)",
+    "compressibility": "an 11 ms oil lag on one leg leaves a gap of 1.6x the floor that a command delay or spool lag "
+                       "fits as well as the lagged-force candidate (docs/diagnosis.md, limits)",
 }
 
 
@@ -53,7 +51,8 @@ def diagnosed(tmp_path_factory):
     def get(name):
         if name not in cache:
             ident, run, hold, cfg = generate(CASES[name], *SHORT, keep_logs_in=tmp_path_factory.mktemp(name))
-            cache[name] = (diagnose(ident, [run], hold, settings=Settings(progress=False), coupling=for_logs(ident)), (ident, run, hold, cfg))
+            cache[name] = (diagnose(ident, [run], hold, nominal=from_ident_log(ident)[0], settings=Settings(progress=False),
+                     coupling=for_logs(ident)), (ident, run, hold, cfg))
         return cache[name]
     return get
 
