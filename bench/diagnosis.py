@@ -22,6 +22,7 @@ sys.path[0:0] = [str(Path(__file__).resolve().parents[1])]  # bench/identificati
 
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
+from identification.diagnosis.report import ambiguity
 from identification.diagnosis.nominal import from_ident_log
 from identification.diagnosis.scenarios import EFFECTS, generate, random_scenario
 
@@ -41,6 +42,7 @@ def run_case(effect: str, rng, seed: int, short: bool) -> dict:
     s = diag.summary
     return {"hidden": effect, "hidden_cylinders": list(scenario.cylinders), "params": scenario.params,
             "found": s["effect"], "cylinders": s["location"]["cylinders"], "shrink_pct": s["shrink_pct"],
+            "ambiguous_with": (ambiguity(diag) or {}).get("with"),
             "direction": s["location"]["direction"], "regime": s["location"]["regime"],
             "seconds": seconds, "generate_s": generated, "log_s": [ident.duration_s, run.duration_s, hold.duration_s]}
 
@@ -80,12 +82,15 @@ def main() -> int:
     effect_cases = [c for c in cases if c["hidden"] != "none"]
     attributed = [c for c in effect_cases if c["found"] == c["hidden"]]
     located = [c for c in effect_cases if sorted(c["cylinders"]) == sorted(c["hidden_cylinders"])]
+    # wrong effect, but the report names the hidden one as the near-equivalent alternative (e.g. delay vs spool lag)
+    flagged = [c for c in effect_cases if c["found"] != c["hidden"] and c["ambiguous_with"] == c["hidden"]]
     clean = [c for c in cases if c["hidden"] == "none"]
     shrinks = [c["shrink_pct"] for c in attributed]
     full = [c for c in cases if not args.short]
     six_cyl_s = float(np.median([c["seconds"] for c in full])) if full else None
     print_table(confusion(cases))
     print(f"\nattribution rate   {len(attributed)}/{len(effect_cases)} = {100 * len(attributed) / max(1, len(effect_cases)):.0f} %   (goal >= 90 %)")
+    print(f"  + flagged as the ambiguous alternative: {len(flagged)} more")
     print(f"location rate      {len(located)}/{len(effect_cases)} = {100 * len(located) / max(1, len(effect_cases)):.0f} %   (goal >= 90 %)")
     print(f"median shrink      {np.median(shrinks) if shrinks else float('nan'):.1f} % on correctly attributed cases (goal >= 70 %)")
     print(f"clean -> none      {sum(c['found'] == 'none' for c in clean)}/{len(clean)}   (goal: all)")
@@ -98,6 +103,7 @@ def main() -> int:
               f"{c['shrink_pct']:6.1f}%  {c['direction']:<10} {c['regime']}")
     result = {"bench": "diagnosis", "cases": len(cases), "short_logs": args.short,
               "attribution_rate_pct": 100 * len(attributed) / max(1, len(effect_cases)),
+              "attribution_or_flagged_pct": 100 * (len(attributed) + len(flagged)) / max(1, len(effect_cases)),
               "location_rate_pct": 100 * len(located) / max(1, len(effect_cases)),
               "median_holdout_shrink_pct": float(np.median(shrinks)) if shrinks else None,
               "clean_none": f"{sum(c['found'] == 'none' for c in clean)}/{len(clean)}",

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import savgol_coeffs, savgol_filter
 
 
 @dataclass(frozen=True)
@@ -65,16 +66,38 @@ def from_config(cfg, cylinders: tuple[int, ...], source: str) -> Coupling:
     return Coupling(rho, mass.sum(axis=1) / diagonal, source)
 
 
-def mean_tick_acceleration(pos: np.ndarray, dt: float) -> np.ndarray:
-    """Average acceleration over each tick [t_k, t_k+1) from central-difference speeds at its ends, (C, N), m/s^2.
+SMOOTH_TICKS = 11  # cubic Savitzky-Golay smoothing of the positions the pull is computed from (0.11 s at 100 Hz)
+SMOOTH_ORDER = 3
+# average acceleration over tick k from speeds at its ends: (x[k+2] - x[k+1] - x[k] + x[k-1]) / (2 dt^2)
+STENCIL_OFFSETS = np.array([-1, 0, 1, 2])
+STENCIL = np.array([1.0, -1.0, -1.0, 1.0]) / 2.0
 
-    Summed twice it telescopes back to positions, so the measurement noise it carries into a window stays at
-    the position noise (no smoothing needed, and none that would blur a stick-slip of a neighbour).
+
+def mean_tick_acceleration(pos: np.ndarray, dt: float) -> np.ndarray:
+    """Average acceleration over each tick [t_k, t_k+1) of smoothed positions, (C, N), m/s^2.
+
+    The raw second difference carries the LVDT noise of five legs into every leg's pull (in heave that noise,
+    not the signal, dominated the windows); a cubic smoothing over 0.11 s keeps the platform's motion
+    (its loop bandwidth is ~2 Hz) and removes most of it. acceleration_kernel gives the same filter as weights.
     """
-    speed = np.gradient(pos, dt, axis=1)
+    smooth = savgol_filter(pos, SMOOTH_TICKS, SMOOTH_ORDER, axis=1, mode="interp")
     acc = np.zeros_like(pos)
-    acc[:, :-1] = np.diff(speed, axis=1) / dt
-    return acc
+    for offset, weight in zip(STENCIL_OFFSETS, STENCIL):
+        lo, hi = max(0, -offset + 1), pos.shape[1] - max(0, offset)
+        acc[:, lo:hi] += weight * smooth[:, lo + offset:hi + offset]
+    return acc / (dt * dt)
+
+
+def acceleration_kernel(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets, weights): the interior of mean_tick_acceleration as weights on the raw samples around tick k."""
+    half = SMOOTH_TICKS // 2
+    smoothing = savgol_coeffs(SMOOTH_TICKS, SMOOTH_ORDER, use="dot")  # weights on samples m - half .. m + half
+    weights = np.zeros(STENCIL_OFFSETS.max() - STENCIL_OFFSETS.min() + SMOOTH_TICKS)
+    for offset, w in zip(STENCIL_OFFSETS, STENCIL):
+        start = offset - STENCIL_OFFSETS.min()
+        weights[start:start + SMOOTH_TICKS] += w * smoothing
+    offsets = np.arange(len(weights)) + STENCIL_OFFSETS.min() - half
+    return offsets, weights / (dt * dt)
 
 
 def pull_series(coupling: Coupling, pos: np.ndarray, dt: float) -> np.ndarray:

@@ -66,8 +66,9 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
               "u_eff'' + 2 zeta wn u_eff' + wn^2 u_eff = wn^2 u (second-order spool)"),
     Candidate("delay", ("delay_s",), (0.0,), (0.1,), ((0.004, 0.01, 0.02),),
               "u_eff(t) = u(t - T), fractional ticks by interpolation"),
-    Candidate("compressibility", ("time_constant_s",), (0.0005,), (0.06,), ((0.003, 0.008, 0.02),),
-              "tau w' + w = a u - b l', l'' = w (oil pressure lag acting on the whole force)"),
+    Candidate("compressibility", ("time_constant_s", "oil_damping_share"), (0.0005, 0.0), (0.06, 1.0),
+              ((0.003, 0.008, 0.02), (0.6, 1.0)),
+              "tau w' + w = a u - s b l', l'' = w - (1 - s) b l' (oil lags the valve force and orifice damping, not the rod's seals)"),
     Candidate("saturation", ("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
               ((0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0), (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0)),
               "u_eff = clip(u, -s_r, s_e)", one_sided=True),
@@ -193,8 +194,10 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         side = np.where(np.abs(ahead) > 1e-4, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
         x = x + 0.5 * width * side
     if tau_p is not None:
-        w = ws.a0 - pull[:, :, 0]  # l'' = w + pull: the oil's force state read off the measured acceleration
-        coef_e, coef_r = lag_coefficients(be[:, 0], tau_p[:, 0], ds), lag_coefficients(br[:, 0], tau_p[:, 0], ds)
+        share = theta[:, N_NOM + 1]
+        # l'' = w - (1 - s) b l' + pull: the oil's force state read off the measured acceleration
+        w = ws.a0 - pull[:, :, 0] + (1 - share[:, None]) * np.where(ws.v0 >= 0, be, br) * ws.v0
+        coef_e, coef_r = (lag_coefficients(b[:, 0], share, tau_p[:, 0], ds) for b in (be, br))
     out = np.empty_like(ws.y)
     for h in range(ws.horizon):
         ue = u_eff[:, :, h]
@@ -233,40 +236,16 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
     return out
 
 
-def pressure_lag_start(ws: WindowSet, theta: np.ndarray, u_eff_full: np.ndarray) -> np.ndarray:
-    """Lagged force state at each window start, filtered from the logged commands and measured velocity."""
-    ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
-    tau = theta[:, N_NOM][:, None]
-    expanding = u_eff_full >= 0
-    if ws.direction_rule == "motion":
-        expanding = np.where(np.abs(ws.v_series) > DIRECTION_SPEED, ws.v_series > 0, expanding)
-    target = np.where(expanding, ae, ar) * u_eff_full - np.where(expanding, be, br) * ws.v_series + 0.5 * (ae + ar) * theta[:, 4:5]
-    return lagged_state(target, tau[:, 0], ws.dt, ws.segment_start)[:, ws.index[:, 0]]
-
-
-def lagged_state(signal: np.ndarray, tau: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
-    """State at the start of each tick of a first-order lag driven by a zero-order-held signal."""
-    out = np.empty_like(signal)
-    starts = np.flatnonzero(np.r_[True, segment_start[1:] != segment_start[:-1]])
-    ends = np.r_[starts[1:], signal.shape[1]]
-    for c in range(signal.shape[0]):
-        alpha = np.exp(-dt / max(tau[c], 1e-6))
-        for lo, hi in zip(starts, ends):
-            seg = signal[c, lo:hi]
-            out[c, lo:hi] = lfilter([0.0, 1 - alpha], [1.0, -alpha], seg, zi=[seg[0]])[0]
-    return out
-
-
-def lag_coefficients(b: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
-    """Exact step of x' = v, v' = w + p, tau w' = drive - b v - w (p: a direct acceleration, the platform's pull).
+def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
+    """Exact step of x' = v, v' = w - (1 - s) b v + p, tau w' = drive - s b v - w (p: the platform's pull).
 
     15 coefficients, (C, 1) each: 9 of the state transition, 3 of the drive, 3 of p.
     """
     out = np.empty((15, len(b)))
-    for c, (bc, tc) in enumerate(zip(b, tau)):
+    for c, (bc, sc, tc) in enumerate(zip(b, share, tau)):
         system = np.zeros((5, 5))
-        system[0, 1], system[1, 2], system[1, 4] = 1.0, 1.0, 1.0
-        system[2, 1], system[2, 2], system[2, 3] = -bc / tc, -1.0 / tc, 1.0 / tc
+        system[0, 1], system[1, 1], system[1, 2], system[1, 4] = 1.0, -(1 - sc) * bc, 1.0, 1.0
+        system[2, 1], system[2, 2], system[2, 3] = -sc * bc / tc, -1.0 / tc, 1.0 / tc
         step = expm(system * ds)
         out[:9, c], out[9:12, c], out[12:, c] = step[:3, :3].ravel(), step[:3, 3], step[:3, 4]
     return [row[:, None] for row in out]

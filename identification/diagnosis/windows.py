@@ -5,7 +5,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from identification.diagnosis.data import LogArrays
-from identification.diagnosis.coupling import Coupling, pull_series
+from identification.diagnosis.coupling import Coupling, acceleration_kernel, pull_series
 from identification.diagnosis.model import WindowSet
 
 START_HALF = 4  # start state: local cubic over the 9 ticks centred on the start (a causal fit is biased by jerk)
@@ -105,33 +105,36 @@ def window_floor(sigma: np.ndarray, damping: np.ndarray, horizon: int, dt: float
     rho = np.zeros((len(sigma), len(sigma))) if rho is None else rho
     w_x, w_v = start_filters(dt)
     t_h = (np.arange(horizon) + 1) * dt
-    span = 2 * START_HALF + 1
+    kernel_offsets, _ = acceleration_kernel(dt)
+    first = min(-START_HALF, int(kernel_offsets.min()))  # sample offsets from the window start: first .. last
+    width = max(horizon + 1, horizon - 1 + int(kernel_offsets.max())) - first + 1
+    start_cols = np.arange(-START_HALF, START_HALF + 1) - first
     out = np.empty(len(sigma))
     for c, b in enumerate(damping):
-        own = np.zeros((horizon, span + horizon + 1))  # sample offsets -START_HALF .. horizon + 1 from the start
-        own[np.arange(horizon), START_HALF + 1 + np.arange(horizon)] = 1.0
-        own[:, :span] -= w_x[None, :] + ((1 - np.exp(-b * t_h)) / b)[:, None] * w_v[None, :]
-        pulled = pull_weights(b, horizon, dt, own.shape[1])
+        own = np.zeros((horizon, width))
+        own[np.arange(horizon), np.arange(horizon) + 1 - first] = 1.0
+        own[:, start_cols] -= w_x[None, :] + ((1 - np.exp(-b * t_h)) / b)[:, None] * w_v[None, :]
+        pulled = pull_weights(b, horizon, dt, first, width)
         others = float(np.sum(rho[c] ** 2 * sigma**2))
         variance = sigma[c] ** 2 * np.sum(own**2, axis=1) + others * np.sum(pulled**2, axis=1)
         out[c] = np.sqrt(np.mean(variance))
     return out
 
 
-def pull_weights(b: float, horizon: int, dt: float, width: int) -> np.ndarray:
-    """(horizon, width): position at the end of step h per unit sample of a pulling leg (offsets from -START_HALF).
+def pull_weights(b: float, horizon: int, dt: float, first: int, width: int) -> np.ndarray:
+    """(horizon, width): position at the end of step h per unit sample of a pulling leg (offsets from `first`).
 
-    The pull over tick k is (x[k+2] - x[k+1] - x[k] + x[k-1]) / (2 dt^2) (coupling.mean_tick_acceleration), and
-    an acceleration held over tick k moves the position at the end of tick h >= k by
+    The pull over tick k weighs the samples around k by coupling.acceleration_kernel, and an acceleration held
+    over tick k moves the position at the end of tick h >= k by
     G = (dt - (1 - e^(-b dt)) / b) / b + (1 - e^(-b dt)) / b * (1 - e^(-b (h - k) dt)) / b.
     """
+    offsets, weights = acceleration_kernel(dt)
     step_v = (1 - np.exp(-b * dt)) / b
     step_x = (dt - step_v) / b
     out = np.zeros((horizon, width))
     for k in range(horizon):
         tick = np.zeros(width)
-        for offset, weight in ((2, 1.0), (1, -1.0), (0, -1.0), (-1, 1.0)):
-            tick[START_HALF + k + offset] += weight / (2 * dt * dt)
+        tick[k + offsets - first] = weights
         lags = np.arange(horizon - k) * dt
         response = step_x + step_v * (1 - np.exp(-b * lags)) / b
         out[k:] += response[:, None] * tick[None, :]
