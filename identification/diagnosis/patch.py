@@ -6,8 +6,22 @@ import numpy as np
 from identification.diagnosis.model import N_NOM
 
 DEFAULT_K_KSV = (878.8, 630.3)  # N/V expanding, retracting: rig.toml [cylinders] defaults (Eq. 16)
-DEAD_VOLUME_M3 = 5.0e-5
 R0_PA_S_PER_M3 = 8.10e8
+
+
+def bulk_modulus_for(time_constant_s: float, r0: float = R0_PA_S_PER_M3) -> tuple[float, float]:
+    """(bulk modulus, dead volume) giving the piston chamber (which carries ~90 % of the force) the fitted lag.
+
+    The chamber relaxes with tau = V1 K1 R0 / beta at mid-stroke (sim_backend.effects.compressibility), V1 =
+    dead volume + A1 stroke / 2, taken at the sim schema's default hydraulics and dead volume.
+    """
+    from rig.cfg_sim import CompressibilityEffect, HydraulicsSection
+    from rig.config import CylindersSection
+
+    hyd, dead = HydraulicsSection(), CompressibilityEffect().dead_volume_m3
+    dead = float(dead[0] if isinstance(dead, (list, tuple)) else dead)
+    volume = dead + hyd.area_a1_m2 * CylindersSection().stroke_m / 2
+    return volume * hyd.flow_coeff_expansion * r0 / time_constant_s, dead
 
 
 def moving_mass_kg(theta_row: np.ndarray, k_ksv: tuple[float, float]) -> float:
@@ -31,8 +45,8 @@ def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tup
     elif effect == "delay":
         table.update(delay_s=p[:, 0].tolist())
     elif effect == "compressibility":
-        # pressure time constant V R0 / beta of the linearised chamber (Eqs. 5-8) at the default dead volume
-        table.update(bulk_modulus_pa=(DEAD_VOLUME_M3 * r0 / p[:, 0]).tolist(), dead_volume_m3=[DEAD_VOLUME_M3] * len(cylinders))
+        moduli = [bulk_modulus_for(tau, r0) for tau in p[:, 0]]
+        table.update(bulk_modulus_pa=[m for m, _ in moduli], dead_volume_m3=[v for _, v in moduli])
     elif effect == "saturation":
         table.update(expansion_v=p[:, 0].tolist(), retraction_v=p[:, 1].tolist())
     elif effect == "backlash":
