@@ -20,16 +20,20 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 @dataclass(frozen=True)
 class Coupling:
-    """rho (C, C), zero diagonal; heave_factor (C,): sum_j m_ij / m_ii; source: where the masses came from."""
+    """rho (C, C), zero diagonal; heave_factor (C,): sum_j m_ij / m_ii; gravity (C, C): the change of the static
+    leg forces with the strokes over m_ii, 1/s^2 (a tilted platform loads its legs differently); source: where
+    the masses came from."""
 
     rho: np.ndarray
     heave_factor: np.ndarray
     source: str
+    gravity: np.ndarray | None = None
+    mid_stroke_m: float = 0.15
 
     @classmethod
     def none(cls, n_cyl: int) -> "Coupling":
         """Independent legs: no pull, heave-identified parameters used as they are."""
-        return cls(np.zeros((n_cyl, n_cyl)), np.ones(n_cyl), "none (independent legs)")
+        return cls(np.zeros((n_cyl, n_cyl)), np.ones(n_cyl), "none (independent legs)", np.zeros((n_cyl, n_cyl)))
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -55,6 +59,34 @@ def leg_space_mass(cfg) -> np.ndarray:
     return inverse.T @ body @ inverse + np.diag(rods)
 
 
+def static_leg_forces(geom, payload, stroke: np.ndarray) -> np.ndarray:
+    """Leg forces (6,) holding the payload at rest at the pose these strokes give, N (A^T f = - gravity wrench)."""
+    from rig.kinematics import forward, leg_vectors, rotation
+
+    pose = forward(geom, geom.min_length_m + stroke).pose
+    legs, arms = leg_vectors(geom, pose)
+    units = legs / np.linalg.norm(legs, axis=1, keepdims=True)
+    wrench = np.hstack([units, np.cross(arms, units)])
+    com = rotation(pose[3], pose[4], pose[5]) @ np.array([0.0, 0.0, payload.com_height_m])
+    weight = np.array([0.0, 0.0, -9.81 * payload.mass_kg])
+    return np.linalg.solve(wrench.T, -np.r_[weight, np.cross(com, weight)])
+
+
+def gravity_stiffness(cfg) -> np.ndarray:
+    """d(static leg forces)/d(strokes) at home, (6, 6) N/m, by central differences of 1 mm."""
+    from rig.kinematics import Geometry
+
+    geom = Geometry.from_config(cfg)
+    home = np.full(6, 0.5 * geom.stroke_m)
+    out = np.empty((6, 6))
+    for j in range(6):
+        step = np.zeros(6)
+        step[j] = 1e-3
+        out[:, j] = (static_leg_forces(geom, cfg.payload, home + step)
+                     - static_leg_forces(geom, cfg.payload, home - step)) / 2e-3
+    return out
+
+
 def from_config(cfg, cylinders: tuple[int, ...], source: str) -> Coupling:
     """Coupling of the logged cylinders (all six needed: with fewer, the others' accelerations are unknown)."""
     if tuple(sorted(cylinders)) != (1, 2, 3, 4, 5, 6):
@@ -63,7 +95,8 @@ def from_config(cfg, cylinders: tuple[int, ...], source: str) -> Coupling:
     diagonal = np.diag(mass)
     rho = mass / diagonal[:, None]
     np.fill_diagonal(rho, 0.0)
-    return Coupling(rho, mass.sum(axis=1) / diagonal, source)
+    gravity = gravity_stiffness(cfg) / diagonal[:, None]
+    return Coupling(rho, mass.sum(axis=1) / diagonal, source, gravity, 0.5 * cfg.cylinders.stroke_m)
 
 
 SMOOTH_TICKS = 11  # cubic Savitzky-Golay smoothing of the positions the pull is computed from (0.11 s at 100 Hz)
@@ -101,8 +134,13 @@ def acceleration_kernel(dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pull_series(coupling: Coupling, pos: np.ndarray, dt: float) -> np.ndarray:
-    """sum_j rho_ij l_j'' over each tick, (C, N): the acceleration the other legs take from leg i through the platform."""
-    return coupling.rho @ mean_tick_acceleration(pos, dt)
+    """sum_j rho_ij l_j'' + sum_j g_ij (l_j - mid) over each tick, (C, N), m/s^2: what the other legs take from leg i
+    through the platform, and the extra weight a tilted or displaced platform puts on it (the valve null holds
+    the weight at home)."""
+    pull = coupling.rho @ mean_tick_acceleration(pos, dt)
+    if coupling.gravity is not None:
+        pull += coupling.gravity @ (pos - coupling.mid_stroke_m)
+    return pull
 
 
 DEFAULT_CONFIG = "config/sim.toml"

@@ -245,7 +245,7 @@ def summary(diag: Diagnosis) -> dict:
     }
 
 
-NEAR_TIE = 0.03  # scores this close are a tie the data cannot break
+NEAR_TIE = 0.01  # scores this close are a tie the data cannot break (delay vs spool: 1-2 % apart either way)
 
 
 def parsimonious_first(order: list[str], scores: dict) -> list[str]:

@@ -107,10 +107,13 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     mid = 0.5 * cfg.cylinders.stroke_m
     ident_ref = build_reference(cfg, (1, 2, 3, 4, 5, 6)).stroke_m
     n_run, n_hold = int(run_s * rate), int(holdout_s * rate)
-    # heave: every cylinder follows the same stroke (see docs/diagnosis.md, limits: the full sim couples the
-    # cylinders so strongly in tilting and yawing motion that no per-cylinder model fits them)
-    run_ref = mid + np.tile(multisine(n_run, rate, rng, rng.uniform(0.012, 0.02), 1.2)[:, None], (1, 6))
-    hold_ref = mid + np.tile(waypoints(n_hold, rate, rng, 0.02)[:, None], (1, 6))
+    # six-DOF motion: a common heave part plus one of each leg's own (any stroke set near home is a pose), so
+    # the legs move apart and the platform tilts, shifts and yaws as it does on the rig
+    amplitude = rng.uniform(0.012, 0.02)
+    run_ref = mid + multisine(n_run, rate, rng, amplitude, 1.2)[:, None] + np.stack(
+        [multisine(n_run, rate, rng, 0.5 * amplitude, 1.2) for _ in range(6)], axis=1)
+    hold_ref = mid + waypoints(n_hold, rate, rng, 0.02)[:, None] + np.stack(
+        [waypoints(n_hold, rate, rng, 0.008) for _ in range(6)], axis=1)
     out = []
     with tempfile.TemporaryDirectory() as tmp, quiet_stdout(quiet):
         root = Path(keep_logs_in) if keep_logs_in is not None else Path(tmp)

@@ -1,6 +1,6 @@
 """The diagnosis on rig data made by the project's full simulation with a hidden effect it is not told about.
 
-Short logs (an SCM identify run of two 20 s periods under P, 20 s multisine and 20 s waypoint runs under SMC)
+Short logs (an SCM identify run of two 20 s periods under P, 20 s multisine and 20 s waypoint six-DOF runs under SMC)
 keep the folder fast. Each case asserts effect, cylinders and held-out shrink. Effects whose failure in this
 sim is understood (docs/diagnosis.md, limits) are xfail with the reason, not skipped.
 """
@@ -36,11 +36,9 @@ CASES = {
 }
 NEAR_EQUIVALENT = {"valve_dynamics": "delay"}
 KNOWN_LIMITS = {
-    "backlash": "sensor play on one leg corrupts the measured acceleration the neighbours' models take as the "
-                "platform's pull, so the neighbours show gaps a command lag explains as well as the play explains "
-                "the leg itself (docs/diagnosis.md, limits)",
-    "compressibility": "an 11 ms oil lag on one leg leaves a gap of 1.6x the floor that a command delay or spool lag "
-                       "fits as well as the lagged-force candidate (docs/diagnosis.md, limits)",
+    "backlash": "sensor play on one leg corrupts the measured acceleration its neighbours' models take as the "
+                "platform's pull; the play candidate then also helps the neighbour with rho = 0.31, which joins "
+                "the located set (docs/diagnosis.md, limits)",
 }
 
 
