@@ -23,6 +23,7 @@ EVAL_STRIDE_S = 0.05
 GAP_FACTOR = 1.5  # a nominal gap above 1.5x the noise floor is real (clean full-sim runs stay below ~1.25x)
 MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
+MIN_REMOVED_SHARE = 0.1  # a located cylinder loses at least this share of the excess error the best one loses
 # the coupling scale stays at the kinematics' value: in heave the pull is collinear with the leg's own
 # acceleration, so a free scale trades against a and b and lets one leg's effect leak into its pull
 HELD_ALWAYS = (COUPLING_COLUMN,)
@@ -193,8 +194,11 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     order = parsimonious_first(order, scores)
     best = order[0]
     share = np.where(gappy, closed_share(diag, best), 0.0)
-    # a cylinder disturbed only through the platform keeps most of its gap: keep those the effect explains well
-    located = gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
+    # a cylinder disturbed only through the platform keeps most of its gap, and what the effect removes there is
+    # small next to what it removes on the cylinder carrying it (a sensor effect corrupts the neighbours' pull)
+    removed = share * np.maximum(diag.fit_gap**2 - diag.floor**2, 0.0)
+    located = (gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
+               & (removed >= MIN_REMOVED_SHARE * removed.max()))
     if not gappy.any():
         diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():

@@ -36,9 +36,8 @@ CASES = {
 }
 NEAR_EQUIVALENT = {"valve_dynamics": "delay"}
 KNOWN_LIMITS = {
-    "backlash": "sensor play on one leg corrupts the measured acceleration its neighbours' models take as the "
-                "platform's pull; the play candidate then also helps the neighbour with rho = 0.31, which joins "
-                "the located set (docs/diagnosis.md, limits)",
+    "backlash": "found and located, but the held-out gap shrinks about 15 %, not 30 %: under SMC holds the rod's "
+                "place inside the play at a window start is not observable from the sensor (docs/diagnosis.md)",
 }
 
 
