@@ -35,7 +35,9 @@ class Scenario:
         sim["effects"] = {name: {"cylinders": []} for name in EFFECTS}
         if self.effect != "none":
             sim["effects"][self.effect] = {"cylinders": list(self.cylinders), **self.params}
-        return {"sim": sim}
+        # a leg held by stiction while the SMC winds its command up implies travel the LVDT does not show; a rig
+        # with seals this sticky is configured with a wider frozen-LVDT travel margin than the 20 mm default
+        return {"sim": sim, "safety": {"lvdt_frozen_travel_m": 0.06}}
 
 
 def random_scenario(effect: str, rng: np.random.Generator, seed: int) -> Scenario:
@@ -119,6 +121,9 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
         root = Path(keep_logs_in) if keep_logs_in is not None else Path(tmp)
         for name, ref, law in (("ident", ident_ref, "p"), ("run", run_ref, "smc"), ("holdout", hold_ref, "smc")):
             result = run_offline(cfg, stroke_reference=ref, law=law, log_dir=str(root / name))
+            if result.exit_code != 0:
+                raise RuntimeError(f"scenario {scenario}: the {name} run ended in {result.summary.get('final_state')}: "
+                                   f"{result.summary.get('faults')}")
             arrays = from_runlog(read_log(result.log_path), f"{name}.arrows")
             arrays.metadata.update(stroke_reference=ref, path=str(result.log_path))
             out.append(arrays)
