@@ -8,7 +8,7 @@ logged commands, so the prediction does not depend on the controller that produc
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import expm
@@ -99,6 +99,13 @@ class WindowSet:
     pull: np.ndarray  # (C, Ntot) sum_j rho_ij l_j'' over each tick from the measured positions, m/s^2
     last_direction: np.ndarray  # (C, Ntot) sign of the last clear motion (+1 expanding, -1 retracting)
     direction_rule: str = "motion"
+    # a burn-in of BURN_IN_TICKS before each window (its own start state), for sensor play: where the rod sits
+    # inside the play at the window start follows from simulating the ticks before it
+    burn_index: np.ndarray | None = None  # (M, B) tick index of the input applied at burn-in step b
+    burn_x0: np.ndarray | None = None  # (C, M)
+    burn_v0: np.ndarray | None = None  # (C, M)
+    burn_ahead: np.ndarray | None = None  # (C, M, 4) measured positions at the ends of the first 4 burn-in ticks
+    burn_ok: np.ndarray | None = None  # (M,) the log has the burn-in ticks before this window
 
     @property
     def n_cyl(self) -> int:
@@ -161,11 +168,12 @@ def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_st
     return out
 
 
-def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
+def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play_offset: bool = False) -> np.ndarray:
     """Predicted measured position at the end of each tick of every window, (C, M, H).
 
     ws.direction_rule picks the parameter set: 'motion' (sign of l' beyond DIRECTION_SPEED, else of the
     spool) or 'spool' (sign of the effective command); the diagnosis keeps whichever fits the data better.
+    With play_offset (backlash only) the rod's offset from the sensor and its speed at the windows' ends instead.
     """
     rule = ws.direction_rule
     u_eff = effective_input(ws, theta, candidate)[:, ws.index]  # (C, M, H)
@@ -190,15 +198,14 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
         # where the rod sits in the play: at the side the sensor is about to move to (the start state already
         # looks 4 ticks ahead), else where the last clear motion left it
         shown = x.copy()
-        ahead = ws.y[:, :, 3] - ws.x0
-        side = np.where(np.abs(ahead) > 1e-4, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
-        x = x + 0.5 * width * side
+        offset, v = play_start(ws, theta, candidate, width, v)
+        x = x + offset
     if tau_p is not None:
         share = theta[:, N_NOM + 1]
         # l'' = w - (1 - s) b l' + pull: the oil's force state read off the measured acceleration
         w = ws.a0 - pull[:, :, 0] + (1 - share[:, None]) * np.where(ws.v0 >= 0, be, br) * ws.v0
         coef_e, coef_r = (lag_coefficients(b[:, 0], share, tau_p[:, 0], ds) for b in (be, br))
-    out = np.empty_like(ws.y)
+    out = np.empty(ws.x0.shape + (ws.horizon,))
     for h in range(ws.horizon):
         ue = u_eff[:, :, h]
         gain = np.where(ue >= 0, ae, ar) * ue  # per-direction gain once per tick; damping per substep
@@ -233,7 +240,29 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> n
             out[:, :, h] = shown
         else:
             out[:, :, h] = x
+    if play_offset:
+        return x - shown, v
     return out
+
+
+def play_start(ws: WindowSet, theta: np.ndarray, candidate: Candidate, width: np.ndarray,
+               v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rod minus sensor and rod speed at each window start, (C, M) each: from the burn-in where the log has it.
+
+    When the sensor is about to move (the start state already looks 4 ticks ahead) the rod sits at that side.
+    Otherwise the rod may wander inside the play (a hold): the burn-in follows it with the model from the
+    measured state BURN_IN_TICKS earlier; the play bounds its drift (without one, where the last clear motion left it).
+    """
+    ahead = ws.y[:, :, 3] - ws.x0
+    moving = np.abs(ahead) > 1e-4
+    guess = 0.5 * width * np.where(moving, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
+    if ws.burn_index is None:
+        return guess, v
+    burn = replace(ws, index=ws.burn_index, horizon=ws.burn_index.shape[1], x0=ws.burn_x0, v0=ws.burn_v0,
+                   y=ws.burn_ahead, burn_index=None)
+    followed, rod_speed = simulate(burn, theta, candidate, play_offset=True)
+    use = ws.burn_ok[None, :] & ~moving  # a still sensor says nothing of the rod's speed either
+    return (np.where(use, np.clip(followed, -0.5 * width, 0.5 * width), guess), np.where(use, rod_speed, v))
 
 
 def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:

@@ -10,6 +10,7 @@ from identification.diagnosis.model import WindowSet
 
 START_HALF = 4  # start state: local cubic over the 9 ticks centred on the start (a causal fit is biased by jerk)
 START_ORDER = 3
+BURN_IN_TICKS = 80  # model.WindowSet.burn_*: 0.8 s before each window, for where the rod sits in a sensor's play
 
 
 def start_filters(dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -36,7 +37,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
     coupling = coupling or Coupling.none(logs[0].pos.shape[0])
     w_a = start_acceleration_filter(dt)
     w_x, w_v = start_filters(dt)
-    parts = {k: [] for k in ("index", "x0", "v0", "a0", "y", "vel", "log", "v_series", "last_dir", "pull")}
+    parts = {k: [] for k in ("index", "x0", "v0", "a0", "y", "vel", "log", "v_series", "last_dir", "pull", "b_index", "b_x0", "b_v0", "b_ahead", "b_ok")}
     u_all, seg_start, offset = [], [], 0
     for number, log in enumerate(logs):
         starts = np.arange(START_HALF, log.n - horizon - 1, stride)
@@ -45,6 +46,13 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
         parts["x0"].append(log.pos[:, history] @ w_x)
         parts["v0"].append(log.pos[:, history] @ w_v)
         parts["a0"].append(log.pos[:, history] @ w_a)
+        burn_starts = np.maximum(starts - BURN_IN_TICKS, START_HALF)
+        burn_history = burn_starts[:, None] + np.arange(-START_HALF, START_HALF + 1)[None, :]
+        parts["b_index"].append(offset + burn_starts[:, None] + np.arange(BURN_IN_TICKS)[None, :])
+        parts["b_x0"].append(log.pos[:, burn_history] @ w_x)
+        parts["b_v0"].append(log.pos[:, burn_history] @ w_v)
+        parts["b_ahead"].append(log.pos[:, burn_starts[:, None] + np.arange(1, 5)[None, :]])
+        parts["b_ok"].append(starts - BURN_IN_TICKS >= START_HALF)
         parts["index"].append(offset + starts[:, None] + steps[None, :])
         parts["y"].append(log.pos[:, starts[:, None] + steps[None, :] + 1])
         velocity = smoothed_velocity(log.pos, dt)
@@ -63,6 +71,9 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
                      y=np.concatenate(parts["y"], axis=1), velocity=np.concatenate(parts["vel"], axis=1),
                      log_of_window=np.concatenate(parts["log"]), v_series=np.concatenate(parts["v_series"], axis=1),
                      pull=np.concatenate(parts["pull"], axis=1),
+                     burn_index=np.concatenate(parts["b_index"]), burn_x0=np.concatenate(parts["b_x0"], axis=1),
+                     burn_v0=np.concatenate(parts["b_v0"], axis=1), burn_ahead=np.concatenate(parts["b_ahead"], axis=1),
+                     burn_ok=np.concatenate(parts["b_ok"]),
                      last_direction=np.concatenate(parts["last_dir"], axis=1))
 
 

@@ -1,8 +1,7 @@
 """The diagnosis on rig data made by the project's full simulation with a hidden effect it is not told about.
 
 Short logs (an SCM identify run of two 20 s periods under P, 20 s multisine and 20 s waypoint six-DOF runs under SMC)
-keep the folder fast. Each case asserts effect, cylinders and held-out shrink. Effects whose failure in this
-sim is understood (docs/diagnosis.md, limits) are xfail with the reason, not skipped.
+keep the folder fast. Each case asserts effect, cylinders and held-out shrink.
 """
 from __future__ import annotations
 
@@ -35,10 +34,6 @@ CASES = {
     "compressibility": Scenario("compressibility", (2,), {"bulk_modulus_pa": 3e7, "dead_volume_m3": 3e-4}, 29),
 }
 NEAR_EQUIVALENT = {"valve_dynamics": "delay"}
-KNOWN_LIMITS = {
-    "backlash": "found and located, but the held-out gap shrinks about 15 %, not 30 %: under SMC holds the rod's "
-                "place inside the play at a window start is not observable from the sensor (docs/diagnosis.md)",
-}
 
 
 @pytest.fixture(scope="module")
@@ -62,9 +57,7 @@ def test_clean_sim_answers_none(diagnosed):
 
 
 @pytest.mark.parametrize("name", [n for n in CASES if n != "none"])
-def test_hidden_effect_named_located_and_shrinks_held_out(diagnosed, name, request):
-    if name in KNOWN_LIMITS:
-        request.applymarker(pytest.mark.xfail(reason=KNOWN_LIMITS[name], strict=False))
+def test_hidden_effect_named_located_and_shrinks_held_out(diagnosed, name):
     diag, _ = diagnosed(name)
     s = diag.summary
     if name in NEAR_EQUIVALENT and s["effect"] == NEAR_EQUIVALENT[name]:
