@@ -40,14 +40,20 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def leg_wrench(geom, pose: np.ndarray) -> np.ndarray:
+    """A (6, 6) with leg speeds l' = A (v_o, omega): the kinematics' Jacobian J = A T with T taken out."""
+    from rig.kinematics import angular_rate_matrix, jacobian
+
+    rows = jacobian(geom, pose).copy()
+    rows[:, 3:] = rows[:, 3:] @ np.linalg.inv(angular_rate_matrix(pose[3], pose[4]))
+    return rows
+
+
 def leg_space_mass(cfg) -> np.ndarray:
     """M_L (6, 6) at home, kg: the top body's spatial inertia about the top-frame origin seen through the legs, plus M_A."""
-    from rig.kinematics import Geometry, leg_vectors
+    from rig.kinematics import Geometry
 
-    geom = Geometry.from_config(cfg)
-    legs, arms = leg_vectors(geom, np.zeros(6))
-    units = legs / np.linalg.norm(legs, axis=1, keepdims=True)
-    wrench = np.hstack([units, np.cross(arms, units)])  # leg speeds l' = A nu
+    wrench = leg_wrench(Geometry.from_config(cfg), np.zeros(6))
     pay = cfg.payload
     mass, com = pay.mass_kg, skew(np.array([0.0, 0.0, pay.com_height_m]))
     body = np.zeros((6, 6))
@@ -61,12 +67,10 @@ def leg_space_mass(cfg) -> np.ndarray:
 
 def static_leg_forces(geom, payload, stroke: np.ndarray) -> np.ndarray:
     """Leg forces (6,) holding the payload at rest at the pose these strokes give, N (A^T f = - gravity wrench)."""
-    from rig.kinematics import forward, leg_vectors, rotation
+    from rig.kinematics import forward, rotation
 
     pose = forward(geom, geom.min_length_m + stroke).pose
-    legs, arms = leg_vectors(geom, pose)
-    units = legs / np.linalg.norm(legs, axis=1, keepdims=True)
-    wrench = np.hstack([units, np.cross(arms, units)])
+    wrench = leg_wrench(geom, pose)
     com = rotation(pose[3], pose[4], pose[5]) @ np.array([0.0, 0.0, payload.com_height_m])
     weight = np.array([0.0, 0.0, -9.81 * payload.mass_kg])
     return np.linalg.solve(wrench.T, -np.r_[weight, np.cross(com, weight)])

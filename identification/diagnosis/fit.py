@@ -59,7 +59,8 @@ def grid_start(ws: WindowSet, bases: tuple[np.ndarray, ...], candidate: Candidat
     """Best start per cylinder over the candidate's grid on each base (nominal held): non-smooth effects need one."""
     best_cost = np.full(bases[0].shape[0], np.inf)
     best = None
-    for nominal, point in itertools.product(bases, candidate.start_points()):
+    distinct = [b for i, b in enumerate(bases) if not any(np.array_equal(b, a) for a in bases[:i])]
+    for nominal, point in itertools.product(distinct, candidate.start_points()):
         theta = np.c_[nominal, np.tile(point, (nominal.shape[0], 1))]
         cost = np.sum(residuals(ws, theta, candidate) ** 2, axis=1)
         if best is None:

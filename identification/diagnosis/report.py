@@ -169,7 +169,7 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
     loc = s["location"]
     e = html.escape
     amb = details["ambiguity"]
-    parts = [f"<html><head><meta charset='utf-8'><title>platformd diagnosis</title>"
+    parts = ["<html><head><meta charset='utf-8'><title>platformd diagnosis</title>"
              "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}td,th{padding:2px 8px;text-align:right}"
              "th{background:#eee}</style></head><body>",
              f"<h1>Sim-to-real gap: <code>{e(s['effect'])}</code></h1>",

@@ -7,7 +7,6 @@ which differ from the diagnosis candidates' simple forms.
 from __future__ import annotations
 
 import contextlib
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path

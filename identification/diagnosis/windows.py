@@ -13,17 +13,11 @@ START_ORDER = 3
 BURN_IN_TICKS = 80  # model.WindowSet.burn_*: 0.8 s before each window, for where the rod sits in a sensor's play
 
 
-def start_filters(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Weights giving position and velocity at the centre of 2 * START_HALF + 1 samples (local cubic fit)."""
+def start_filters(dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights giving position, velocity and acceleration at the centre of 2 * START_HALF + 1 samples (local cubic)."""
     tau = np.arange(-START_HALF, START_HALF + 1) * dt
     pinv = np.linalg.pinv(np.vander(tau, START_ORDER + 1, increasing=True))
-    return pinv[0], pinv[1]
-
-
-def start_acceleration_filter(dt: float) -> np.ndarray:
-    """Weights giving the acceleration at the centre from the same local cubic."""
-    tau = np.arange(-START_HALF, START_HALF + 1) * dt
-    return 2.0 * np.linalg.pinv(np.vander(tau, START_ORDER + 1, increasing=True))[2]
+    return pinv[0], pinv[1], 2.0 * pinv[2]
 
 
 def smoothed_velocity(pos: np.ndarray, dt: float) -> np.ndarray:
@@ -35,8 +29,7 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
     """Windows of `horizon` ticks every `stride` ticks in each log, never crossing a log boundary."""
     dt = logs[0].dt
     coupling = coupling or Coupling.none(logs[0].pos.shape[0])
-    w_a = start_acceleration_filter(dt)
-    w_x, w_v = start_filters(dt)
+    w_x, w_v, w_a = start_filters(dt)
     parts = {k: [] for k in ("index", "x0", "v0", "a0", "y", "vel", "log", "v_series", "last_dir", "pull", "b_index", "b_x0", "b_v0", "b_ahead", "b_ok")}
     u_all, seg_start, offset = [], [], 0
     for number, log in enumerate(logs):
@@ -114,7 +107,7 @@ def window_floor(sigma: np.ndarray, damping: np.ndarray, horizon: int, dt: float
     of the leg's own noise plus sum_j rho_ij^2 sigma_j^2 |pull weights_h|^2 of the others' (independent noise).
     """
     rho = np.zeros((len(sigma), len(sigma))) if rho is None else rho
-    w_x, w_v = start_filters(dt)
+    w_x, w_v, _ = start_filters(dt)
     t_h = (np.arange(horizon) + 1) * dt
     kernel_offsets, _ = acceleration_kernel(dt)
     first = min(-START_HALF, int(kernel_offsets.min()))  # sample offsets from the window start: first .. last
