@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "export": ("controller.commands.export", "export a run log to the CSV interchange format"),
     "plot": ("controller.commands.plot", "plot references, positions and tracking errors of a log"),
     "sim-boards": ("controller.commands.sim_boards", "run the three emulated boards (pty or CAN) for HIL tests"),
+    "board-check": ("controller.commands.board_check", "check one board's firmware against docs/protocol.md (pass/fail per clause)"),
 }
 MAIN_MODULE = "controller.commands.run"
 
