@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+import typing
 
 from pydantic import BaseModel
 
@@ -29,35 +30,68 @@ def constraints(field) -> str:
 
 
 def type_name(annotation) -> str:
+    if typing.get_origin(annotation) is typing.Literal:
+        return "one of " + ", ".join(repr(v) for v in typing.get_args(annotation))
     text = getattr(annotation, "__name__", None) or str(annotation)
     text = text.replace("typing.", "").replace("Literal", "one of ")
     text = text.replace("tuple[float, float, float]", "xyz").replace("tuple[xyz, xyz, xyz, xyz, xyz, xyz]", "6 x [x, y, z]")
     return text if len(text) <= 60 else "array (see meaning)"
 
 
-def section_rows(model: type[BaseModel], prefix: str, out: list[str], nested: list[tuple[str, type[BaseModel]]]) -> None:
+def default_text(field) -> str:
+    """The default as the doc shows it: `required` when there is none, a factory's value when it has one."""
+    if field.is_required():
+        return "required"
+    default = field.get_default(call_default_factory=True)
+    return f"`{default!r}`"
+
+
+def toml_value(value) -> str:
+    """A default written as it would appear in rig.toml (arrays in brackets, tables inline)."""
+    if isinstance(value, (tuple, list)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def table_default(field) -> str:
+    """A note on the entries a table of sub-sections (e.g. [[boards.board]]) has when the file gives none."""
+    default = field.get_default(call_default_factory=True)
+    if not isinstance(default, (tuple, list)) or not default:
+        return ""
+    entries = [toml_value(entry.model_dump()) for entry in default]
+    if len(set(entries)) == 1 and len(entries) > 1:
+        return f"Default when the file gives none: {len(entries)} entries, each `{entries[0]}`.\n"
+    return "Default when the file gives none: " + "; ".join(f"`{e}`" for e in entries) + ".\n"
+
+
+def section_rows(model: type[BaseModel], prefix: str, out: list[str], nested: list[tuple[str, type[BaseModel], str]]) -> None:
     for name, field in model.model_fields.items():
         sub = _unwrap_model(field.annotation)
         key = f"{prefix}.{name}" if prefix else name
         if sub is not None:
-            nested.append((key, sub))
+            nested.append((key, sub, table_default(field)))
             continue
-        default = field.default
-        out.append(f"| `{key}` | {type_name(field.annotation)} | `{default!r}` | {constraints(field)} | {field.description or ''} |")
+        out.append(f"| `{key}` | {type_name(field.annotation)} | {default_text(field)} | {constraints(field)} | {field.description or ''} |")
 
 
 def render() -> str:
     lines = [INTRO]
-    queue: list[tuple[str, type[BaseModel]]] = [("", RigConfig)]
+    queue: list[tuple[str, type[BaseModel], str]] = [("", RigConfig, "")]
     while queue:
-        prefix, model = queue.pop(0)
+        prefix, model, note = queue.pop(0)
         rows: list[str] = []
-        nested: list[tuple[str, type[BaseModel]]] = []
+        nested: list[tuple[str, type[BaseModel], str]] = []
         section_rows(model, prefix, rows, nested)
         if rows:
             lines.append(f"\n## `[{prefix}]`\n" if prefix else "\n## top level\n")
             if model.__doc__:
                 lines.append(model.__doc__.strip().splitlines()[0] + "\n")
+            if note:
+                lines.append(note)
             lines.append("| key | type | default | range | meaning |\n|---|---|---|---|---|")
             lines.extend(rows)
         queue = nested + queue

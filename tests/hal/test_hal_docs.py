@@ -44,3 +44,14 @@ def test_stale_or_foreign_ports_file_is_refused_with_advice(tmp_path):
         wait_for_ports_file(path, "serial", 0.1)
     with pytest.raises(BackendError, match="does not exist"):
         wait_for_ports_file(tmp_path / "missing.json", "serial", 0.1)
+
+
+def test_config_doc_shows_real_defaults_and_the_default_board_table():
+    from rig.config_doc import render
+
+    doc = render()
+    assert "PydanticUndefined" not in doc
+    assert "| `boards.board.id` | int | required |" in doc
+    assert "`{id = 1, cylinders = [1, 2], port = ''}`; `{id = 2, cylinders = [3, 4], port = ''}`" in doc
+    assert "| `boards.can.options` | dict | `{}` |" in doc
+    assert "one of 'sim', 'serial', 'can', 'replay'" in doc
