@@ -117,8 +117,9 @@ class ControlCore:
         sup = self.supervisor
         fresh = (fb.link == 0)[sup.board_of_cylinder]
         if sup.state == State.INIT:
-            self.estimator.reset(fb.position_m)
-            sup.to(State.READY, tick, "boards answering")
+            if sup.startup_check(tick, fb):  # every board measured in this tick: the run starts from here
+                self.estimator.reset(fb.position_m)
+                sup.to(State.READY, tick, "every board answered with fresh feedback")
         else:
             self.estimator.update(fb.position_m, fresh)
         sup.check(tick, fb, self.last_u)

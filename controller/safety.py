@@ -33,12 +33,15 @@ class FaultFlag(enum.IntFlag):
     VALVE_POWER = 64
     SOFT_LIMIT = 128  # informational: a command was cut at a soft stroke limit
     VELOCITY_LIMIT = 256  # informational: a command was cut at the velocity limit
+    LIMIT_SWITCH = 512  # an end-of-stroke switch reported by a board (dio_in bit 1)
 
 
 _OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)
 _ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(BoardStatus.FAULT_LATCHED)
+_LIMIT = int(DioIn.LIMIT_SWITCH)
 _ESTOP_LATCHED = int(BoardStatus.ESTOP_LATCHED)
-LATCHING = FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER
+LATCHING = (FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP
+            | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER | FaultFlag.LIMIT_SWITCH)
 
 
 @dataclass
@@ -52,7 +55,12 @@ class Fault:
 
 
 class Supervisor:
-    """Checks feedback, owns the state machine, and clamps commands to the soft envelope."""
+    """Checks feedback, owns the state machine, and clamps commands to the soft envelope.
+
+    In INIT it only waits for the first tick in which every board answered with fresh feedback
+    (startup_check), checking what the replies that did arrive report; that feedback then seeds every
+    "previous sample" reference (seed), so nothing downstream starts from the HAL's placeholder.
+    """
 
     def __init__(self, cfg: RigConfig, board_cylinders: list[tuple[int, int]]):
         sf, cyl = cfg.safety, cfg.cylinders
@@ -66,6 +74,10 @@ class Supervisor:
         for b, cyls in enumerate(board_cylinders):
             for c in cyls:
                 self.board_of_cylinder[c - 1] = b
+        self.board_names = [f"board {b.id}" for b in cfg.boards.board]  # as the HAL and its link stats name them
+        self.board_cylinders = [tuple(cyls) for cyls in board_cylinders]
+        self.startup_misses = 0
+        self.ever_answered = np.zeros(len(board_cylinders), dtype=bool)
         self.misses = np.zeros(3, dtype=int)
         self.last_counts = np.full(6, -1, dtype=np.int64)
         self.frozen_ticks = np.zeros(6, dtype=int)
@@ -96,13 +108,12 @@ class Supervisor:
         self.state = State.FAULT
 
     def reset(self, tick: int, fb: Feedback) -> bool:
-        """Explicit recovery: leave FAULT for READY only if no fault condition is present now."""
+        """Explicit recovery: leave FAULT for READY only on fresh feedback from every board showing no fault condition."""
         if self.state != State.FAULT:
             return True
-        self.misses[:] = 0
-        self.frozen_ticks[:] = 0
-        self.frozen_travel[:] = 0.0
-        self.last_pos[:] = np.nan
+        if not np.all(fb.link == _OK):  # the restart is planned from this feedback: it must be measured
+            return False
+        self.seed(fb)
         saved = self.state
         self.state = State.READY  # evaluate the checks as if running
         cause = self._first_problem(tick, fb, np.zeros(6), dry_run=True)
@@ -114,6 +125,45 @@ class Supervisor:
         log.info("supervisor.transition", tick=tick, src="FAULT", dst="READY", cause="explicit reset")
         return True
 
+    # -- start-up ------------------------------------------------------
+    def startup_check(self, tick: int, fb: Feedback) -> bool:
+        """INIT: True once every board answered in this tick with fresh feedback (then seeded from it).
+
+        What the replies that did arrive report (e-stop, limit switch, valve power, a latched board fault)
+        faults at once; a tick without every board counts against safety.startup_miss_limit, then COMMS.
+        """
+        if self.state != State.INIT:
+            return False
+        link_ok = fb.link == _OK
+        self.ever_answered |= link_ok
+        if self._reply_problem(tick, fb, link_ok, dry_run=False):
+            return False
+        if link_ok.all():
+            self.seed(fb)
+            return True
+        self.startup_misses += 1
+        if self.startup_misses >= self.cfg.safety.startup_miss_limit:
+            self.fault(tick, FaultFlag.COMMS, self._startup_cause(fb))
+        return False
+
+    def _startup_cause(self, fb: Feedback) -> str:
+        limit = self.cfg.safety.startup_miss_limit
+        head = f"start-up: {limit} ticks without fresh feedback from every board in one tick"
+        never = np.flatnonzero(~self.ever_answered)
+        if never.size:
+            named = ", ".join(f"{self.board_names[b]} (last: {LinkError(int(fb.link[b])).name})" for b in never)
+            return f"{head}; never answered: {named}"
+        missing = ", ".join(f"{self.board_names[b]} ({LinkError(int(fb.link[b])).name})" for b in np.flatnonzero(fb.link != _OK))
+        return f"{head}; every board answered at some tick, never all together (last tick missing: {missing})"
+
+    def seed(self, fb: Feedback) -> None:
+        """Every per-cylinder "previous sample" starts from this measured feedback."""
+        self.misses[:] = 0
+        self.last_counts = np.array(fb.adc_counts, dtype=np.int64)
+        self.last_pos = np.array(fb.position_m, dtype=float)
+        self.frozen_ticks[:] = 0
+        self.frozen_travel[:] = 0.0
+
     # -- per tick ------------------------------------------------------
     def check(self, tick: int, fb: Feedback, last_u: np.ndarray) -> None:
         """Latch a FAULT if the feedback shows an e-stop, a dead link or an implausible sensor."""
@@ -121,24 +171,37 @@ class Supervisor:
             return
         self._first_problem(tick, fb, last_u, dry_run=False)
 
+    def _reply_problem(self, tick, fb: Feedback, link_ok: np.ndarray, dry_run: bool) -> str:
+        """The first fault a board's reply reports about itself (its inputs and status)."""
+        replied = link_ok | (fb.link == _FAULT)
+        dio, status = fb.dio_in.astype(np.int64), fb.status.astype(np.int64)
+        name = self.board_names
+        reply_checks = (
+            # a board that latched the e-stop replies with link FAULT: its reply still names the cause
+            (replied & (((dio & _ESTOP) != 0) | ((status & _ESTOP_LATCHED) != 0)), FaultFlag.ESTOP, lambda b: f"e-stop pressed ({name[b]})"),
+            (replied & ((dio & _LIMIT) != 0), FaultFlag.LIMIT_SWITCH,
+             lambda b: f"{name[b]} (cylinders {', '.join(map(str, self.board_cylinders[b]))}): limit switch hit"),
+            (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost ({name[b]})"),
+            ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
+             lambda b: f"{name[b]} reports a latched fault (status 0x{int(fb.status[b]):02x})"),
+        )
+        for mask, flag, message in reply_checks:
+            if mask.any():
+                return self._raise(tick, flag, message(int(np.argmax(mask))), dry_run)
+        return ""
+
     def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
         """The first fault condition in this feedback (vectorised; messages built only when something is wrong)."""
         link_ok = fb.link == _OK
-        replied = link_ok | (fb.link == _FAULT)
         self.misses = np.where(link_ok, 0, self.misses + 1)
-        dio, status = fb.dio_in.astype(np.int64), fb.status.astype(np.int64)
-        board_checks = (
-            # a board that latched the e-stop replies with link FAULT: its reply still names the cause
-            (replied & (((dio & _ESTOP) != 0) | ((status & _ESTOP_LATCHED) != 0)), FaultFlag.ESTOP, lambda b: f"e-stop pressed (board {b + 1})"),
-            (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost (board {b + 1})"),
-            ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
-             lambda b: f"board {b + 1} reports a latched fault (status 0x{int(fb.status[b]):02x})"),
-            (self.misses >= self.cfg.safety.comms_miss_limit, FaultFlag.COMMS,
-             lambda b: f"board {b + 1}: {self.misses[b]} consecutive ticks without a valid reply (last: {LinkError(int(fb.link[b])).name})"),
-        )
-        for mask, flag, message in board_checks:
-            if mask.any():
-                return self._raise(tick, flag, message(int(np.argmax(mask))), dry_run)
+        cause = self._reply_problem(tick, fb, link_ok, dry_run)
+        if cause:
+            return cause
+        silent = self.misses >= self.cfg.safety.comms_miss_limit
+        if silent.any():
+            b = int(np.argmax(silent))
+            return self._raise(tick, FaultFlag.COMMS, f"{self.board_names[b]}: {self.misses[b]} consecutive ticks without a valid reply "
+                               f"(last: {LinkError(int(fb.link[b])).name})", dry_run)
         fresh_cyl = link_ok[self.board_of_cylinder]
         counts = fb.adc_counts
         rail = fresh_cyl & ((counts <= 0) | (counts >= self.adc_max))

@@ -150,6 +150,7 @@ class SafetySection(Section):
     velocity_limit_m_per_s: float = Field(0.30, gt=0, description="largest cylinder speed, m/s")
     acceleration_limit_m_per_s2: float = Field(6.0, gt=0, description="largest desired cylinder acceleration, m/s^2")
     comms_miss_limit: int = Field(3, ge=1, description="consecutive missed ticks of one board before FAULT")
+    startup_miss_limit: int = Field(50, ge=1, description="INIT ticks without fresh feedback from every board in one tick before a COMMS FAULT (the run never starts)")
     watchdog_timeout_s: float = Field(0.03, gt=0, le=1, description="board watchdog: outputs to zero without a valid command, s")
     lvdt_jump_m: float = Field(0.02, gt=0, description="largest plausible position change in one tick, m")
     lvdt_frozen_ticks: int = Field(200, ge=10, description="identical raw counts for this many ticks while commanded hard -> FAULT")

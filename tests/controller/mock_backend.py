@@ -5,9 +5,13 @@ from hal.backend import Backend, Command, DioIn, DioOut, Feedback, LinkError
 from hal.calibration import Calibration
 
 WN_E, ZETA_E, WN_R, ZETA_R, KP = 15.4, 0.7, 13.2, 0.8, 25.0
+_REPLIED = (LinkError.OK, LinkError.FAULT)
 
 
 class MockBackend(Backend):
+    """Like the real boards' HAL, a board without a reply this tick (link MISS, CRC, STALE, DISCONNECTED)
+    reports its last reply again, and before its first reply the placeholder of 0 counts (-0.015 m)."""
+
     def __init__(self, cfg, start_stroke=None, substeps=10):
         self.cfg = cfg
         self.cal = Calibration(cfg.cylinders)
@@ -22,6 +26,9 @@ class MockBackend(Backend):
         self.frozen = None
         self.stopped_now = 0
         self.sent = []
+        self.cylinder_board = np.repeat(np.arange(3), 2)  # the default board table: board b drives 2b+1, 2b+2
+        self.held_adc = np.zeros(6, dtype=np.int64)
+        self.held_dio = np.zeros(3, dtype=np.uint8)
 
     def open(self):
         return [{"board": b + 1} for b in range(3)]
@@ -41,8 +48,11 @@ class MockBackend(Backend):
         adc = self.cal.m_to_counts(self.x)
         if self.frozen is not None:
             adc = self.frozen
-        fb = Feedback(self.cal.counts_to_m(adc), adc, counts, self.dio_in.copy(), np.zeros(3, dtype=np.int64),
-                      np.full(3, self.tick), np.full(3, self.tick * 10_000), self.link.copy())
+        replied = np.isin(self.link, _REPLIED)
+        self.held_adc = np.where(replied[self.cylinder_board], adc, self.held_adc)
+        self.held_dio = np.where(replied, self.dio_in, self.held_dio)
+        fb = Feedback(self.cal.counts_to_m(self.held_adc), self.held_adc.copy(), counts, self.held_dio.copy(),
+                      np.zeros(3, dtype=np.int64), np.full(3, self.tick), np.full(3, self.tick * 10_000), self.link.copy())
         self._advance()
         self.tick += 1
         return fb
