@@ -7,7 +7,6 @@ import math
 import signal
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import structlog
 
@@ -127,8 +126,20 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
         log_path = str(writer.close()) if writer is not None else None
     summary = build_summary(core, stats, clock, backend, log_path, achieved)
     if summary_path:
-        Path(summary_path).write_text(json.dumps(summary, indent=2) + "\n")
+        write_summary(summary, summary_path)
     return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)
+
+
+def write_summary(summary: dict, path: str) -> None:
+    """The summary JSON, whole or not at all; a path that fails now (checked before the run) still leaves it on stdout."""
+    from controller.commands.common import write_text_atomic
+
+    text = json.dumps(summary, indent=2) + "\n"
+    try:
+        write_text_atomic(path, text)
+    except OSError as exc:
+        log.error("summary.not_written", path=path, error=exc.strerror or str(exc))
+        sys.stdout.write(f"summary (not written to {path}: {exc.strerror or exc}):\n{text}")
 
 
 def _stop_condition(signal_flag, core: ControlCore, stop_tick: int | None):

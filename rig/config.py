@@ -213,11 +213,28 @@ class RigConfig(Section):
 def load_config(path: str | Path) -> RigConfig:
     """Read and validate a rig.toml; raise ConfigError naming file, line and key path."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a config file (give a rig.toml, e.g. config/sim.toml)")
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read config: {exc.strerror or exc}") from None
-    return parse_config(text, str(path))
+    return parse_config(decode_config_text(data, path), str(path))
+
+
+def decode_config_text(data: bytes, path: Path) -> str:
+    """The text of a config file, refusing what cannot be TOML: binary data, other encodings, nothing at all."""
+    if b"\x00" in data:
+        raise ConfigError(f"{path}: is a binary file, not a TOML config (it contains NUL bytes)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+                          "a rig.toml must be UTF-8 TOML") from None
+    if not text.strip():
+        raise ConfigError(f"{path}: is empty; a rig.toml needs at least its sections (see config/sim.toml)")
+    return text
 
 
 def parse_config(text: str, origin: str = "<string>", overrides: dict | None = None) -> RigConfig:

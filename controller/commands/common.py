@@ -1,10 +1,16 @@
-"""Argument helpers shared by subcommands: config loading and comma-separated number lists."""
+"""Argument helpers shared by subcommands: config loading, number lists, durations, and safe output paths."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
+import re
+import shutil
 import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
 
 from rig.config import RigConfig, load_config, parse_config
 from rig.errors import UserError
@@ -54,3 +60,155 @@ def parse_set_overrides(items: list[str], example: str) -> dict:
             parsed = {part: parsed}
         merged = merge_tables(merged, parsed)
     return merged
+
+
+# --- user-given numbers ----------------------------------------------------------------------------
+
+MAX_DURATION_S = 86400.0  # one day: longer than any run of this rig, small enough to size the loop's buffers
+DURATION_HELP = f"seconds, a finite number > 0 and at most {MAX_DURATION_S:g} (one day)"
+
+
+def duration_seconds(text: str) -> float:
+    """argparse type of --duration: a positive finite number of seconds, at most MAX_DURATION_S."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(f"must be > 0 and at most {MAX_DURATION_S:g} s (one day), got {text!r}")
+    return value
+
+
+# a value like "-0.05,0,0.01,0,0,0" is a number list, not an option: argparse's own check stops at the first comma
+NUMBER_LIST_PATTERN = re.compile(r"^-\.?\d[\d.,eE+-]*$")
+
+
+def accept_negative_number_lists(parser: argparse.ArgumentParser) -> None:
+    """Let options such as --pose take a value that starts with '-' (argparse would read it as an option)."""
+    parser._negative_number_matcher = NUMBER_LIST_PATTERN  # the one hook argparse has for this
+
+
+# --- output paths: checked before any work, written whole or not at all ----------------------------
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def _existing_ancestor(path: Path) -> Path:
+    path = path.absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _probe_writable(directory: Path, option: str, shown: Path) -> None:
+    """Create and remove a file in directory: the only check that also catches read-only or virtual file systems."""
+    if not directory.is_dir():
+        raise UserError(f"{option} {shown}: {directory} is not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(dir=directory, prefix=".platformd-probe-")
+    except OSError as exc:
+        raise UserError(f"{option} {shown}: cannot write in {directory} ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_output_file(path, option: str, *, inputs=(), force: bool = False, suffixes=None) -> Path:
+    """An output file path that can be written: its directory exists and is writable, it is not a directory,
+    not one of the inputs, has a known suffix (when `suffixes` is given) and, without force, does not exist yet."""
+    out = Path(path)
+    if out.is_dir():
+        raise UserError(f"{option} {out}: is a directory; give a file name")
+    for source in inputs:
+        if source is not None and _same_file(out, Path(source)):
+            raise UserError(f"{option} {out}: is also an input ({source}); writing it would destroy it: give another name")
+    if suffixes is not None and out.suffix.lower().lstrip(".") not in suffixes:
+        known = ", ".join(f".{s}" for s in sorted(suffixes))
+        raise UserError(f"{option} {out}: unknown file type {out.suffix or '(none)'!r}; use one of {known}")
+    if out.exists() and not force:
+        raise UserError(f"{option} {out}: exists; give --force to overwrite it, or another name")
+    if not out.absolute().parent.exists():
+        raise UserError(f"{option} {out}: directory {out.absolute().parent} does not exist")
+    _probe_writable(out.absolute().parent, option, out)
+    return out
+
+
+def check_output_dir(path, option: str = "--out", *, inputs=(), force: bool = False) -> Path:
+    """An output directory that can be written: a directory (or creatable), not holding an input, and,
+    without force, empty or new, so that its files never come from two runs."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{option} {out}: is a file, not a directory")
+    for source in inputs:
+        if source is not None and (_same_file(out, Path(source)) or out.resolve() in Path(source).resolve().parents):
+            if force:
+                raise UserError(f"{option} {out}: holds the input {source}; --force would replace files beside it: "
+                                "give another directory")
+    if out.is_dir() and not force:
+        present = sorted(p.name for p in out.iterdir())
+        if present:
+            shown = ", ".join(present[:4]) + (", ..." if len(present) > 4 else "")
+            raise UserError(f"{option} {out}: is not empty (holds {shown}); give a new or empty directory, "
+                            "or --force to replace the files this command writes there")
+    _probe_writable(_existing_ancestor(out), option, out)
+    return out
+
+
+def _readable_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def write_atomic(path, write) -> Path:
+    """write(tmp_path) into a temporary file beside path, then rename it into place: a failure leaves no file.
+
+    The temporary name keeps path's suffix, so writers that pick the format from the name (savefig) still can.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.absolute().parent, prefix=f".{path.name}.", suffix=f".partial{path.suffix}")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.chmod(tmp, _readable_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+@contextmanager
+def staged_directory(out, main_file: str):
+    """Yield an empty staging directory beside out; when the block succeeds its files move into out together.
+
+    main_file (the result others read, e.g. identification.json) is removed from out first and moved in last,
+    so whenever it is present the files beside it come from the same run. On any failure or interrupt the
+    staging directory is removed and out is left as it was.
+    """
+    out = Path(out)
+    out.absolute().parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=out.absolute().parent, prefix=f".{out.name}.partial-"))
+    try:
+        yield stage
+        out.mkdir(exist_ok=True)
+        (out / main_file).unlink(missing_ok=True)
+        mode = _readable_mode()
+        for entry in sorted(stage.iterdir(), key=lambda p: p.name == main_file):
+            target = out / entry.name
+            if target.is_dir() and not target.is_symlink():
+                shutil.rmtree(target)
+            if entry.is_file():
+                os.chmod(entry, mode)
+            os.replace(entry, target)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.commands.common import add_config_argument, config_from_args, number_list, print_json
+from controller.commands.common import accept_negative_number_lists, add_config_argument, config_from_args, number_list, print_json
 from rig import kinematics
 
 
 def add_arguments(parser) -> None:
+    accept_negative_number_lists(parser)  # --pose -0.05,0,... is a value, not an option
     add_config_argument(parser)
     parser.add_argument("--lengths", required=True, help="l1,...,l6 joint-to-joint leg lengths, m")
     parser.add_argument("--guess", help="starting pose u,v,w,alpha,beta,gamma (default home)")
@@ -23,5 +24,7 @@ def run(args) -> int:
            "jacobian_condition": round(result.condition, 3)}
     if result.condition > kinematics.SINGULAR_CONDITION:
         out["warning"] = "near-singular pose"
+    out["violations"] = kinematics.check_lengths(geom, lengths, cfg.safety.stroke_margin_m)
+    out["reachable"] = not out["violations"]
     print_json(out)
     return 0

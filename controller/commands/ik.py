@@ -5,11 +5,12 @@ import math
 
 import numpy as np
 
-from controller.commands.common import add_config_argument, config_from_args, number_list, print_json
+from controller.commands.common import accept_negative_number_lists, add_config_argument, config_from_args, number_list, print_json
 from rig import kinematics
 
 
 def add_arguments(parser) -> None:
+    accept_negative_number_lists(parser)  # --pose -0.05,0,... is a value, not an option
     add_config_argument(parser)
     parser.add_argument("--pose", required=True, help="u,v,w,alpha,beta,gamma (m, rad; from home)")
     parser.add_argument("--deg", action="store_true", help="angles in degrees")

@@ -13,14 +13,29 @@ SEGMENT_SHADES = {SEGMENTS["approach"]: "#e8eef8", SEGMENTS["home"]: "#f4ece4"}
 
 def add_arguments(parser) -> None:
     parser.add_argument("log", metavar="LOG", help="run log file, directory (its newest log) or CSV")
-    parser.add_argument("--out", metavar="PNG", help="figure file (default: beside the log, same name, .png)")
+    parser.add_argument("--out", metavar="PNG", help="figure file; its suffix picks the format (.png, .pdf, .svg, ... "
+                        "as matplotlib supports; default: beside the log, same name, .png)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing figure file")
 
 
 def run(args) -> int:
+    from controller.commands.common import check_output_file
+
     log = read_log(args.log)
     out = Path(args.out) if args.out else log.path.with_suffix(".png")
+    check_output_file(out, "--out", inputs=[args.log, log.path], force=args.force, suffixes=figure_formats())
     print(f"plot: {plot_log(log, out)}")
     return 0
+
+
+def figure_formats() -> set[str]:
+    """File suffixes matplotlib can save a figure as (png, pdf, svg, ...)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    return set(Figure().canvas.get_supported_filetypes())
 
 
 def plot_log(log: RunLog, out: Path) -> Path:
@@ -46,7 +61,9 @@ def plot_log(log: RunLog, out: Path) -> Path:
             _plot_signal_response(log, fig.add_subplot(grid[1 + error_rows + i // n_cols, i % n_cols]), c)
     fig.suptitle(_title(log))
     try:
-        fig.savefig(out, dpi=110)
+        from controller.commands.common import write_atomic
+
+        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".").lower() or None))
     except OSError as exc:
         raise LogError(out, f"cannot write the figure ({exc.strerror})") from None
     finally:
