@@ -7,14 +7,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rig.errors import UserError
+from rig.errors import RuntimeFault, UserError
 
 N_CYLINDERS = 6
 N_BOARDS = 3
 
 
 class BackendError(UserError):
-    """A backend could not be opened (port missing, board not answering, wrong firmware)."""
+    """A backend could not be opened as configured (port missing, wrong board id, firmware or resolution)."""
+
+
+class BoardNotAnswering(RuntimeFault):
+    """A board never answered IDENTIFY during open(): a fault of the rig (power, wiring), not of the config."""
 
 
 class LinkError(enum.IntEnum):

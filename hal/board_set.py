@@ -16,6 +16,7 @@ from hal.backend import (
     N_CYLINDERS,
     Backend,
     BackendError,
+    BoardNotAnswering,
     BoardStatus,
     Command,
     Feedback,
@@ -30,6 +31,7 @@ log = structlog.get_logger("hal")
 
 CHANNELS_PER_BOARD = 2
 SEND_FAILURES_TO_DISCONNECT = 25  # consecutive failed writes (a quarter second at 100 Hz) mean the link is gone
+STATUS_BITS = int(BoardStatus.WATCHDOG_TRIPPED | BoardStatus.FAULT_LATCHED | BoardStatus.ESTOP_LATCHED | BoardStatus.ADC_RAIL)
 
 
 class BoardSetBackend(Backend):
@@ -54,6 +56,8 @@ class BoardSetBackend(Backend):
         self.disconnected = [False] * N_BOARDS
         self._send_failures = [0] * N_BOARDS
         self.last_fault: list[dict | None] = [None] * N_BOARDS
+        self._latched_reports: dict[int, int] = {}  # board index -> status of a latched FAULT_REPORT in this exchange
+        self.awaited: tuple[int, ...] = ()  # boards whose reply _receive is waiting for (the likely source of an undecodable frame)
         self.watchdog_ms = max(1, min(65535, round(cfg.safety.watchdog_timeout_s * 1000)))
         self._seq = 0
         self._opened = False
@@ -113,7 +117,9 @@ class BoardSetBackend(Backend):
         fb = self._copy_last(dac)
         deadline = time.perf_counter() + self.boards.reply_timeout_s
         stale_seen = set()
+        self._latched_reports.clear()
         while pending and time.perf_counter() < deadline:
+            self.awaited = tuple(sorted(pending))
             for i, msg, t_rx in self._receive(deadline):
                 if self._is_current_feedback(i, msg, seq):
                     if i in pending:
@@ -125,6 +131,7 @@ class BoardSetBackend(Backend):
                     self.stats[i].late_replies += 1
                     stale_seen.add(i)
         self._account_missing(pending, stale_seen, link)
+        self._apply_latched_reports(fb, link)
         fb.link = link
         self._last = fb
         return fb
@@ -172,7 +179,11 @@ class BoardSetBackend(Backend):
         patience = max(self.boards.config_retries, int(self.boards.open_timeout_s / self.boards.config_reply_timeout_s))
         ident = self._request(i, MsgType.IDENTIFY, {}, MsgType.IDENTIFY_REPLY, attempts=patience)  # a board may still boot
         if ident is None:
-            raise BackendError(f"board {bid}: no answer to identify over {self.transport_name} ({self._where(i)})")
+            waited_s = patience * self.boards.config_reply_timeout_s
+            raise BoardNotAnswering(
+                f"board {bid}: no answer to IDENTIFY over {self.transport_name} on {self._where(i)} "
+                f"({patience} attempts, {waited_s:g} s); check the board's power, its wiring and that the port is the right one"
+            )
         self._check_identity(i, ident.values)
         ack = self._request(i, MsgType.CONFIGURE, {"watchdog_ms": self.watchdog_ms}, MsgType.CONFIGURE_ACK)
         if ack is None or ack.values["watchdog_ms"] != self.watchdog_ms:
@@ -213,6 +224,7 @@ class BoardSetBackend(Backend):
 
     def _request(self, i: int, mtype: MsgType, values: dict, reply_type: MsgType, attempts: int = 0) -> Message | None:
         """Acknowledged message: send, wait for the matching reply, retry; None if never answered."""
+        self.awaited = (i,)
         for _attempt in range(attempts or self.boards.config_retries):
             seq = self._next_seq()
             if not self._send(i, mtype, dict(values, seq=seq)):
@@ -256,8 +268,18 @@ class BoardSetBackend(Backend):
         self.stats[i].faults_reported += 1
         code = msg.values["fault_code"]
         cause = FaultCode(code).name.lower() if code in FaultCode._value2member_map_ else f"code {code}"
-        self.last_fault[i] = {"cause": cause, "status": int(msg.values["status"])}
-        log.warning("board_fault", board=self.board_ids[i], cause=cause, status=int(msg.values["status"]))
+        status = int(msg.values["status"])
+        self.last_fault[i] = {"cause": cause, "status": status}
+        if status & BoardStatus.FAULT_LATCHED:
+            self._latched_reports[i] = status
+        log.warning("board_fault", board=self.board_ids[i], cause=cause, status=status)
+
+    def _apply_latched_reports(self, fb: Feedback, link: np.ndarray) -> None:
+        """A FAULT_REPORT saying latched faults its board in the tick it arrives, whatever else came (safe side)."""
+        for i, status in self._latched_reports.items():
+            if link[i] != LinkError.DISCONNECTED:
+                link[i] = LinkError.FAULT
+            fb.status[i] |= status & STATUS_BITS
 
     def _store_feedback(self, fb: Feedback, i: int, msg: Message) -> None:
         v = msg.values

@@ -6,6 +6,7 @@ import time
 
 import can
 import cantools
+from can.interfaces.slcan import slcanBus
 
 from hal.backend import N_BOARDS, BackendError, LinkError
 from hal.board_set import BoardSetBackend, log
@@ -15,6 +16,7 @@ from hal.protocol import Message, MsgType, can_id, split_can_id
 
 
 SEND_TIMEOUT_S = 0.003
+RECV_FAILURES_TO_DISCONNECT = 50  # recv() errors in a row, not one frame or quiet timeout between: the adapter is gone
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit in an error frame's id (socketcan reports bus-off so)
 
 
@@ -53,6 +55,9 @@ class CanBackend(BoardSetBackend):
         self.error_frames = 0
         self.foreign_frames = 0
         self.decode_errors = [0] * N_BOARDS
+        self.undecodable_frames = 0
+        self._recv_failures = 0
+        self._recv_failure_logged = False
         self.bus_off = False
         self.bus_off_events = 0
 
@@ -117,10 +122,11 @@ class CanBackend(BoardSetBackend):
                 return []
             try:
                 frame = self.bus.recv(timeout=timeout)
-            except (can.CanError, OSError) as exc:
-                for i in range(N_BOARDS):
-                    self._mark_disconnected(i, str(exc))
-                return []
+            except Exception as exc:  # noqa: BLE001 - interfaces' parsers raise IndexError, ValueError, CanOperationError...
+                if self._recv_failed(exc):
+                    return []
+                continue
+            self._recv_failures = 0
             if frame is None:
                 return []
             t_rx = time.perf_counter()
@@ -129,6 +135,34 @@ class CanBackend(BoardSetBackend):
             decoded = self._decode(frame)
             if decoded is not None:
                 return [(*decoded, t_rx)]
+
+    def _recv_failed(self, exc: Exception) -> bool:
+        """One recv() error: a gone device, or a long run of errors, disconnects every board; anything else is one undecodable frame.
+
+        Returns whether the bus is now disconnected.
+        """
+        self._recv_failures += 1
+        if device_gone(exc) or self._recv_failures >= RECV_FAILURES_TO_DISCONNECT:
+            for i in range(N_BOARDS):
+                self._mark_disconnected(i, f"{type(exc).__name__}: {exc}")
+            return True
+        self.undecodable_frames += 1
+        awaited = self.awaited or (0,)
+        self.decode_errors[awaited[0]] += 1  # most likely the reply still awaited (the frame itself names no board)
+        self._discard_partial_line()
+        if not self._recv_failure_logged:  # warn once: the loop does not log per tick
+            self._recv_failure_logged = True
+            log.warning("can_undecodable_frame", interface=self.boards.can.interface, error=f"{type(exc).__name__}: {exc}")
+        return False
+
+    def _discard_partial_line(self) -> None:
+        """python-can's slcan clears its line buffer only after a line decoded as ASCII (4.6, slcanBus._read).
+
+        A line with a non-ASCII byte would stay in it, and every later line would fail behind it; drop it.
+        """
+        buffer = getattr(self.bus, "_buffer", None)
+        if isinstance(self.bus, slcanBus) and isinstance(buffer, bytearray):
+            buffer.clear()
 
     def _decode(self, frame: can.Message) -> tuple[int, Message] | None:
         if frame.is_error_frame:
@@ -167,4 +201,5 @@ class CanBackend(BoardSetBackend):
             entry["bus_error_frames"] = self.error_frames
             entry["bus_foreign_frames"] = self.foreign_frames
             entry["bus_off_events"] = self.bus_off_events
+            entry["bus_undecodable_frames"] = self.undecodable_frames
         return out
