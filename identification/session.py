@@ -20,11 +20,18 @@ from rig.config import RigConfig
 from rig.errors import RuntimeFault, UserError
 
 SEGMENT_MAIN = 2
+RESULT_FILE = "identification.json"
 events = structlog.get_logger("identification")
 
 
 class IdentifyError(UserError):
     """The log or the options cannot give an identification."""
+
+
+class IdentifyInterrupted(Exception):
+    """The test signal was stopped by a signal (SIGINT/SIGTERM) before it was played out: nothing was estimated."""
+
+    exit_code = 130
 
 
 def progress(message: str) -> None:
@@ -52,8 +59,9 @@ def build_reference(cfg: RigConfig, cylinders: tuple[int, ...]) -> IdentifyRefer
                               cfg.identification.lead_in_s, cfg.safety.home_speed_m_per_s)
 
 
-def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: str) -> dict:
-    """Play the test signal under P control on the configured backend, then estimate from the run log."""
+def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: str, results_dir: Path | None = None) -> dict:
+    """Play the test signal under P control on the configured backend (run log in out/log), then estimate from
+    the run log into results_dir (default out; the command stages the results there and moves them in whole)."""
     reference = build_reference(cfg, cylinders)
     realtime = cfg.boards.transport != "sim"
     seconds = len(reference.stroke_m) / cfg.controller.rate_hz
@@ -67,10 +75,16 @@ def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: 
     result = run_offline(cfg, stroke_reference=reference.stroke_m, law="p", log_dir=str(out / "log"), metadata=metadata,
                          realtime=realtime, status=realtime)
     progress(f"run finished in {time.perf_counter() - started:.1f} s, log {result.log_path}")
+    stopped = [t for t in result.summary.get("transitions", []) if t["cause"] == "signal"]
+    if stopped:
+        played = stopped[0]["tick"] / cfg.controller.rate_hz
+        raise IdentifyInterrupted(f"identify interrupted by a signal after {played:.1f} s of the run (test signal "
+                                  f"{seconds:.0f} s): nothing estimated, no identification.json written to {out}; "
+                                  f"the interrupted run's log is kept: {result.log_path}")
     if result.exit_code != 0:
         faults = "; ".join(str(f) for f in result.summary.get("faults", [])) or result.summary.get("final_state", "?")
         raise RuntimeFault(f"identify run ended in FAULT ({faults}); log: {result.log_path}")
-    return identify_from_log(result.log_path, out, cfg, method, cylinders)
+    return identify_from_log(result.log_path, results_dir or out, cfg, method, cylinders)
 
 
 @dataclass
@@ -172,15 +186,14 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     doc = result_document(estimates, arrays.kp, method, cfg.cylinders.k_ksv_expansion_n_per_v,
                           cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "identification.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-    progress(f"wrote {out / 'identification.json'}; drawing the report")
+    (out / RESULT_FILE).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    progress("estimates ready; drawing the report")
     from identification.report import write_report
 
     dt = float(np.median(np.diff(arrays.t)))
     ref = {c: arrays.ref[:, i] for i, c in enumerate(arrays.cylinders)}
     pos = {c: arrays.pos[:, i] for i, c in enumerate(arrays.cylinders)}
-    report = write_report(out, doc, estimates, arrays.t, ref, pos, arrays.kp, dt, arrays.delay, arrays.source)
-    progress(f"wrote {report}")
+    write_report(out, doc, estimates, arrays.t, ref, pos, arrays.kp, dt, arrays.delay, arrays.source)
     events.info("identify.result", method=method, cylinders=arrays.cylinders, source=arrays.source, out=str(out),
              wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
              fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])

@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from identification.diagnosis import nominal as nominal_source
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
+from controller.commands.common import check_output_dir, staged_directory
 from rig.errors import UserError
 
 
@@ -22,6 +24,8 @@ def add_arguments(parser) -> None:
     source.add_argument("--config", metavar="SIM_CONFIG", help="nominal model of a sim config (also scales sim_patch.toml)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (diagnosis.json, report.html, sim_patch.toml)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing the files of an "
+                        "earlier diagnosis together (without it a non-empty --out is refused)")
 
 
 def run(args) -> int:
@@ -29,6 +33,9 @@ def run(args) -> int:
     ident, real = read_arrays(args.ident), read_arrays(args.real)
     holdout = read_arrays(args.holdout) if args.holdout else None
     check_compatible([ident, real] + ([holdout] if holdout else []))
+    check_identification_run(ident, args.ident)
+    inputs = [args.ident, args.real, args.holdout, args.model, args.config]
+    check_output_dir(args.out, inputs=inputs, force=args.force)
     k_ksv = (878.8, 630.3)
     cfg = None
     if args.model:
@@ -48,13 +55,25 @@ def run(args) -> int:
         print(f"diagnose: platform coupling from {coupling.source}", file=sys.stderr)
     diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet), coupling=coupling)
     diag.notes += [note, f"platform coupling: {coupling.source}"]
-    paths = write_outputs(diag, args.out, k_ksv)
+    with staged_directory(args.out, "diagnosis.json") as stage:  # all files of this run land together, or none
+        write_outputs(diag, stage, k_ksv)
+    out = Path(args.out)
+    paths = {"json": out / "diagnosis.json", "html": out / "report.html", "patch": out / "sim_patch.toml"}
     s = diag.summary
     print(f"effect {s['effect']} on cylinders {s['location']['cylinders']} ({s['location']['direction']}, "
           f"{s['location']['regime']}); held-out gap {1e6 * s['gap_before_rms_m']:.0f} -> {1e6 * s['gap_after_rms_m']:.0f} um "
           f"({s['shrink_pct']:.0f}% shrink, floor {1e6 * s['noise_floor_rms_m']:.0f} um) in {time.perf_counter() - started:.1f} s")
     print(f"wrote {paths['json']}, {paths['html']}, {paths['patch']}")
     return 0
+
+
+def check_identification_run(ident, path: str) -> None:
+    """--ident must be the SCM/TSP test signal under P control (a CSV that states no controller is taken as one)."""
+    if ident.controller not in ("p", "unknown"):
+        signal = ident.metadata.get("signal")
+        raise UserError(f"--ident {path}: recorded under the {ident.controller!r} controller"
+                        f"{'' if signal else ' with no test signal'}, not an identification run; record one with "
+                        "`platformd identify --config C` (the test signal under P control) and give its log")
 
 
 def check_compatible(logs) -> None:

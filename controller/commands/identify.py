@@ -1,9 +1,10 @@
 """`platformd identify`: play the SCM test signal under P control and identify each cylinder, or estimate from a recorded log."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-from controller.commands.common import config_from_args
+from controller.commands.common import check_output_dir, config_from_args, staged_directory
 from rig.errors import UserError
 
 
@@ -13,6 +14,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--cylinders", metavar="LIST", help="comma-separated cylinders, e.g. 1,3 (default: all six, or every excited one of the log)")
     parser.add_argument("--out", metavar="DIR", help="output directory (default: ident-<timestamp>)")
     parser.add_argument("--method", choices=("oe", "paper", "scm"), help="estimator (default: identification.method of the config, 'oe')")
+    parser.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing its identification.json, "
+                        "report.html and figures together (without it a non-empty --out is refused)")
 
 
 def parse_cylinders(text: str | None) -> tuple[int, ...] | None:
@@ -34,17 +37,32 @@ def default_out() -> Path:
 
 
 def run(args) -> int:
-    from identification.session import identify_from_log, run_identify
+    from identification.session import IdentifyInterrupted
+
+    try:
+        return identify(args)
+    except IdentifyInterrupted as exc:
+        print(f"platformd: interrupted: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+def identify(args) -> int:
+    from identification.session import RESULT_FILE, identify_from_log, run_identify
 
     cylinders = parse_cylinders(args.cylinders)
     out = Path(args.out) if args.out else default_out()
     if args.from_log:
         cfg = config_from_args(args) if args.config else None
         method = args.method or (cfg.identification.method if cfg else "oe")
-        identify_from_log(args.from_log, out, cfg, method, cylinders)
-        return 0
-    if not args.config:
-        raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")
-    cfg = config_from_args(args)
-    run_identify(cfg, cylinders or (1, 2, 3, 4, 5, 6), out, args.method or cfg.identification.method)
+        check_output_dir(out, inputs=[args.from_log, args.config], force=args.force)
+        with staged_directory(out, RESULT_FILE) as stage:  # the result and its report land together, or not at all
+            identify_from_log(args.from_log, stage, cfg, method, cylinders)
+    else:
+        if not args.config:
+            raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")
+        cfg = config_from_args(args)
+        check_output_dir(out, inputs=[args.config], force=args.force)
+        with staged_directory(out, RESULT_FILE) as stage:
+            run_identify(cfg, cylinders or (1, 2, 3, 4, 5, 6), out, args.method or cfg.identification.method, stage)
+    print(f"identify: wrote {out / RESULT_FILE} and {out / 'report.html'}", file=sys.stderr)
     return 0

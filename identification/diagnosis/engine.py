@@ -98,6 +98,10 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     ws_held = build_windows(held_logs, horizon, max(1, int(round(settings.eval_stride_s * ident.rate_hz))), coupling)
     progress(settings, f"{ws_fit.x0.shape[1]} fit windows, {ws_held.x0.shape[1]} held-out windows of {horizon} ticks; "
                        f"coupling: {coupling.source}")
+    notes = burn_in_notes({"fit": ws_fit, "held-out": ws_held}, {"fit": ", ".join(l.name for l in fit_logs),
+                                                                  "held-out": held_name}, horizon, ident.dt)
+    for note in notes:
+        progress(settings, note)
     if nominal is not None:
         nominal = leg_local(nominal, coupling)
     start = nominal if nominal is not None else leg_local(default_start(ws_fit.n_cyl)[:, :4], coupling)
@@ -117,7 +121,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
-                     holdout_logs=held_logs, fit_logs=fit_logs, coupling=coupling)
+                     holdout_logs=held_logs, fit_logs=fit_logs, coupling=coupling, notes=notes)
     diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon,
                                       ident.dt, coupling.rho)
     diag.holdout = holdout_gaps(ws_held, diag)
@@ -128,6 +132,17 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     diag.timings["total_s"] = time.perf_counter() - started
     log.info("diagnosis_done", effect=diag.effect, cylinders=diag.cylinders, seconds=round(diag.timings["total_s"], 2))
     return diag
+
+
+def burn_in_notes(sets: dict[str, WindowSet], names: dict[str, str], horizon: int, dt: float) -> list[str]:
+    """Say so when no window of a set has the backlash candidate's burn-in (its logs are all too short for one)."""
+    from identification.diagnosis.windows import BURN_IN_TICKS, START_HALF
+
+    needed_s = (BURN_IN_TICKS + START_HALF + horizon + 2) * dt
+    return [f"skipped: the backlash candidate's {BURN_IN_TICKS * dt:g} s burn-in on the {label} data ({names[label]}): "
+            f"a log part needs at least {needed_s:.2f} s for one; its {ws.burn_ok.size} windows start the play from "
+            "the last clear motion instead"
+            for label, ws in sets.items() if ws.burn_ok is not None and ws.burn_ok.size and not ws.burn_ok.any()]
 
 
 def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarray, settings: Settings) -> FitResult:

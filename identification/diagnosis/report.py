@@ -181,6 +181,9 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
              f"(noise floor {1e6 * s['noise_floor_rms_m']:.1f} um).</p>"]
     if diag.holdout_is_split:
         parts.append("<p><b>No --holdout log was given: the held-out data is the last 30% of the run log (a time split).</b></p>")
+    skipped = [note for note in diag.notes if note.startswith("skipped:")]
+    if skipped:  # what a short or unsuitable log could not give (also on stderr and in diagnosis_details.json)
+        parts.append("<p><b>Not used:</b></p><ul>" + "".join(f"<li>{e(note)}</li>" for note in skipped) + "</ul>")
     if amb:
         parts.append(f"<p><b>Ambiguity:</b> {e(amb['with'])} fits nearly as well. Separating experiment: {e(amb['experiment'])}.</p>")
     parts.append("<h2>Ranking</h2><table><tr><th>effect</th><th>cylinders</th><th>parameters (per cylinder)</th>"

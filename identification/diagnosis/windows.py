@@ -41,7 +41,9 @@ def build_windows(logs: list[LogArrays], horizon: int, stride: int, coupling: Co
         parts["a0"].append(log.pos[:, history] @ w_a)
         burn_starts = np.maximum(starts - BURN_IN_TICKS, START_HALF)
         burn_history = burn_starts[:, None] + np.arange(-START_HALF, START_HALF + 1)[None, :]
-        parts["b_index"].append(offset + burn_starts[:, None] + np.arange(BURN_IN_TICKS)[None, :])
+        # a window without its burn-in (b_ok False) never uses it: only keep its indices inside this log (a short one)
+        burn_ticks = np.minimum(burn_starts[:, None] + np.arange(BURN_IN_TICKS)[None, :], log.n - 1)
+        parts["b_index"].append(offset + burn_ticks)
         parts["b_x0"].append(log.pos[:, burn_history] @ w_x)
         parts["b_v0"].append(log.pos[:, burn_history] @ w_v)
         parts["b_ahead"].append(log.pos[:, burn_starts[:, None] + np.arange(1, 5)[None, :]])
