@@ -57,6 +57,7 @@ class ControlCore:
         self.error_max = np.zeros(6)
         self.error_n = 0
         self.main_started = False
+        self.measured = False  # the estimator holds a measured position (not before the first full feedback)
 
     @property
     def state(self) -> State:
@@ -90,6 +91,7 @@ class ControlCore:
         if not self.supervisor.reset(tick, fb):
             return False
         self.estimator.reset(fb.position_m)
+        self.measured = True
         self.main = move_between(self.cfg, fb.position_m, self.home)
         self.segment = None
         self.supervisor.state = State.READY
@@ -119,6 +121,7 @@ class ControlCore:
         if sup.state == State.INIT:
             if sup.startup_check(tick, fb):  # every board measured in this tick: the run starts from here
                 self.estimator.reset(fb.position_m)
+                self.measured = True
                 sup.to(State.READY, tick, "every board answered with fresh feedback")
         else:
             self.estimator.update(fb.position_m, fresh)
@@ -163,8 +166,8 @@ class ControlCore:
             row[SPAN["ref_vel"]] = seg.vel[j]
             row[SPAN["ref_acc"]] = seg.acc[j]
             row[POSE] = seg.pose[j]
-        else:
-            row[SPAN["ref"]] = self.estimator.pos
+        else:  # not moving: the reference column holds the estimate (in INIT, before one exists, the feedback as reported)
+            row[SPAN["ref"]] = self.estimator.pos if self.measured else fb.position_m
             row[SPAN["ref_vel"]] = 0.0
             row[SPAN["ref_acc"]] = 0.0
             row[POSE] = np.nan
