@@ -10,12 +10,24 @@ from hal.backend import BackendError
 
 
 def write_ports_file(path: str | Path, entry: dict) -> Path:
-    """Atomically write {"pid": this process, **entry} as JSON."""
+    """Atomically write {"pid": this process, **entry} as JSON: a reader sees the old file or the whole new one.
+
+    The JSON goes to a temporary file in the same directory (same file system), is flushed to disk,
+    and replaces the target with os.replace; on any failure the temporary file is removed.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"pid": os.getpid(), **entry}, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    text = json.dumps({"pid": os.getpid(), **entry}, indent=1) + "\n"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
