@@ -43,6 +43,11 @@ class EmulatorFaults(Section):
     silent_at_s: float = Field(0.0, ge=0, description="emulator time that board stops replying, s")
     bus_off_at_s: float = Field(0.0, ge=0, description="CAN: emulator time the bus goes bus-off (error frame, then silence; 0 = never), s")
     bus_off_s: float = Field(0.5, gt=0, le=60, description="CAN: how long the bus stays off before it recovers, s")
+    # firmware defects, for `platformd board-check` (each breaks one clause of docs/protocol.md section 5)
+    seq_echo_7bit: bool = Field(False, description="defect: FEEDBACK echoes the COMMAND's seq modulo 128 (breaks clause 9, sequence numbers)")
+    no_watchdog: bool = Field(False, description="defect: the watchdog never trips (breaks clause 5)")
+    latch_self_clears: bool = Field(False, description="defect: a watchdog latch clears itself when commands resume (breaks clause 5)")
+    accept_bad_crc: bool = Field(False, description="defect, serial: frames with a wrong CRC are accepted (breaks clause 8)")
 
 
 class EmulatorSection(Section):
@@ -50,7 +55,7 @@ class EmulatorSection(Section):
 
     plant: Literal["sim", "integrator"] = Field("sim", description="'sim': sim_backend.plant.Plant; 'integrator': a simple test plant")
     fw_version: tuple[int, int] = Field((1, 0), description="firmware version the emulated boards report (major, minor)")
-    reply_delay_s: float = Field(0.0, ge=0, le=0.01, description="firmware processing time before a reply, s")
+    reply_delay_s: float = Field(0.0, ge=0, le=0.01, description="firmware processing time before a reply, s (above 0.0002 s it breaks clause 10, turnaround)")
     line_baud: int = Field(0, ge=0, description="serial: hold each reply back by the 8N1 wire time of request and reply at this baud (0 = pty speed)")
     faults: EmulatorFaults = EmulatorFaults()
 

@@ -17,7 +17,7 @@ from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
 from hal.calibration import Calibration
 from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, frame_length
 from rig.config import RigConfig
-from sim_backend.emulator_faults import FaultInjector
+from sim_backend.emulator_faults import CrcBlindDecoder, FaultInjector
 
 log = structlog.get_logger("emulator")
 
@@ -26,6 +26,7 @@ IDLE_WAIT_S = 0.001  # longest wait for input while a watchdog runs (its resolut
 QUIET_WAIT_S = 0.005  # longest wait while no watchdog runs (no host, or every board latched): less idle CPU
 CHANNELS = 2
 STALL_S = 0.005  # an iteration this much longer than its planned wait counts as an emulator stall
+DIO_IN_DEFINED = int(DioIn.ESTOP | DioIn.LIMIT_SWITCH | DioIn.VALVE_POWER_OK)
 
 
 class EmulatedRig:
@@ -83,7 +84,7 @@ class EmulatedRig:
         if self._dio_steps != self.steps:
             self._dio = np.asarray(self.plant.dio_in()).astype(int)
             self._dio_steps = self.steps
-        return (int(self._dio[index]) | self.extra_dio_in) & 0xF
+        return (int(self._dio[index]) | self.extra_dio_in) & DIO_IN_DEFINED  # reserved bit 3 is sent as zero
 
     def apply(self, cylinders, counts) -> None:
         self.dac_counts[list(cylinders)] = counts
@@ -103,6 +104,7 @@ class BoardFirmware:
         self.dac_bits = cfg.cylinders.dac_bits
         self.zero_counts = rig.cal.zero_volt_counts
         self.dac_full_scale = rig.cal.dac_full_scale
+        self.defects = cfg.boards.emulator.faults  # seq_echo_7bit, no_watchdog, latch_self_clears (board-check tests)
         self.boot(now)  # its FAULT_REPORT goes nowhere: no host listens yet
 
     def boot(self, now: float) -> list[tuple[MsgType, dict]]:
@@ -134,7 +136,7 @@ class BoardFirmware:
     def poll(self, now: float) -> list[tuple[MsgType, dict]]:
         """Checks a firmware runs from its timer interrupt: watchdog expiry and the e-stop input."""
         out = self._check_estop(now)
-        if self.watching and now - self.last_command_t > self.watchdog_s:
+        if self.watching and now - self.last_command_t > self.watchdog_s and not self.defects.no_watchdog:
             out += self._latch(BoardStatus.WATCHDOG_TRIPPED | BoardStatus.FAULT_LATCHED, FaultCode.WATCHDOG, now)
         return out
 
@@ -156,6 +158,8 @@ class BoardFirmware:
         self.last_command_t = now
         self.last_seq = v["seq"]
         out = self._check_estop(now)
+        if self.defects.latch_self_clears and self.status & BoardStatus.WATCHDOG_TRIPPED:
+            self.status = BoardStatus(0)
         adc, rail = self.rig.adc(self.cylinders)  # sampled as the command is applied
         dio_in = self.rig.dio_in(self.index)
         if self.status & BoardStatus.FAULT_LATCHED:
@@ -169,7 +173,7 @@ class BoardFirmware:
         self.rig.apply(self.cylinders, dac)
         status = self.status | (BoardStatus.ADC_RAIL if rail else 0)
         out.append((MsgType.FEEDBACK, {
-            "seq": v["seq"], "adc0": adc[0], "adc1": adc[1], "dio_in": dio_in,
+            "seq": v["seq"] & 0x7F if self.defects.seq_echo_7bit else v["seq"], "adc0": adc[0], "adc1": adc[1], "dio_in": dio_in,
             "status": int(status), "time_100us": self._board_time(now),
         }))
         return out
@@ -214,6 +218,8 @@ class BoardEmulator:
         }
         assert len(self.boards) == N_BOARDS
         self.faults = FaultInjector(cfg.boards.emulator.faults, cfg.boards.emulator.reply_delay_s)
+        if cfg.boards.emulator.faults.accept_bad_crc and hasattr(transport, "decoders"):
+            transport.decoders = {bid: CrcBlindDecoder() for bid in transport.decoders}  # serial only: CAN has no body CRC
         self._delayed: list[tuple[float, int, MsgType, dict, str]] = []
         self.commands_received = 0
         self.max_loop_gap_s = 0.0

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hal.protocol import MsgType
+from hal.protocol import CRC_LEN, HEADER_LEN, MESSAGES, SYNC, FrameDecoder, MsgType, crc16
 from rig.cfg_hal import EmulatorFaults
 
 
@@ -71,3 +71,17 @@ class FaultInjector:
         if f.garbage_rate and self.rng.random() < f.garbage_rate:
             return "garbage", send_at
         return "ok", send_at
+
+
+class CrcBlindDecoder(FrameDecoder):
+    """Fault accept_bad_crc: a firmware that skips the CRC check (the frame at the first SYNC gets its CRC rewritten)."""
+
+    def _next(self):
+        buf = self.buffer
+        start = buf.find(SYNC)
+        if start >= 0 and len(buf) >= start + HEADER_LEN:
+            spec = MESSAGES.get(buf[start + 3])
+            end = start + HEADER_LEN + buf[start + 1] + CRC_LEN
+            if spec is not None and spec.length == buf[start + 1] and len(buf) >= end:
+                buf[end - CRC_LEN : end] = crc16(bytes(buf[start + 1 : end - CRC_LEN])).to_bytes(CRC_LEN, "little")
+        return super()._next()
