@@ -9,10 +9,12 @@ import serial
 from hal.backend import N_BOARDS, BackendError
 from hal.board_set import BoardSetBackend
 from hal.ports_file import wait_for_ports_file
-from hal.protocol import FrameDecoder, Message, MsgType, encode_frame
+from hal.protocol import MESSAGES, FrameDecoder, Message, MsgType, encode_frame
 from hal.raw_capture import SerialCapture
 
 POLL_SLEEP_S = 0.0002  # for ports without a file descriptor (loop://)
+WRITE_BUDGET_S = 0.005  # how long one frame may take to go out before the rest of it is given up
+BOARD_TYPES = frozenset(t for t, spec in MESSAGES.items() if spec.sender == "board")
 
 
 class SerialBackend(BoardSetBackend):
@@ -27,6 +29,8 @@ class SerialBackend(BoardSetBackend):
         self.port_names = [b.port for b in cfg.boards.board]
         self.capture: SerialCapture | None = None
         self.low_latency = [False] * N_BOARDS
+        self.tx_fd: list[int | None] = [None] * N_BOARDS
+        self.foreign_frames = [0] * N_BOARDS
 
     def _open_transport(self) -> None:
         if self.boards.ports_file:
@@ -48,9 +52,14 @@ class SerialBackend(BoardSetBackend):
     def _open_port(self, name: str, i: int) -> serial.SerialBase:
         try:
             # exclusive: a second host on the same boards would be a hazard, so its open() fails
-            port = serial.serial_for_url(name, baudrate=self.boards.baud, timeout=0, write_timeout=0.005, exclusive=True)
+            port = serial.serial_for_url(name, baudrate=self.boards.baud, timeout=0, write_timeout=WRITE_BUDGET_S, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BackendError(f"boards.board[{i}].port = {name!r}: cannot open: {exc}") from None
+        self.tx_fd[i] = _fileno(port)
+        if self.tx_fd[i] is not None:
+            # pyserial's posix write can raise its write timeout after the whole frame went out, and never says
+            # how much did; non-blocking, it returns what the OS took, and _write_frame waits for room itself
+            port.write_timeout = 0
         self.low_latency[i] = False
         if self.boards.low_latency:
             try:
@@ -79,17 +88,36 @@ class SerialBackend(BoardSetBackend):
             return False
         frame = encode_frame(self.board_ids[index], mtype, values)
         try:
-            port.write(frame)
-        except serial.SerialTimeoutException as exc:
-            self._send_failed(index, str(exc))
-            return False
+            sent = self._write_frame(index, port, frame)
         except (serial.SerialException, OSError) as exc:
             self._send_failed(index, str(exc), permanent=True)
             return False
+        if self.capture is not None and sent:
+            self.capture.record(self.board_ids[index], "tx", frame[:sent])  # exactly what the board may have seen
+        if sent < len(frame):
+            self._send_failed(index, f"write timeout: {sent} of {len(frame)} bytes went out")
+            return False
         self._send_ok(index)
-        if self.capture is not None:
-            self.capture.record(self.board_ids[index], "tx", frame)
         return True
+
+    def _write_frame(self, index: int, port, frame: bytes) -> int:
+        """How many bytes of `frame` went out within WRITE_BUDGET_S; the rest is given up (never sent later)."""
+        fd = self.tx_fd[index]
+        if fd is None:  # loop:// and other handlers without a descriptor: all or nothing
+            try:
+                return port.write(frame) or 0
+            except serial.SerialTimeoutException:
+                return 0  # loop:// raises before it writes anything
+        sent, deadline = 0, time.perf_counter() + WRITE_BUDGET_S
+        while sent < len(frame):
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0 or not _writable(fd, remaining):
+                break
+            try:
+                sent += port.write(frame[sent:]) or 0  # write_timeout = 0: the count of one os.write
+            except serial.SerialTimeoutException:
+                break  # not raised by a non-blocking pyserial port; if a handler does, its count is unknown
+        return sent
 
     def _receive(self, deadline: float) -> list[tuple[int, Message, float]]:
         out = self._drain()
@@ -117,8 +145,10 @@ class SerialBackend(BoardSetBackend):
             if self.capture is not None:
                 self.capture.record(self.board_ids[i], "rx", data)
             for msg in self.decoders[i].feed(data):
-                if msg.board == self.board_ids[i]:
+                if msg.board == self.board_ids[i] and msg.type in BOARD_TYPES:
                     out.append((i, msg, t_rx))
+                else:  # another board's frame or a host-side type (an echo, a second host): not a reply
+                    self.foreign_frames[i] += 1
         return out
 
     def _wait_readable(self, remaining: float) -> None:
@@ -154,4 +184,20 @@ class SerialBackend(BoardSetBackend):
         out = super().link_stats()
         for i, bid in enumerate(self.board_ids):
             out[f"board{bid}"]["garbage_bytes"] = self.decoders[i].garbage_bytes
+            out[f"board{bid}"]["foreign_frames"] = self.foreign_frames[i]
         return out
+
+
+def _fileno(port) -> int | None:
+    try:
+        return port.fileno()
+    except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
+        return None
+
+
+def _writable(fd: int, timeout_s: float) -> bool:
+    """Whether the OS has room for more bytes on `fd` within timeout_s (a bad descriptor: let write() say so)."""
+    try:
+        return bool(select.select([], [fd], [], timeout_s)[1])
+    except (OSError, ValueError):
+        return True
