@@ -55,3 +55,15 @@ def test_config_doc_shows_real_defaults_and_the_default_board_table():
     assert "`{id = 1, cylinders = [1, 2], port = ''}`; `{id = 2, cylinders = [3, 4], port = ''}`" in doc
     assert "| `boards.can.options` | dict | `{}` |" in doc
     assert "one of 'sim', 'serial', 'can', 'replay'" in doc
+
+
+def test_board_check_clauses_are_the_numbered_clauses_of_protocol_section_5():
+    import re
+
+    from hal.conformance import CLAUSE_NAMES
+
+    doc = (ROOT / "docs" / "protocol.md").read_text(encoding="utf-8")
+    section = doc[doc.index("## 5. Board behaviour") : doc.index("### Host side")]
+    numbers = [int(n) for n in re.findall(r"^(\d+)\. \*\*", section, flags=re.M)]
+    assert numbers == sorted(CLAUSE_NAMES) == list(range(1, 13))
+    assert "platformd board-check" in doc[doc.index("## 9."):]
