@@ -67,9 +67,9 @@ def hil_run(transport: str, workdir: Path, faults: dict, duration_s: float = 3.0
     return HilRun(host.returncode, summary, host_err, boards_err, workdir)
 
 
-def emulator_starved(run: HilRun, transport: str) -> bool:
+def emulator_starved(run: HilRun, transport: str, cfg=None) -> bool:
     """sim-boards itself stalled longer than the supervisor's comms window (the machine, not the link)."""
-    cfg = load_config(CONFIGS[transport])
+    cfg = cfg or CFG[transport]
     window_ms = 1e3 * cfg.safety.comms_miss_limit * cfg.period_s
     gap = re.search(r"longest loop gap ([0-9.]+) ms", run.boards_err)
     return bool(gap) and float(gap.group(1)) >= window_ms
@@ -81,18 +81,30 @@ def hil_run_with_retry(transport: str, tmp_path: Path, faults: dict, expect_faul
     A real lab runs the boards on their own hardware; here they share two busy cores with everything
     else. A wrong outcome without an emulator stall, or twice in a row, is returned as it is.
     """
-    run = hil_run(transport, tmp_path / "run1", faults, **kwargs)
-    if run.fault_names != expect_faults:
-        stall = machine_stall(run, transport)
+    return retry_once_on_stall(lambda workdir: hil_run(transport, workdir, faults, **kwargs),
+                               lambda run: run.fault_names == expect_faults, transport, tmp_path)
+
+
+def retry_once_on_stall(attempt, succeeded, transport: str, tmp_path: Path, cfg=None) -> HilRun:
+    """attempt(workdir) -> HilRun in tmp_path/run1; repeated once in tmp_path/run2 (with a warning naming the
+    stall) only when succeeded(run) is false AND machine_stall found this machine stalling a process.
+
+    cfg: the config both processes ran with (default the shipped one of the transport): its board watchdog
+    and comms window decide what counts as a stall.
+    """
+    run = attempt(tmp_path / "run1")
+    if not succeeded(run):
+        stall = machine_stall(run, transport, cfg)
         if stall:
             warnings.warn(f"HIL {transport}: {stall}; run repeated")
-            run = hil_run(transport, tmp_path / "run2", faults, **kwargs)
+            run = attempt(tmp_path / "run2")
     return run
 
 
-def machine_stall(run: HilRun, transport: str) -> str:
+def machine_stall(run: HilRun, transport: str, cfg=None) -> str:
     """Why this machine, not the code under test, may have decided the run: sim-boards' own stall, or the host's."""
-    if emulator_starved(run, transport):
+    cfg = cfg or CFG[transport]
+    if emulator_starved(run, transport, cfg):
         return f"sim-boards starved ({run.boards_err.strip().splitlines()[-1]})"
     path = Path(run.summary.get("log_path") or "")
     if not run.summary or not path.name:
@@ -100,7 +112,7 @@ def machine_stall(run: HilRun, transport: str) -> str:
     log = read_log(path if path.is_absolute() else run.workdir / path)
     starts = log.column("t") + log.column("wake_lateness_us") / 1e6
     longest = float(np.max(np.diff(starts))) if len(starts) > 1 else 0.0
-    watchdog = CFG[transport].safety.watchdog_timeout_s
+    watchdog = cfg.safety.watchdog_timeout_s
     return f"host loop stalled {1e3 * longest:.0f} ms between exchanges (board watchdog {1e3 * watchdog:.0f} ms)" if longest >= watchdog else ""
 
 
