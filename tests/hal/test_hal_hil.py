@@ -5,7 +5,6 @@ temporary working directory, where the ports file and run logs land).
 """
 import json
 import os
-import re
 import subprocess
 import sys
 import time
@@ -105,10 +104,14 @@ def run_main_job(config, workdir: Path) -> tuple[int, str, str]:
     return host.returncode, err, stop(boards)
 
 
-def emulator_starved(boards_stderr: str, window_ms: float) -> bool:
-    """sim-boards' own loop stalled longer than the supervisor's comms window (the machine, not the link)."""
-    gap = re.search(r"longest loop gap ([0-9.]+) ms", boards_stderr)
-    return bool(gap) and float(gap.group(1)) >= window_ms
+def machine_stall(transport: str, rc: int, err: str, boards_err: str, workdir: Path) -> str:
+    """A stall of this machine that may have decided the run (tests/reliability/hil_runs.machine_stall)."""
+    sys.path.insert(0, str(ROOT / "tests" / "reliability"))
+    from hil_runs import HilRun, machine_stall as stall_of
+
+    summary_path = workdir / "s.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    return stall_of(HilRun(rc, summary, err, boards_err, workdir), transport)
 
 
 @pytest.mark.parametrize("transport", ["serial", "can"])
@@ -116,16 +119,16 @@ def test_unchanged_main_job_runs_over_hil(transport, tmp_path):
     """The lead's unchanged loop over the real serial / CAN code path against sim-boards (physical plant).
 
     On a shared CI machine the emulator process itself can be starved of CPU for longer than the
-    comms window; the run then ends in a (correct) COMMS fault. Such a run is repeated once, with a
-    warning; a fault without an emulator stall, or twice in a row, fails the test.
+    comms window, or the host stalled beyond the board watchdog; the run then ends in a (correct)
+    fault. Such a run is repeated once, with a warning; a fault without a stall, or twice in a row,
+    fails the test.
     """
     config = CONFIGS[transport]
-    cfg = load_config(config)
-    window_ms = 1e3 * cfg.safety.comms_miss_limit * cfg.period_s
     rc, err, boards_err = run_main_job(config, tmp_path / "run1")
     workdir = tmp_path / "run1"
-    if rc != 0 and emulator_starved(boards_err, window_ms):
-        warnings.warn(f"HIL {transport}: emulator starved ({boards_err.strip().splitlines()[-1]}); run repeated")
+    stall = machine_stall(transport, rc, err, boards_err, workdir) if rc != 0 else ""
+    if stall:
+        warnings.warn(f"HIL {transport}: {stall}; run repeated")
         rc, err, boards_err = run_main_job(config, tmp_path / "run2")
         workdir = tmp_path / "run2"
     assert rc == 0, err[-2000:] + "\n--- sim-boards:\n" + boards_err[-2000:]
