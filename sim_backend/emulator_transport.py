@@ -3,7 +3,8 @@
 Every transport offers receive(wait_s) -> [(board_id, Message)], send(board_id, type, values, action),
 disconnect(board_id), close() and ports_entry() (what the ports file tells the host to open).
 `action` comes from the fault injector: 'ok', 'corrupt' (serial: one byte flipped; CAN: an error
-frame instead of the reply; slcan: a truncated frame) or 'garbage' (random bytes first, serial only).
+frame instead of the reply; slcan: a truncated frame) or 'garbage' (serial: random bytes first; slcan: a noise
+line first, see SLCAN_NOISE).
 """
 from __future__ import annotations
 
@@ -157,6 +158,14 @@ def decode_can(db, frame_id: int, data: bytes, board_ids: set[int]) -> tuple[int
     return board, Message(board, MsgType(code), values)
 
 
+# what a noisy adapter line looks like to python-can's slcan parser (each a different exception there)
+SLCAN_NOISE = (
+    b"t1\r",  # a short line: no dlc
+    b"t12B8ZZ00000000000000\r",  # non-hex data
+    b"\xff",  # a non-ASCII byte, glued to the next line (that line is lost with it)
+)
+
+
 class SlcanTransport:
     """The emulator acting as a serial-line CAN adapter (Lawicel/slcan ASCII) on a pty.
 
@@ -164,8 +173,9 @@ class SlcanTransport:
     delivered to the emulated boards, and the boards' frames are written back as received frames.
     """
 
-    def __init__(self, board_ids: list[int]):
+    def __init__(self, board_ids: list[int], seed: int = 0):
         self.pty = Pty()
+        self.rng = np.random.default_rng(seed)
         self.board_ids = set(board_ids)
         self.db = load_dbc()
         self.line = bytearray()
@@ -231,6 +241,8 @@ class SlcanTransport:
         data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
         if action == "corrupt":
             data = data[:-1]  # a damaged frame: the host's decoder rejects the wrong length
+        elif action == "garbage":
+            self.pty.write(SLCAN_NOISE[int(self.rng.integers(len(SLCAN_NOISE)))])
         self.pty.write(f"t{frame_id:03X}{len(data)}{data.hex().upper()}\r".encode())
 
     def disconnect(self, board_id: int) -> None:
