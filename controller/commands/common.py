@@ -144,11 +144,9 @@ def check_output_dir(path, option: str = "--out", *, inputs=(), force: bool = Fa
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UserError(f"{option} {out}: is a file, not a directory")
-    for source in inputs:
-        if source is not None and (_same_file(out, Path(source)) or out.resolve() in Path(source).resolve().parents):
-            if force:
-                raise UserError(f"{option} {out}: holds the input {source}; --force would replace files beside it: "
-                                "give another directory")
+    for source in inputs:  # an input in out itself could be one of the files --force replaces (one in out/log cannot)
+        if force and source is not None and Path(source).resolve().parent == out.resolve():
+            raise UserError(f"{option} {out}: holds the input {source}; --force could replace it: give another directory")
     if out.is_dir() and not force:
         present = sorted(p.name for p in out.iterdir())
         if present:

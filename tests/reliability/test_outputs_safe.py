@@ -234,3 +234,12 @@ def test_sigint_to_an_identify_process(tmp_path):
     assert "interrupted" in err and "Traceback" not in err
     assert not (tmp_path / "ident" / "identification.json").exists()
     assert no_temporaries(tmp_path) == []
+
+
+def test_force_never_replaces_an_input_kept_in_out(tmp_path, capsys):
+    out = tmp_path / "ident"
+    out.mkdir()
+    (out / "identification.json").write_text("{}\n")
+    code, _, err = cli(["diagnose", "--ident", LOGS / "identify-tsp.arrows", "--real", LOGS / "sim-demo.arrows",
+                        "--model", out / "identification.json", "--out", out, "--force"], capsys)
+    assert code == 2 and "holds the input" in err and (out / "identification.json").read_text() == "{}\n"
