@@ -21,6 +21,7 @@ CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit in an error frame's 
 
 
 GONE_ERRNOS = {errno.EIO, errno.ENXIO, errno.ENODEV, errno.EBADF, errno.ENETDOWN}
+GONE_MESSAGES = ("Input/output error", "device reports readiness to read but returned no data")
 
 
 def device_gone(exc: BaseException) -> bool:
@@ -29,8 +30,8 @@ def device_gone(exc: BaseException) -> bool:
     while exc is not None and seen < 8:
         if isinstance(exc, OSError) and exc.errno in GONE_ERRNOS:
             return True
-        if isinstance(exc, OSError) and exc.args and "Input/output error" in str(exc.args[0]):
-            return True  # pyserial re-raises EIO as SerialException with the message only
+        if isinstance(exc, OSError) and exc.args and any(text in str(exc.args[0]) for text in GONE_MESSAGES):
+            return True  # pyserial re-raises EIO as SerialException with the message only, and says so for a hang-up
         exc = exc.__cause__ or exc.__context__
         seen += 1
     return False
@@ -99,7 +100,7 @@ class CanBackend(BoardSetBackend):
         msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time())
         try:
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
-        except (can.CanError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever an interface raises is link trouble, never out of exchange()
             # a full tx queue or a slow adapter is a miss; a device that is gone (EIO, ENODEV...) is a disconnect
             self._send_failed(index, str(exc), permanent=device_gone(exc))
             return False
