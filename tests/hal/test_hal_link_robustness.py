@@ -14,6 +14,7 @@ import serial
 from hal.backend import BackendError, BoardNotAnswering, BoardStatus, LinkError
 from hal.can_backend import CanBackend
 from hal.protocol import FaultCode, MsgType, encode_frame, frame_length
+from hal.ports_file import write_ports_file
 from hal.raw_capture import read_serial_capture
 from hal.serial_backend import SerialBackend
 from rig.config import parse_config
@@ -306,10 +307,16 @@ def _silent_ptys(count):
     return ptys, [os.ttyname(slave) for _master, slave in ptys]
 
 
-def test_silent_board_at_open_is_a_runtime_fault_naming_board_and_port():
+@pytest.mark.parametrize("named_in", ["config", "ports file"])
+def test_silent_board_at_open_is_a_runtime_fault_naming_board_and_port(tmp_path, named_in):
     ptys, paths = _silent_ptys(3)
     table = {"boards": {"transport": "serial", "open_timeout_s": 0.2, "config_reply_timeout_s": 0.02,
                         "board": [{"id": b, "cylinders": [2 * b - 1, 2 * b], "port": paths[b - 1]} for b in (1, 2, 3)]}}
+    if named_in == "ports file":  # as `platformd sim-boards` names them (config ports then unused)
+        ports_file = write_ports_file(tmp_path / "ports.json", {"transport": "serial", "ports": {str(b): paths[b - 1] for b in (1, 2, 3)}})
+        table["boards"]["ports_file"] = str(ports_file)
+        for entry in table["boards"]["board"]:
+            entry["port"] = "/dev/not-this-one"
     try:
         with pytest.raises(BoardNotAnswering) as caught:
             SerialBackend(parse_config("", "<test>", table)).open()
