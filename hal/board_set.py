@@ -57,7 +57,7 @@ class BoardSetBackend(Backend):
         self._send_failures = [0] * N_BOARDS
         self.last_fault: list[dict | None] = [None] * N_BOARDS
         self._latched_reports: dict[int, int] = {}  # board index -> status of a latched FAULT_REPORT in this exchange
-        self.awaited: tuple[int, ...] = ()  # boards whose reply _receive is waiting for (the likely source of an undecodable frame)
+        self.awaited: set[int] | tuple[int, ...] = ()  # boards whose reply _receive waits for (the likely source of an undecodable frame)
         self.watchdog_ms = max(1, min(65535, round(cfg.safety.watchdog_timeout_s * 1000)))
         self._seq = 0
         self._opened = False
@@ -118,8 +118,8 @@ class BoardSetBackend(Backend):
         deadline = time.perf_counter() + self.boards.reply_timeout_s
         stale_seen = set()
         self._latched_reports.clear()
+        self.awaited = pending  # the live set: no allocation per receive
         while pending and time.perf_counter() < deadline:
-            self.awaited = tuple(sorted(pending))
             for i, msg, t_rx in self._receive(deadline):
                 if self._is_current_feedback(i, msg, seq):
                     if i in pending:

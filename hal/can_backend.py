@@ -148,8 +148,7 @@ class CanBackend(BoardSetBackend):
                 self._mark_disconnected(i, f"{type(exc).__name__}: {exc}")
             return True
         self.undecodable_frames += 1
-        awaited = self.awaited or (0,)
-        self.decode_errors[awaited[0]] += 1  # most likely the reply still awaited (the frame itself names no board)
+        self.decode_errors[min(self.awaited, default=0)] += 1  # most likely a reply still awaited (the frame names no board)
         self._discard_partial_line()
         if not self._recv_failure_logged:  # warn once: the loop does not log per tick
             self._recv_failure_logged = True
