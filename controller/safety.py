@@ -44,6 +44,12 @@ LATCHING = (FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFla
             | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER | FaultFlag.LIMIT_SWITCH)
 
 
+def _status_text(status: int) -> str:
+    """'status 0x03: watchdog tripped, fault latched' (names the board's own cause of a latch)."""
+    names = [flag.name.lower().replace("_", " ") for flag in BoardStatus if status & flag]
+    return f"status 0x{status:02x}: {', '.join(names) or 'no bits set'}"
+
+
 @dataclass
 class Fault:
     tick: int
@@ -183,7 +189,7 @@ class Supervisor:
              lambda b: f"{name[b]} (cylinders {', '.join(map(str, self.board_cylinders[b]))}): limit switch hit"),
             (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost ({name[b]})"),
             ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
-             lambda b: f"{name[b]} reports a latched fault (status 0x{int(fb.status[b]):02x})"),
+             lambda b: f"{name[b]} reports a latched fault ({_status_text(int(fb.status[b]))})"),
         )
         for mask, flag, message in reply_checks:
             if mask.any():

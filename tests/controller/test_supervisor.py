@@ -147,3 +147,19 @@ def test_preflight_names_time_and_leg_and_nothing_moves(monkeypatch):
     with pytest.raises(TrajectoryError):
         execute(cfg, configured_reference(cfg), realtime=False, write_log=False)
     assert opened == []
+
+
+def test_board_fault_cause_names_the_boards_own_reason():
+    class Watchdogged(MockBackend):
+        def exchange(self, cmd):
+            fb = super().exchange(cmd)
+            if self.tick > 120:  # board 2 latched its watchdog (FAULT_REPORT / FEEDBACK status 0x03)
+                fb.link[1] = LinkError.FAULT
+                fb.status[1] = 0x03
+            return fb
+    cfg = parse_config("")
+    core = ControlCore(cfg, configured_reference(cfg), None)
+    run_ticks(Watchdogged(cfg), core, None, FreeRunClock(), 400)
+    fault = core.supervisor.faults[0]
+    assert fault.flag == FaultFlag.BOARD_FAULT and fault.tick == 120
+    assert "board 2" in fault.cause and "watchdog tripped" in fault.cause and "fault latched" in fault.cause
