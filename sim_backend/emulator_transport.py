@@ -125,6 +125,9 @@ class CanBusTransport:
             frame = self.bus.recv(timeout=timeout)
             if frame is None:
                 return out
+            if frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame:
+                timeout = 0.0  # not a board message (docs/protocol.md section 4): ignored, like a board must
+                continue
             decoded = decode_can(self.db, frame.arbitration_id, bytes(frame.data), self.board_ids)
             if decoded is not None and decoded[0] not in self.unplugged and not self.bus_off:
                 out.append(decoded)

@@ -119,7 +119,7 @@ def _make_transport(cfg: RigConfig):
         raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: sim-boards emulates 'serial' or 'can' boards")
     interface = cfg.boards.can.interface
     if interface == "slcan":
-        return SlcanTransport(ids)
+        return SlcanTransport(ids, seed=cfg.boards.emulator.faults.seed)
     if interface == "virtual":
         raise UserError(
             f"{cfg.source}: boards.can.interface = 'virtual' only reaches buses in the same process; "

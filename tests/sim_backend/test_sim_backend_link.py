@@ -93,3 +93,24 @@ def test_nominal_plant_behind_the_same_backend():
     assert np.all(fb.position_m > 0.15)
     with pytest.raises(Exception):
         SimBackend(RigConfig(), faults=[{"kind": "meteor", "at_s": 1.0}])
+
+
+def test_emulated_can_boards_ignore_extended_remote_and_error_frames():
+    import can
+
+    from hal.protocol import MsgType
+    from sim_backend.emulator_transport import CanBusTransport
+
+    board_side = can.Bus(interface="virtual", channel="emu-ext-test")
+    host_side = can.Bus(interface="virtual", channel="emu-ext-test")
+    try:
+        transport = CanBusTransport(board_side, [1, 2, 3])
+        identify_b1 = 0x100 + 16 * 1 + int(MsgType.IDENTIFY)
+        host_side.send(can.Message(arbitration_id=identify_b1, is_extended_id=True, data=b"\x05"))
+        host_side.send(can.Message(arbitration_id=identify_b1, is_extended_id=False, is_remote_frame=True, dlc=1))
+        host_side.send(can.Message(arbitration_id=identify_b1, is_extended_id=False, data=b"\x06"))
+        got = transport.receive(0.05)
+        assert [(board, msg.type, msg.seq) for board, msg in got] == [(1, MsgType.IDENTIFY, 6)]
+    finally:
+        board_side.shutdown()
+        host_side.shutdown()
