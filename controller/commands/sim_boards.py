@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 
-from controller.commands.common import add_config_argument, parse_set_overrides
+from controller.commands.common import DURATION_HELP, add_config_argument, duration_seconds, parse_set_overrides
 from rig.config import RigConfig, load_config, merge_tables, parse_config
 from rig.errors import UserError
 
@@ -17,7 +17,8 @@ EMULATOR_PRIORITY = 40  # the host loop uses 50
 
 def add_arguments(parser) -> None:
     add_config_argument(parser)
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.add_argument("--duration", type=duration_seconds, metavar="S",
+                        help=f"stop after S seconds ({DURATION_HELP}; default: until Ctrl-C / SIGTERM)")
     parser.add_argument("--ports-file", metavar="PATH", help="write the device paths here (default: boards.ports_file)")
     parser.add_argument("--plant", choices=("sim", "integrator"), help="override boards.emulator.plant")
     parser.add_argument(
