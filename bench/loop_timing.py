@@ -8,12 +8,12 @@ import time
 
 import numpy as np
 
-from controller.core import ControlCore
+from controller.tick import ControlCore
 from controller.job import configure_logging, execute
 from controller.trajectory import configured_reference
 from hal import protocol
 from hal.backend import Feedback
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig import kinematics as kin
 from rig.config import parse_config
 

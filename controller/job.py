@@ -1,4 +1,4 @@
-"""A whole run: pre-flight check, backend, log writer, the tick loop, signals, and the summary (JSON and table)."""
+"""A whole run, live or offline: pre-flight check, backend, log writer, the tick loop, signals, and the summary (JSON and table)."""
 from __future__ import annotations
 
 import json
@@ -8,13 +8,14 @@ import signal
 import sys
 from dataclasses import dataclass
 
+import numpy as np
 import structlog
 
-from controller.core import ControlCore
-from controller.driver import LoopStats, StatusLine, run_ticks
+from controller.tick import ControlCore
+from controller.loop import LoopStats, StatusLine, run_ticks
 from controller.realtime import DeadlineClock, FreeRunClock, FrozenGc, enter_realtime, leave_realtime
 from controller.safety import State
-from controller.trajectory import Reference, configured_reference, preflight
+from controller.trajectory import Reference, configured_reference, move_between, preflight, reference_from_strokes
 from hal.factory import make_backend
 from rig.config import RigConfig
 
@@ -144,7 +145,7 @@ def write_summary(summary: dict, path: str) -> None:
 
 def _stop_condition(signal_flag, core: ControlCore, stop_tick: int | None):
     """Stop cause for run_ticks: a signal, or --duration reached (then the move home still runs)."""
-    from controller.core import COL
+    from controller.tick import COL
 
     def cause():
         if signal_flag():
@@ -205,3 +206,34 @@ def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: 
     result = execute(cfg, reference, duration_s=duration_s, summary_path=summary_path)
     print_summary_table(result.summary)
     return result.exit_code
+
+def run_offline(cfg: RigConfig, stroke_reference: np.ndarray | None = None, law: str | None = None, *,
+                log_dir: str | None = None, metadata: dict | None = None, realtime: bool = False,
+                status: bool = False, duration_s: float | None = None, backend_options: dict | None = None) -> RunResult:
+    """Run the configured trajectory, or a per-cylinder stroke reference (N, 6) in m at the control rate.
+
+    Returns RunResult(summary, log_path, exit_code). With log_dir the run log goes there instead of
+    the config's logging.dir.
+    """
+    if log_dir is not None:
+        from rig.config import config_from_dict, merge_tables
+
+        raw = merge_tables(cfg.raw, {"logging": {"dir": str(log_dir)}})
+        cfg = _with_raw(cfg, config_from_dict(raw, cfg.source))
+    if stroke_reference is None:
+        reference = configured_reference(cfg)
+    else:
+        reference = reference_from_strokes(cfg, stroke_reference)
+    return execute(cfg, reference, law=law, realtime=realtime, metadata=metadata, status=status,
+                   duration_s=duration_s, backend_options=backend_options)
+
+
+def _with_raw(original: RigConfig, new: RigConfig) -> RigConfig:
+    new._source = original.source
+    return new
+
+
+def mid_stroke_hold(cfg: RigConfig, seconds: float) -> np.ndarray:
+    """A stroke reference holding every cylinder at mid-stroke (a building block for identification signals)."""
+    n = int(round(seconds * cfg.controller.rate_hz))
+    return np.full((n, 6), 0.5 * cfg.cylinders.stroke_m)

@@ -22,7 +22,7 @@ from hal.backend import (
     Feedback,
     LinkError,
 )
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from hal.link_stats import BoardLinkStats
 from hal.protocol import BOARD_TIME_UNIT_US, PROTOCOL_MAJOR, FaultCode, Message, MsgType
 from rig.config import RigConfig

@@ -67,7 +67,7 @@ def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: 
     seconds = len(reference.stroke_m) / cfg.controller.rate_hz
     progress(f"playing the test signal on cylinders {','.join(map(str, cylinders))}: {reference.periods} periods of "
              f"{reference.period_samples} samples, {seconds:.0f} s of reference ({'real time' if realtime else 'as fast as the sim runs'})")
-    from controller.offline import run_offline
+    from controller.job import run_offline
 
     metadata = {"signal": cfg.identification.signal, "scm_period_samples": reference.period_samples,
                 "scm_main_lead_in_samples": reference.lead_in_samples, "identify_cylinders": list(cylinders)}

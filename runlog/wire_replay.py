@@ -2,7 +2,7 @@
 
 A ReplayPort stands in for each board's serial port (a ReplayBus for the CAN bus): the n-th frame the
 HAL writes is compared byte for byte with the n-th recorded tx frame, and releases what was received
-after it (before the next tx), which the HAL then decodes as it did live. The loop runs ControlCore through controller.driver.run_ticks
+after it (before the next tx), which the HAL then decodes as it did live. The loop runs ControlCore through controller.loop.run_ticks
 on the recorded tick numbers, so the HAL (framing, CRC, sequence numbers, feedback decoding,
 calibration) and the controller are both checked against the recording.
 
@@ -204,8 +204,8 @@ def replay_on_wire(log: RunLog, raw_path: str | Path, overrides: dict | None = N
                    stop_requested_at: int | None = None) -> WireResult:
     """Run the loop with the HAL of the log's transport on the run's raw traffic; compare frames and commands."""
     from controller.commands.replay import config_of, main_reference
-    from controller.core import ControlCore
-    from controller.driver import StatusLine, run_ticks
+    from controller.tick import ControlCore
+    from controller.loop import StatusLine, run_ticks
     from runlog.schema import COLUMN_INDEX
 
     cfg = config_of(log, overrides)

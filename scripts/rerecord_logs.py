@@ -46,7 +46,7 @@ def keep(result, out: Path, name: str) -> Path:
 
 
 def record_sim(out: Path, scratch: Path) -> list[Path]:
-    from controller.offline import run_offline
+    from controller.job import run_offline
 
     cfg = config("sim.toml", {})
     return [keep(run_offline(cfg, log_dir=str(scratch)), out, "sim-demo")]

@@ -10,7 +10,7 @@ import numpy as np
 import structlog
 
 from hal.backend import N_BOARDS, Backend, BoardStatus, Command, DioIn, DioOut, Feedback, LinkError
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import RigConfig
 from sim_backend.faults import FaultSchedule
 

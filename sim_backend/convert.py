@@ -1,4 +1,4 @@
-"""Fast (numba) counts <-> SI conversions for the plants' per-tick I/O, identical to hal.calibration.Calibration."""
+"""Fast (numba) counts <-> SI conversions for the plants' per-tick I/O, identical to rig.calibration.Calibration."""
 from __future__ import annotations
 
 import numpy as np

@@ -14,7 +14,7 @@ import numpy as np
 import structlog
 
 from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, frame_length
 from rig.config import RigConfig
 from sim_backend.emulator_faults import CrcBlindDecoder, FaultInjector

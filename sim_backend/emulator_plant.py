@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from hal.backend import N_BOARDS, DioIn
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import RigConfig
 
 SPEED_PER_VOLT_EXPAND = 0.02  # m/s per V

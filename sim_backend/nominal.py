@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import RigConfig
 from rig.errors import UserError
 from rig.ident_result import load_identification

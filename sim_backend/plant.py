@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from hal.backend import N_BOARDS, DioIn
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import RigConfig
 from rig.kinematics import Geometry, forward
 from sim_backend import kernel as K

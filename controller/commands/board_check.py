@@ -91,7 +91,7 @@ def _checked_output(path_text: str, config_path: str) -> Path:
 
 
 def _options(cfg, board_id: int, args):
-    from hal.calibration import Calibration
+    from rig.calibration import Calibration
     from hal.conformance import CheckOptions
 
     used = {b.id for b in cfg.boards.board}

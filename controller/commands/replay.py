@@ -120,7 +120,7 @@ def parse_overrides(items: list[str]) -> dict:
 
 def replay(log: RunLog, overrides: dict | None = None) -> ReplayResult:
     """Feed every recorded row's feedback to a fresh ControlCore and compare its valve commands with the log's."""
-    from controller.core import ControlCore
+    from controller.tick import ControlCore
     from controller.safety import State
 
     if log.source_format != "arrow":

@@ -90,7 +90,7 @@ def dac_volts(log, cylinders) -> np.ndarray | None:
     if not config or not all(has(f"dac_{c}") for c in cylinders):
         return None
     try:
-        from hal.calibration import Calibration
+        from rig.calibration import Calibration
         from rig.config import CylindersSection
 
         calibration = Calibration(CylindersSection.model_validate(config.get("cylinders", {})))

@@ -2,7 +2,7 @@
 import numpy as np
 
 from hal.backend import Backend, Command, DioIn, DioOut, Feedback, LinkError
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 
 WN_E, ZETA_E, WN_R, ZETA_R, KP = 15.4, 0.7, 13.2, 0.8, 25.0
 _REPLIED = (LinkError.OK, LinkError.FAULT)

@@ -8,8 +8,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from mock_backend import MockBackend  # noqa: E402
 
-from controller.core import COL, ControlCore  # noqa: E402
-from controller.driver import run_ticks  # noqa: E402
+from controller.tick import COL, ControlCore  # noqa: E402
+from controller.loop import run_ticks  # noqa: E402
 from controller.job import execute  # noqa: E402
 from controller.realtime import FreeRunClock  # noqa: E402
 from controller.safety import LATCHING, FaultFlag, State  # noqa: E402
@@ -125,7 +125,7 @@ def test_sim_rod_driven_into_its_end_stop_trips_the_limit_switch(tmp_path):
     sys.path.insert(0, str(ROOT / "tests" / "reliability"))
     from test_faults_sim import TracedPlant, sim_config
 
-    from controller.offline import run_offline
+    from controller.job import run_offline
 
     cfg = sim_config({"kind": "frozen_sensor", "at_s": 1.5, "cylinder": 2},
                      {"safety": {"lvdt_frozen_ticks": 100000, "lvdt_frozen_travel_m": 5.0}})

@@ -8,8 +8,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from mock_backend import MockBackend  # noqa: E402
 
-from controller.core import COL, SPAN, ControlCore  # noqa: E402
-from controller.driver import run_ticks  # noqa: E402
+from controller.tick import COL, SPAN, ControlCore  # noqa: E402
+from controller.loop import run_ticks  # noqa: E402
 from controller.realtime import FreeRunClock  # noqa: E402
 from controller.safety import FaultFlag, State  # noqa: E402
 from controller.trajectory import configured_reference  # noqa: E402

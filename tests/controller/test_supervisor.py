@@ -8,8 +8,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from mock_backend import MockBackend  # noqa: E402
 
-from controller.core import ControlCore  # noqa: E402
-from controller.driver import run_ticks  # noqa: E402
+from controller.tick import ControlCore  # noqa: E402
+from controller.loop import run_ticks  # noqa: E402
 from controller.job import execute  # noqa: E402
 from controller.realtime import FreeRunClock  # noqa: E402
 from controller.safety import FaultFlag, State  # noqa: E402

@@ -85,7 +85,7 @@ def test_outputs_have_the_issue_keys_and_the_patch_reproduces_the_rig(diagnosed,
     # the clean sim with the patch merged must track like the rig did on the held-out trajectory
     import tomllib
 
-    from controller.offline import run_offline
+    from controller.job import run_offline
     from identification.diagnosis.data import from_runlog
     from identification.diagnosis.scenarios import quiet_stdout
     from rig.config import merge_tables, parse_config

@@ -4,7 +4,7 @@ import io
 
 import pytest
 
-from controller.offline import run_offline
+from controller.job import run_offline
 from identification.estimate import identify_record
 from identification.session import arrays_from_log, build_reference
 from rig.config import parse_config

@@ -19,8 +19,8 @@ from fault_checks import (  # noqa: E402
 )
 
 from controller.cli import main  # noqa: E402
-from controller.core import ControlCore  # noqa: E402
-from controller.offline import run_offline  # noqa: E402
+from controller.tick import ControlCore  # noqa: E402
+from controller.job import run_offline  # noqa: E402
 from controller.safety import State  # noqa: E402
 from controller.trajectory import configured_reference  # noqa: E402
 from hal.backend import BoardStatus, Command, DioIn  # noqa: E402

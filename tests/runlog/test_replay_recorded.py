@@ -7,12 +7,12 @@ import pytest
 
 from controller.cli import main
 from controller.commands.replay import replay
-from controller.core import ControlCore
-from controller.driver import StatusLine, run_ticks
+from controller.tick import ControlCore
+from controller.loop import StatusLine, run_ticks
 from controller.realtime import FreeRunClock
 from controller.trajectory import configured_reference, reference_from_strokes
 from hal.backend import Backend, DioIn, DioOut, Feedback, LinkError
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import parse_config
 from runlog.reader import read_log
 from runlog.writer import open_run_log

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.commands.replay import replay
-from controller.offline import run_offline
+from controller.job import run_offline
 from rig.config import load_config, merge_tables, parse_config
 from runlog.reader import read_log
 

@@ -7,7 +7,7 @@ from controller.laws import VelocityEstimator, make_law
 from controller.safety import State, Supervisor
 from controller.trajectory import Reference, move_between
 from hal.backend import Command, DioOut, Feedback
-from hal.calibration import Calibration
+from rig.calibration import Calibration
 from rig.config import RigConfig
 from runlog.schema import COLUMN_INDEX, SEGMENTS, TICK_COLUMNS
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import structlog
 
-from controller.core import COL, SPAN, ControlCore
+from controller.tick import COL, SPAN, ControlCore
 from controller.safety import State
 from hal.backend import Backend, Command
 
