@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from identification.estimate import identify_record  # noqa: E402
-from identification.session import arrays_from_log, build_reference  # noqa: E402
+from identification.from_log import arrays_from_log  # noqa: E402
+from identification.rig_signal import build_reference  # noqa: E402
 from identification.synthetic import simulate_nominal_rig  # noqa: E402
 from rig.config import load_config  # noqa: E402
 
@@ -121,7 +122,7 @@ def quiet_loop_events() -> None:
 
 def run_platform(cfg_path: Path, friction: bool) -> dict:
     """`platformd identify` on the full simulated platform, with the shipped seal friction or without any effect."""
-    from identification.session import run_identify
+    from controller.identify_job import run_identify
     from rig.config import parse_config
 
     shipped = load_config(cfg_path)

@@ -54,7 +54,7 @@ def record_sim(out: Path, scratch: Path) -> list[Path]:
 
 def record_identify(out: Path, scratch: Path) -> list[Path]:
     """`platformd identify` on the sim with a short TSP (two periods of 256 samples); keeps its run log."""
-    from identification.session import run_identify
+    from controller.identify_job import run_identify
 
     short_signal = {"identification": {"length_samples": 256, "periods": 2, "lead_in_s": 0.3, "amplitude_m": 0.01,
                                        "band_hz": [0.5, 8.0]}}

@@ -37,7 +37,7 @@ def default_out() -> Path:
 
 
 def run(args) -> int:
-    from identification.session import IdentifyInterrupted
+    from controller.identify_job import IdentifyInterrupted
 
     try:
         return identify(args)
@@ -47,7 +47,8 @@ def run(args) -> int:
 
 
 def identify(args) -> int:
-    from identification.session import RESULT_FILE, identify_from_log, run_identify
+    from controller.identify_job import run_identify
+    from identification.from_log import RESULT_FILE, identify_from_log
 
     cylinders = parse_cylinders(args.cylinders)
     out = Path(args.out) if args.out else default_out()

@@ -95,7 +95,7 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
     With keep_logs_in the run logs stay there (ident/, run/, holdout/) and metadata['path'] names each.
     """
     from controller.job import run_offline
-    from identification.session import build_reference
+    from identification.rig_signal import build_reference
     from rig.config import load_config, merge_tables, parse_config
     from runlog.reader import read_log
 

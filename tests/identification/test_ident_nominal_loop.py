@@ -6,7 +6,8 @@ import pytest
 
 from controller.job import run_offline
 from identification.estimate import identify_record
-from identification.session import arrays_from_log, build_reference
+from identification.from_log import arrays_from_log
+from identification.rig_signal import build_reference
 from rig.config import parse_config
 from sim_backend.nominal import NominalPlant
 

@@ -192,7 +192,7 @@ def interrupt_at_exchange(monkeypatch, number: int) -> None:
 
 
 def identify_ticks(config: Path) -> int:
-    from identification.session import build_reference
+    from identification.rig_signal import build_reference
     from rig.config import load_config
 
     return len(build_reference(load_config(config), (1, 2, 3, 4, 5, 6)).stroke_m)

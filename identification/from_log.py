@@ -1,7 +1,8 @@
-"""Identify mode end to end: play the test signal through the normal loop, or take a recorded log, estimate, write DIR.
+"""Identification from a recorded log: cut the played test signal out of a run log or CSV, estimate, write DIR.
 
 Outputs in DIR: identification.json (format of issue #7, read by `platformd gains` and the sim's
-nominal model) and report.html with its PNGs. Progress goes to stderr.
+nominal model) and report.html with its PNGs. Progress goes to stderr. Playing the test signal
+(identify-as-a-job) is the controller's: controller/identify_job.py.
 """
 from __future__ import annotations
 
@@ -15,9 +16,8 @@ import numpy as np
 import structlog
 
 from identification.estimate import identify_record, law_mismatch_v, result_document
-from identification.signals import IdentifyReference, SignalSpec, identify_reference
 from rig.config import RigConfig
-from rig.errors import RuntimeFault, UserError
+from rig.errors import UserError
 
 SEGMENT_MAIN = 2
 RESULT_FILE = "identification.json"
@@ -28,68 +28,14 @@ class IdentifyError(UserError):
     """The log or the options cannot give an identification."""
 
 
-class IdentifyInterrupted(Exception):
-    """The test signal was stopped by a signal (SIGINT/SIGTERM) before it was played out: nothing was estimated."""
-
-    exit_code = 130
-
-
 def progress(message: str) -> None:
+    """One `identify: ...` progress line on stderr."""
     print(f"identify: {message}", file=sys.stderr, flush=True)
 
 
-def signal_spec(cfg: RigConfig) -> SignalSpec:
-    ident = cfg.identification
-    return SignalSpec(rate_hz=cfg.controller.rate_hz, length_samples=ident.length_samples, sweep_samples=ident.sweep_length,
-                      band_hz=tuple(ident.band_hz), amplitude_m=ident.amplitude_m,
-                      velocity_limit_m_per_s=cfg.safety.velocity_limit_m_per_s,
-                      acceleration_limit_m_per_s2=cfg.safety.acceleration_limit_m_per_s2,
-                      limit_margin=ident.limit_margin, kind=ident.signal, seed=ident.seed)
-
-
-def build_reference(cfg: RigConfig, cylinders: tuple[int, ...]) -> IdentifyReference:
-    """Mid-stroke hold, the periods on the selected cylinders (others held), a final hold; the loop's approach move gets there."""
-    mid = 0.5 * cfg.cylinders.stroke_m
-    spec = signal_spec(cfg)
-    room = min(mid - cfg.safety.stroke_margin_m, cfg.cylinders.stroke_m - cfg.safety.stroke_margin_m - mid)
-    if cfg.identification.amplitude_m >= room:
-        raise IdentifyError(f"identification.amplitude_m = {cfg.identification.amplitude_m} m does not fit the stroke about "
-                            f"mid-stroke inside the safety margins (at most {room:.4f} m)")
-    return identify_reference(spec, np.full(6, mid), mid, cylinders, cfg.identification.periods,
-                              cfg.identification.lead_in_s, cfg.safety.home_speed_m_per_s)
-
-
-def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: str, results_dir: Path | None = None) -> dict:
-    """Play the test signal under P control on the configured backend (run log in out/log), then estimate from
-    the run log into results_dir (default out; the command stages the results there and moves them in whole)."""
-    reference = build_reference(cfg, cylinders)
-    realtime = cfg.boards.transport != "sim"
-    seconds = len(reference.stroke_m) / cfg.controller.rate_hz
-    progress(f"playing the test signal on cylinders {','.join(map(str, cylinders))}: {reference.periods} periods of "
-             f"{reference.period_samples} samples, {seconds:.0f} s of reference ({'real time' if realtime else 'as fast as the sim runs'})")
-    from controller.job import run_offline
-
-    metadata = {"signal": cfg.identification.signal, "scm_period_samples": reference.period_samples,
-                "scm_main_lead_in_samples": reference.lead_in_samples, "identify_cylinders": list(cylinders)}
-    started = time.perf_counter()
-    result = run_offline(cfg, stroke_reference=reference.stroke_m, law="p", log_dir=str(out / "log"), metadata=metadata,
-                         realtime=realtime, status=realtime)
-    progress(f"run finished in {time.perf_counter() - started:.1f} s, log {result.log_path}")
-    stopped = [t for t in result.summary.get("transitions", []) if t["cause"] == "signal"]
-    if stopped:
-        played = stopped[0]["tick"] / cfg.controller.rate_hz
-        raise IdentifyInterrupted(f"identify interrupted by a signal after {played:.1f} s of the run (test signal "
-                                  f"{seconds:.0f} s): nothing estimated, no identification.json written to {out}; "
-                                  f"the interrupted run's log is kept: {result.log_path}")
-    if result.exit_code != 0:
-        faults = "; ".join(str(f) for f in result.summary.get("faults", [])) or result.summary.get("final_state", "?")
-        raise RuntimeFault(f"identify run ended in FAULT ({faults}); log: {result.log_path}")
-    return identify_from_log(result.log_path, results_dir or out, cfg, method, cylinders)
-
-
 @dataclass
-class LogArrays:
-    """What the estimators need from a log, cut to the identification part."""
+class ExcitedSegment:
+    """The played test signal's rows (main segment) of the chosen cylinders, (n, c) layout, with Kp and timing from the log."""
 
     t: np.ndarray
     ref: np.ndarray  # (n, c)
@@ -104,7 +50,7 @@ class LogArrays:
     valid: np.ndarray | None = None  # (n, c) fresh samples
 
 
-def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | None) -> LogArrays:
+def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | None) -> ExcitedSegment:
     """Read a run log or CSV log; pick the excited cylinders; take Kp and timing from the log (config as fallback)."""
     from runlog.reader import read_log
 
@@ -141,7 +87,7 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
     ref = np.column_stack([log.ref(c)[rows] for c in chosen])
     pos = np.column_stack([log.pos(c)[rows] for c in chosen])
     u = np.column_stack([log.u(c)[rows] for c in chosen]) if all(log.has(f"u_{c}") for c in chosen) else None
-    return LogArrays(t, ref, pos, u, chosen, float(kp), log.command_delay_ticks,
+    return ExcitedSegment(t, ref, pos, u, chosen, float(kp), log.command_delay_ticks,
                      None if period is None else int(period), None if lead_in is None else int(lead_in), str(log.path),
                      fresh_samples(log, chosen, rows, cfg))
 
