@@ -1,0 +1,340 @@
+"""A rig stand-in written apart from sim_backend: six P-controlled cylinders logged as another lab's DAQ would.
+
+Nothing here imports the project. It has its own integrator (semi-implicit Euler at 0.5 ms), its own
+Stewart geometry and rigid-body model, its own effects written from their physics, and writes the
+minimal CSV interchange file (t, ref_i, pos_i, u_i; no metadata). What it lets a test choose:
+
+- timing: the logging loop samples pos_k, computes u_k = Kp (ref_k - pos_k) and the command takes effect
+  `convention` ticks later (0: in the same sample, 1: the next, as the project's loop), plus an optional
+  transport delay in seconds on some legs (a real `delay` effect, not timing);
+- coupling: independent legs (a test stand of single cylinders), or a rigid platform whose inertia and
+  weight couple the legs (own joint layout, payload mass and an off-centre centre of mass);
+- sensors: 12-bit LVDT over the stroke with Gaussian noise before the converter;
+- one or more effects per leg: friction (Coulomb with a Stribeck bump), valve dead-band, second-order
+  spool, oil compressibility (a first-order lag of the cylinder force), valve saturation, sensor play
+  and a constant load force.
+
+Leg law (per direction d, chosen by the rod's velocity, by the effective command while nearly at rest):
+force = K_d u_eff - C_d l' (+ effects). Independent legs: l'' = force / M_d with Table 3's (M_TL, C_TL)
+and K_d from wn_d^2 M_d / Kp, so the P loop has the paper's (wn, zeta) exactly. Rigid platform: the
+legs' own masses plus the body, M(q) q'' = J^T force + gravity wrench (small-angle pose, velocity
+products neglected), with the legs' static force at the start pose held by the hydraulics, so a moved
+or tilted platform pulls on the legs (gravity stiffness) and each leg's motion drags the others.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+G = 9.81
+STROKE_M = 0.3
+MID_M = 0.15
+KP = 25.0
+RATE_HZ = 100
+SUBSTEPS = 20
+U_MAX_V = 10.0
+
+# Table 3 of Park & Lee 2002, (wn rad/s, zeta, M_TL kg) per cylinder, expansion then retraction
+TABLE3 = (
+    ((15.4, 0.7, 92.6), (13.2, 0.8, 90.4)),
+    ((15.2, 0.7, 95.1), (13.0, 0.8, 93.2)),
+    ((15.2, 0.7, 95.1), (13.2, 0.8, 90.4)),
+    ((15.4, 0.7, 92.6), (13.4, 0.8, 87.8)),
+    ((15.6, 0.7, 90.2), (13.4, 0.8, 87.8)),
+    ((15.2, 0.7, 95.1), (13.0, 0.8, 93.2)),
+)
+
+EFFECT_NAMES = ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash",
+                "load_bias")
+
+
+@dataclass
+class Effects:
+    """Per-leg effect parameters (zero: absent). Forces in N, commands in V, times in s, lengths in m."""
+
+    coulomb_n: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    stribeck_extra_n: np.ndarray = field(default_factory=lambda: np.zeros(6))  # breakaway minus Coulomb
+    deadband_v: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    spool_wn_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    spool_zeta: np.ndarray = field(default_factory=lambda: np.full(6, 0.7))
+    transport_delay_s: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    force_lag_s: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    saturation_v: np.ndarray = field(default_factory=lambda: np.full(6, U_MAX_V))
+    play_m: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    load_n: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+
+@dataclass
+class Platform:
+    """A rigid top and payload on a Stewart layout of its own (not config/sim.toml's)."""
+
+    base_radius_m: float = 0.82
+    top_radius_m: float = 0.47
+    base_half_spread_deg: float = 11.0
+    top_half_spread_deg: float = 23.0
+    height_m: float = 0.95  # top joint plane above the base joint plane at the start pose
+    top_mass_kg: float = 85.0
+    payload_kg: float = 180.0
+    payload_offset_m: tuple[float, float, float] = (0.12, -0.07, 0.25)  # payload centre from the top's centre
+    leg_mass_kg: float = 22.0  # moving mass of each rod and piston, along its axis
+
+    def joints(self) -> tuple[np.ndarray, np.ndarray]:
+        base, top = np.zeros((6, 3)), np.zeros((6, 3))
+        for pair in range(3):
+            centre_b = math.radians(120 * pair)
+            for k, sign in enumerate((-1, 1)):
+                leg = 2 * pair + k
+                ab = centre_b + sign * math.radians(self.base_half_spread_deg)
+                # each leg leans towards the top pair beside its base pair (top pairs sit at 60, 180, 300 deg)
+                at = centre_b + sign * math.radians(60 - self.top_half_spread_deg)
+                base[leg] = (self.base_radius_m * math.cos(ab), self.base_radius_m * math.sin(ab), 0.0)
+                top[leg] = (self.top_radius_m * math.cos(at), self.top_radius_m * math.sin(at), 0.0)
+        return base, top
+
+    def body(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Mass, centre of mass in the top frame, and inertia about it (top plate a disc, payload a block)."""
+        m_top, m_pay = self.top_mass_kg, self.payload_kg
+        mass = m_top + m_pay
+        offset = np.array(self.payload_offset_m)
+        com = m_pay * offset / mass
+        r = self.top_radius_m
+        inertia = np.diag([m_top * r * r / 4, m_top * r * r / 4, m_top * r * r / 2])
+        inertia = inertia + np.diag([m_pay * 0.3 ** 2 / 6] * 3)  # a 0.3 m cube of payload
+        for m, p in ((m_top, -com), (m_pay, offset - com)):  # parallel axes to the common centre
+            inertia = inertia + m * (np.dot(p, p) * np.eye(3) - np.outer(p, p))
+        return mass, com, inertia
+
+
+@dataclass
+class StandIn:
+    """One rig stand-in: timing convention, coupling, sensors, effects, noise seed."""
+
+    convention: int = 0
+    coupled: bool = False
+    platform: Platform = field(default_factory=Platform)
+    effects: Effects = field(default_factory=Effects)
+    noise_m: float = 20e-6
+    adc_bits: int = 12
+    seed: int = 0
+
+    def leg_laws(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """K_d (N/V), C_d (N s/m), M_d (kg) per leg and direction [leg, 0 expansion / 1 retraction]."""
+        k, c, m = np.zeros((6, 2)), np.zeros((6, 2)), np.zeros((6, 2))
+        for leg, directions in enumerate(TABLE3):
+            for d, (wn, zeta, mass) in enumerate(directions):
+                k[leg, d] = wn * wn * mass / KP
+                c[leg, d] = 2 * zeta * wn * mass
+                m[leg, d] = mass
+        return k, c, m
+
+    def truth(self) -> dict:
+        """The (wn, zeta) an estimator should find per leg and direction (independent legs: Table 3)."""
+        return {leg + 1: {"expansion": TABLE3[leg][0][:2], "retraction": TABLE3[leg][1][:2]} for leg in range(6)}
+
+    def run(self, reference_m: np.ndarray) -> dict[str, np.ndarray]:
+        """Play a (N, 6) stroke reference at 100 Hz under the P loop; t, ref, pos (measured), u per tick."""
+        reference_m = np.ascontiguousarray(reference_m, dtype=np.float64)
+        k, c, m = self.leg_laws()
+        e = self.effects
+        effect_rows = np.ascontiguousarray(np.vstack([
+            e.coulomb_n, e.stribeck_extra_n, e.deadband_v, e.spool_wn_rad_s, e.spool_zeta, e.transport_delay_s,
+            e.force_lag_s, e.saturation_v, e.play_m, e.load_n]), dtype=np.float64)
+        rng = np.random.default_rng(self.seed)
+        noise = rng.normal(0.0, self.noise_m, reference_m.shape)
+        base, top = self.platform.joints()
+        mass, com, inertia = self.platform.body()
+        pos, u = _simulate(reference_m, noise, k, c, m, effect_rows, int(self.convention), bool(self.coupled),
+                           base, top, self.platform.height_m, mass, com, inertia, self.platform.leg_mass_kg,
+                           2 ** self.adc_bits - 1)
+        t = np.arange(len(reference_m)) / RATE_HZ
+        return {"t": t, "ref": reference_m, "pos": pos, "u": u}
+
+
+def write_csv(path, run: dict[str, np.ndarray]) -> None:
+    """The interchange CSV with the required columns only: no metadata lines, nothing stated."""
+    header = ["t"] + [f"{name}_{leg + 1}" for leg in range(6) for name in ("ref", "pos", "u")]
+    cols = [run["t"]] + [run[name][:, leg] for leg in range(6) for name in ("ref", "pos", "u")]
+    rows = np.column_stack(cols)
+    with open(path, "w") as f:
+        f.write(",".join(header) + "\n")
+        for row in rows:
+            f.write(",".join(repr(float(x)) for x in row) + "\n")
+
+
+# --- references a lab might play ------------------------------------------------------------------
+def periodic_test_signal(seconds_per_period: float = 4.0, periods: int = 6, amplitude_m: float = 0.012,
+                         band_hz: tuple[float, float] = (0.25, 4.0), legs: tuple[int, ...] = tuple(range(6)),
+                         lead_in_s: float = 2.0, seed: int = 1) -> np.ndarray:
+    """An odd random-phase multisine per leg (each leg its own phases), held at mid-stroke before and after."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds_per_period * RATE_HZ))
+    t = np.arange(n) / RATE_HZ
+    f0 = 1.0 / seconds_per_period
+    harmonics = [h for h in range(1, n // 2) if h % 2 == 1 and band_hz[0] <= h * f0 <= band_hz[1]]
+    lead = int(round(lead_in_s * RATE_HZ))
+    out = np.full((lead + n * periods + RATE_HZ, 6), MID_M)
+    for leg in legs:
+        phases = rng.uniform(0, 2 * np.pi, len(harmonics))
+        wave = sum(np.sin(2 * np.pi * h * f0 * t + p) for h, p in zip(harmonics, phases))
+        wave = amplitude_m * wave / np.max(np.abs(wave))
+        out[lead:lead + n * periods, leg] = MID_M + np.tile(wave, periods)
+    return out
+
+
+def motion_run(seconds: float = 60.0, amplitude_m: float = 0.035, seed: int = 2) -> np.ndarray:
+    """Smooth six-DOF-like motion: each leg a different sum of slow sines, faded in and out."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds * RATE_HZ))
+    t = np.arange(n) / RATE_HZ
+    out = np.full((n, 6), MID_M)
+    common = np.sin(2 * np.pi * 0.23 * t + rng.uniform(0, 6.3))
+    fade = np.clip(np.minimum(t, t[-1] - t) / 2.0, 0.0, 1.0) ** 2
+    for leg in range(6):
+        freqs = rng.uniform(0.15, 1.6, 3)
+        amps = rng.uniform(0.3, 1.0, 3)
+        wave = sum(a * np.sin(2 * np.pi * f * t + rng.uniform(0, 6.3)) for a, f in zip(amps, freqs))
+        wave = 0.6 * wave / np.max(np.abs(wave)) + 0.4 * common
+        out[:, leg] = MID_M + amplitude_m * fade * wave
+    return out
+
+
+# --- the integrator ---------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _rotation(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+    r = np.empty((3, 3))
+    r[0, 0] = cy * cp
+    r[0, 1] = cy * sp * sr - sy * cr
+    r[0, 2] = cy * sp * cr + sy * sr
+    r[1, 0] = sy * cp
+    r[1, 1] = sy * sp * sr + cy * cr
+    r[1, 2] = sy * sp * cr - cy * sr
+    r[2, 0] = -sp
+    r[2, 1] = cp * sr
+    r[2, 2] = cp * cr
+    return r
+
+
+@numba.njit(cache=True)
+def _legs(q, base, top, height):
+    """Leg lengths and the Jacobian rows [n_i, (R t_i) x n_i] at pose q (small-angle rates)."""
+    r = _rotation(q[3], q[4], q[5])
+    lengths = np.empty(6)
+    jac = np.empty((6, 6))
+    for i in range(6):
+        arm = r @ top[i]
+        v = np.array([q[0], q[1], q[2] + height]) + arm - base[i]
+        length = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        n = v / length
+        lengths[i] = length
+        jac[i, :3] = n
+        jac[i, 3] = arm[1] * n[2] - arm[2] * n[1]
+        jac[i, 4] = arm[2] * n[0] - arm[0] * n[2]
+        jac[i, 5] = arm[0] * n[1] - arm[1] * n[0]
+    return lengths, jac, r
+
+
+@numba.njit(cache=True)
+def _body_mass(mass, com_world, inertia_world):
+    m = np.zeros((6, 6))
+    cx = np.array([[0.0, -com_world[2], com_world[1]], [com_world[2], 0.0, -com_world[0]],
+                   [-com_world[1], com_world[0], 0.0]])
+    for i in range(3):
+        m[i, i] = mass
+    m[:3, 3:] = -mass * cx
+    m[3:, :3] = mass * cx
+    m[3:, 3:] = inertia_world - mass * (cx @ cx)
+    return m
+
+
+@numba.njit(cache=True)
+def _gravity_wrench(mass, com_world):
+    w = np.zeros(6)
+    w[2] = -mass * G
+    w[3] = com_world[1] * w[2]
+    w[4] = -com_world[0] * w[2]
+    return w
+
+
+@numba.njit(cache=True)
+def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, mass, com, inertia, leg_mass, full_scale):
+    n_ticks = ref.shape[0]
+    dt = 1.0 / (RATE_HZ * SUBSTEPS)
+    coulomb, stribeck, deadband, spool_wn, spool_zeta = fx[0], fx[1], fx[2], fx[3], fx[4]
+    delay, lag, sat, play, load = fx[5], fx[6], fx[7], fx[8], fx[9]
+    pos_log = np.empty((n_ticks, 6))
+    u_log = np.zeros((n_ticks, 6))
+    x = np.full(6, MID_M)  # rod strokes
+    v = np.zeros(6)
+    sensed = x.copy()  # the LVDT core behind any play
+    spool = np.zeros(6)
+    spool_rate = np.zeros(6)
+    force_state = np.zeros(6)
+    q = np.zeros(6)
+    qd = np.zeros(6)
+    hold = np.zeros(6)
+    l_min = np.zeros(6)
+    if coupled:
+        lengths, jac, r = _legs(q, base, top, height)
+        l_min = lengths - MID_M
+        com_w = r @ com
+        hold = np.linalg.solve(jac.T, -_gravity_wrench(mass, com_w))  # the hydraulics hold the start pose
+    for tick in range(n_ticks):
+        for leg in range(6):
+            counts = round((sensed[leg] + noise[tick, leg]) / STROKE_M * full_scale)
+            counts = min(max(counts, 0), full_scale)
+            pos_log[tick, leg] = counts * STROKE_M / full_scale
+            u_log[tick, leg] = min(max(KP * (ref[tick, leg] - pos_log[tick, leg]), -U_MAX_V), U_MAX_V)
+        for sub in range(SUBSTEPS):
+            t_now = (tick * SUBSTEPS + sub) * dt
+            force = np.zeros(6)
+            for leg in range(6):
+                # the command in force now: computed `convention` ticks earlier, and `delay` seconds later still
+                k_cmd = int(math.floor((t_now - delay[leg]) * RATE_HZ + 1e-9)) - convention
+                u_cmd = u_log[k_cmd, leg] if 0 <= k_cmd <= tick else 0.0
+                if spool_wn[leg] > 0:
+                    w = spool_wn[leg]
+                    spool_rate[leg] += dt * (w * w * (u_cmd - spool[leg]) - 2 * spool_zeta[leg] * w * spool_rate[leg])
+                    spool[leg] += dt * spool_rate[leg]
+                else:
+                    spool[leg] = u_cmd
+                u_eff = min(max(spool[leg], -sat[leg]), sat[leg])
+                if deadband[leg] > 0:
+                    u_eff = u_eff - deadband[leg] if u_eff > deadband[leg] else (
+                        u_eff + deadband[leg] if u_eff < -deadband[leg] else 0.0)
+                d = 0 if (v[leg] > 1e-3 or (abs(v[leg]) <= 1e-3 and u_eff >= 0)) else 1
+                drive = k[leg, d] * u_eff - c[leg, d] * v[leg]
+                if lag[leg] > 0:  # oil compressibility: the chamber pressures build with a time constant
+                    force_state[leg] += dt * (drive - force_state[leg]) / lag[leg]
+                    drive = force_state[leg]
+                friction = 0.0
+                if coulomb[leg] > 0 or stribeck[leg] > 0:
+                    s = math.tanh(v[leg] / 0.004)
+                    friction = -(coulomb[leg] + stribeck[leg] * math.exp(-(v[leg] / 0.01) ** 2)) * s
+                force[leg] = drive + friction + load[leg]
+                if not coupled:
+                    mass_leg = m[leg, d]
+                    v[leg] += dt * force[leg] / mass_leg
+            if coupled:
+                lengths, jac, r = _legs(q, base, top, height)
+                com_w = r @ com
+                inertia_w = r @ inertia @ r.T
+                mm = _body_mass(mass, com_w, inertia_w) + leg_mass * (jac.T @ jac)
+                wrench = jac.T @ (force + hold) + _gravity_wrench(mass, com_w)
+                qd += dt * np.linalg.solve(mm, wrench)
+                q += dt * qd
+                lengths, jac, r = _legs(q, base, top, height)
+                x = lengths - l_min
+                v = jac @ qd
+            else:
+                x += dt * v
+            for leg in range(6):
+                half = 0.5 * play[leg]
+                if x[leg] - sensed[leg] > half:
+                    sensed[leg] = x[leg] - half
+                elif sensed[leg] - x[leg] > half:
+                    sensed[leg] = x[leg] + half
+    return pos_log, u_log
