@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from controller.realtime import enter_realtime, leave_realtime  # noqa: E402
 from hal.backend import Command, DioOut, LinkError  # noqa: E402
-from hal.factory import make_backend  # noqa: E402
+from controller.backends import make_backend  # noqa: E402
 from hal.protocol import MsgType, frame_length  # noqa: E402
 from rig.config import load_config  # noqa: E402
 

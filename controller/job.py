@@ -11,12 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 import structlog
 
-from controller.tick import ControlCore
+from controller.backends import make_backend, tick_clock
 from controller.loop import LoopStats, StatusLine, run_ticks
-from controller.realtime import DeadlineClock, FreeRunClock, FrozenGc, enter_realtime, leave_realtime
+from controller.realtime import FrozenGc, enter_realtime, leave_realtime
 from controller.safety import State
+from controller.tick import ControlCore
 from controller.trajectory import Reference, configured_reference, move_between, preflight, reference_from_strokes
-from hal.factory import make_backend
 from rig.config import RigConfig
 
 log = structlog.get_logger("controller.job")
@@ -98,8 +98,7 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
         writer = open_run_log(cfg, controller=law_name, **(metadata or {}))
         print(f"log: {writer.path}", flush=True)
         raw_path = raw_traffic_path(writer.path, cfg.boards.transport) if cfg.logging.raw_traffic else None
-        if raw_path is not None and getattr(backend, "raw_log_path", "") is None:  # [logging] raw_traffic = true
-            backend.raw_log_path = str(raw_path)
+        if raw_path is not None and backend.record_raw_traffic_to(str(raw_path)):  # [logging] raw_traffic = true
             print(f"raw traffic: {raw_path}", flush=True)
     achieved = {}
     stats = LoopStats(1)
@@ -112,9 +111,7 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
                 achieved = enter_realtime(cfg.controller.cpu)
             try:
                 with FrozenGc():  # the clock starts after the collection, so tick 0 is on time
-                    clock = DeadlineClock(cfg.period_s) if realtime else FreeRunClock()
-                    if hasattr(backend, "tick_clock"):  # a replay follows the tick grid it was recorded on
-                        clock = backend.tick_clock()
+                    clock = tick_clock(backend, cfg.period_s, realtime)
                     stats = run_ticks(backend, core, writer, clock, max_ticks, _stop_condition(stop, core, stop_tick),
                                       StatusLine(status))
             finally:
@@ -133,7 +130,7 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
 
 def write_summary(summary: dict, path: str) -> None:
     """The summary JSON, whole or not at all; a path that fails now (checked before the run) still leaves it on stdout."""
-    from controller.commands.common import write_text_atomic
+    from controller.outputs import write_text_atomic
 
     text = json.dumps(summary, indent=2) + "\n"
     try:

@@ -114,6 +114,17 @@ class Backend(ABC):
     def clear_faults(self) -> None:
         """Ask every board to clear its latched fault (explicit recovery)."""
 
+    def record_raw_traffic_to(self, path: str) -> bool:
+        """Record every frame that crosses the wire into `path` from open() on; whether this call started a recording.
+
+        False where there is no wire (sim, replay) or a recording was already asked for when the backend was built.
+        """
+        return False
+
+    def tick_clock(self):
+        """The tick clock the loop must follow instead of real time (a replay: the recorded ticks), or None."""
+        return None
+
     def __enter__(self):
         self.open()
         return self

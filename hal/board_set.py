@@ -6,8 +6,6 @@ round trip, link statistics, errors as values) lives here once.
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import structlog
 
@@ -22,9 +20,10 @@ from hal.backend import (
     Feedback,
     LinkError,
 )
-from rig.calibration import Calibration
+from hal.clock import SYSTEM_CLOCK, Clock
 from hal.link_stats import BoardLinkStats
 from hal.protocol import BOARD_TIME_UNIT_US, PROTOCOL_MAJOR, FaultCode, Message, MsgType
+from rig.calibration import Calibration
 from rig.config import RigConfig
 
 log = structlog.get_logger("hal")
@@ -39,12 +38,13 @@ class BoardSetBackend(Backend):
 
     transport_name = "?"
 
-    def __init__(self, cfg: RigConfig, raw_log_path: str | None = None, **options):
+    def __init__(self, cfg: RigConfig, raw_log_path: str | None = None, clock: Clock = SYSTEM_CLOCK, **options):
         if options:
             raise BackendError(f"{type(self).__name__}: unknown options {sorted(options)}")
         self.cfg = cfg
         self.boards = cfg.boards
         self.raw_log_path = raw_log_path
+        self.clock = clock
         self.cal = Calibration(cfg.cylinders)
         self.board_ids = [b.id for b in cfg.boards.board]
         if len(self.board_ids) != N_BOARDS:
@@ -108,18 +108,18 @@ class BoardSetBackend(Backend):
         link = np.full(N_BOARDS, LinkError.MISS, dtype=np.int64)
         for i in range(N_BOARDS):
             if self._send_command(i, seq, dac, int(dio_out[i])):
-                t_sent[i] = time.perf_counter()
+                t_sent[i] = self.clock.perf_counter()
                 pending.add(i)
             elif self.disconnected[i]:
                 link[i] = LinkError.DISCONNECTED
             else:
                 self.stats[i].misses += 1  # the write failed: nothing to wait for this tick
         fb = self._copy_last(dac)
-        deadline = time.perf_counter() + self.boards.reply_timeout_s
+        deadline = self.clock.perf_counter() + self.boards.reply_timeout_s
         stale_seen = set()
         self._latched_reports.clear()
         self.awaited = pending  # the live set: no allocation per receive
-        while pending and time.perf_counter() < deadline:
+        while pending and self.clock.perf_counter() < deadline:
             for i, msg, t_rx in self._receive(deadline):
                 if self._is_current_feedback(i, msg, seq):
                     if i in pending:
@@ -135,6 +135,12 @@ class BoardSetBackend(Backend):
         fb.link = link
         self._last = fb
         return fb
+
+    def record_raw_traffic_to(self, path: str) -> bool:
+        if self.raw_log_path is not None:
+            return False
+        self.raw_log_path = path
+        return True
 
     def stop_now(self) -> None:
         """Zero valves and enables on every board without waiting for the replies."""
@@ -231,8 +237,8 @@ class BoardSetBackend(Backend):
                 if self.disconnected[i]:
                     return None
                 continue
-            deadline = time.perf_counter() + self.boards.config_reply_timeout_s
-            while time.perf_counter() < deadline:
+            deadline = self.clock.perf_counter() + self.boards.config_reply_timeout_s
+            while self.clock.perf_counter() < deadline:
                 for j, msg, _t in self._receive(deadline):
                     self.stats[j].frames_received += 1
                     self._note_unsolicited(j, msg)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import errno
-import time
 
 import can
 import cantools
@@ -42,8 +41,8 @@ class CanBackend(BoardSetBackend):
 
     transport_name = "can"
 
-    def __init__(self, cfg, raw_log_path: str | None = None, **options):
-        super().__init__(cfg, raw_log_path=raw_log_path, **options)
+    def __init__(self, cfg, **options):
+        super().__init__(cfg, **options)  # raw_log_path=, clock=: see BoardSetBackend
         self.db = load_dbc()
         for bid in self.board_ids:
             try:
@@ -97,7 +96,7 @@ class CanBackend(BoardSetBackend):
             return False
         frame_id = can_id(self.board_ids[index], mtype)
         data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
-        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=time.time())
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=self.clock.time())
         try:
             self.bus.send(msg, timeout=SEND_TIMEOUT_S)
         except Exception as exc:  # noqa: BLE001 - whatever an interface raises is link trouble, never out of exchange()
@@ -118,7 +117,7 @@ class CanBackend(BoardSetBackend):
         if self.bus is None:
             return []
         while True:
-            timeout = deadline - time.perf_counter()
+            timeout = deadline - self.clock.perf_counter()
             if timeout <= 0:
                 return []
             try:
@@ -130,7 +129,7 @@ class CanBackend(BoardSetBackend):
             self._recv_failures = 0
             if frame is None:
                 return []
-            t_rx = time.perf_counter()
+            t_rx = self.clock.perf_counter()
             if self.recorder is not None:
                 self.recorder.on_message_received(frame)
             decoded = self._decode(frame)

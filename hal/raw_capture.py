@@ -1,5 +1,7 @@
 """Raw traffic recording: serial capture text format (spec in docs/protocol.md) and its reader; CAN uses can.Logger.
 
+Also the decoders of both: the FEEDBACK frames each board sent, as the HAL decodes them live.
+
 Serial capture, one line per chunk written to or read from a port:
     # platformd-serial-capture/1
     # start_unix_s: 1765630000.123456
@@ -72,3 +74,42 @@ def _parse_line(path: Path, number: int, line: str) -> CaptureRecord:
         return CaptureRecord(t_s, board, direction, bytes.fromhex(hexdata))
     except (IndexError, ValueError) as exc:
         raise CaptureError(f"{path}:{number}: bad capture line ({exc}): {line[:60]!r}") from None
+
+
+def read_can_trace(path: str | Path) -> list:
+    """The frames of a python-can trace (.blf, .asc, ...), in recorded order."""
+    import can
+
+    try:
+        return list(can.LogReader(str(path)))
+    except Exception as exc:  # python-can raises assorted errors for foreign or damaged traces
+        raise CaptureError(f"{path}: not a readable CAN trace: {exc}") from None
+
+
+def serial_feedback(path: str | Path) -> dict[int, list[dict]]:
+    """Board id -> the FEEDBACK frames it sent in a serial capture, in order (hal.protocol framing)."""
+    from hal.protocol import FrameDecoder, MsgType
+
+    decoders: dict[int, FrameDecoder] = {}
+    out: dict[int, list[dict]] = {}
+    for record in read_serial_capture(path):
+        if record.direction != "rx":
+            continue
+        for message in decoders.setdefault(record.board, FrameDecoder()).feed(record.data):
+            if message.type == MsgType.FEEDBACK:
+                out.setdefault(message.board, []).append(message.values)
+    return out
+
+
+def can_feedback(path: str | Path) -> dict[int, list[dict]]:
+    """Board id -> the FEEDBACK frames it sent in a CAN trace, in order (decoded with hal/boards.dbc)."""
+    from hal.dbc import load_dbc
+    from hal.protocol import MsgType, split_can_id
+
+    database = load_dbc()
+    out: dict[int, list[dict]] = {}
+    for frame in read_can_trace(path):
+        board, mtype = split_can_id(frame.arbitration_id)
+        if mtype == MsgType.FEEDBACK and frame.is_rx:
+            out.setdefault(board, []).append(database.decode_message(frame.arbitration_id, bytes(frame.data), scaling=False))
+    return out

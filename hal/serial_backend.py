@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import select
-import time
 
 import serial
 
@@ -22,8 +21,8 @@ class SerialBackend(BoardSetBackend):
 
     transport_name = "serial"
 
-    def __init__(self, cfg, raw_log_path: str | None = None, **options):
-        super().__init__(cfg, raw_log_path=raw_log_path, **options)
+    def __init__(self, cfg, **options):
+        super().__init__(cfg, **options)  # raw_log_path=, clock=: see BoardSetBackend
         self.ports: list[serial.SerialBase | None] = [None] * N_BOARDS
         self.decoders = [FrameDecoder() for _ in range(N_BOARDS)]
         self.port_names = [b.port for b in cfg.boards.board]
@@ -108,9 +107,9 @@ class SerialBackend(BoardSetBackend):
                 return port.write(frame) or 0
             except serial.SerialTimeoutException:
                 return 0  # loop:// raises before it writes anything
-        sent, deadline = 0, time.perf_counter() + WRITE_BUDGET_S
+        sent, deadline = 0, self.clock.perf_counter() + WRITE_BUDGET_S
         while sent < len(frame):
-            remaining = deadline - time.perf_counter()
+            remaining = deadline - self.clock.perf_counter()
             if remaining <= 0 or not _writable(fd, remaining):
                 break
             try:
@@ -122,7 +121,7 @@ class SerialBackend(BoardSetBackend):
     def _receive(self, deadline: float) -> list[tuple[int, Message, float]]:
         out = self._drain()
         while not out:
-            remaining = deadline - time.perf_counter()
+            remaining = deadline - self.clock.perf_counter()
             if remaining <= 0:
                 break
             self._wait_readable(remaining)
@@ -141,7 +140,7 @@ class SerialBackend(BoardSetBackend):
                 continue
             if not data:
                 continue
-            t_rx = time.perf_counter()
+            t_rx = self.clock.perf_counter()
             if self.capture is not None:
                 self.capture.record(self.board_ids[i], "rx", data)
             for msg in self.decoders[i].feed(data):
@@ -159,15 +158,15 @@ class SerialBackend(BoardSetBackend):
             try:
                 fds.append(port.fileno())
             except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
-                time.sleep(min(remaining, POLL_SLEEP_S))
+                self.clock.sleep(min(remaining, POLL_SLEEP_S))
                 return
         if not fds:
-            time.sleep(remaining)
+            self.clock.sleep(remaining)
             return
         try:
             select.select(fds, [], [], remaining)
         except (OSError, ValueError):
-            time.sleep(min(remaining, POLL_SLEEP_S))
+            self.clock.sleep(min(remaining, POLL_SLEEP_S))
 
     def _crc_errors(self, index: int) -> int:
         return self.decoders[index].crc_errors

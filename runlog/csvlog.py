@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from runlog.metadata import CONTROLLERS
-from runlog.reader import LogError, RunLog
+from runlog.run_log import LogError, RunLog
 
 FORMAT = "platform-log-csv/1"
 PREFIXES = ("ref", "pos", "u")

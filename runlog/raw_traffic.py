@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runlog.reader import LogError, RunLog
+from hal.transports import WIRE_TRANSPORTS, capture_transport
+from runlog.reader import RunLog
 
 SHOWN = 10
 SKIP_WINDOW = 4
@@ -23,44 +24,18 @@ class RawCheck:
 
 def decoded_feedback(path: str | Path) -> dict[int, list[dict]]:
     """Board id -> the FEEDBACK frames it sent, in order, decoded by the HAL (serial framing or the CAN DBC)."""
-    path = Path(path)
-    if path.suffix.lower() in (".blf", ".asc", ".log", ".trc"):
-        return _can_feedback(path)
-    return _serial_feedback(path)
+    return capture_transport(path).recorded_feedback(Path(path))
 
 
-def _serial_feedback(path: Path) -> dict[int, list[dict]]:
-    from hal.protocol import FrameDecoder, MsgType
-    from hal.raw_capture import read_serial_capture
-
-    decoders: dict[int, FrameDecoder] = {}
-    out: dict[int, list[dict]] = {}
-    for record in read_serial_capture(path):
-        if record.direction != "rx":
-            continue
-        for message in decoders.setdefault(record.board, FrameDecoder()).feed(record.data):
-            if message.type == MsgType.FEEDBACK:
-                out.setdefault(message.board, []).append(message.values)
-    return out
-
-
-def _can_feedback(path: Path) -> dict[int, list[dict]]:
-    import can
-
-    from hal.dbc import load_dbc
-    from hal.protocol import MsgType, split_can_id
-
-    database = load_dbc()
-    out: dict[int, list[dict]] = {}
-    try:
-        frames = list(can.LogReader(str(path)))
-    except Exception as exc:  # python-can raises assorted errors for foreign or damaged traces
-        raise LogError(path, f"not a readable CAN trace: {exc}") from None
-    for frame in frames:
-        board, mtype = split_can_id(frame.arbitration_id)
-        if mtype == MsgType.FEEDBACK and frame.is_rx:
-            out.setdefault(board, []).append(database.decode_message(frame.arbitration_id, bytes(frame.data), scaling=False))
-    return out
+def sibling_raw_traffic(log: RunLog) -> str | None:
+    """The raw traffic recorded beside the log ([logging] raw_traffic = true), if there is one."""
+    if log.source_format != "arrow":
+        return None
+    for transport in WIRE_TRANSPORTS.values():
+        candidate = log.path.with_suffix(transport.raw_suffix)
+        if candidate.exists():
+            return str(candidate)
+    return None
 
 
 def check_raw_traffic(log: RunLog, raw_path: str | Path) -> RawCheck:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import structlog
 
+from hal.transports import raw_traffic_suffix
 from rig.errors import RuntimeFault, UserError
 from runlog import metadata as run_metadata
 from runlog.schema import TICK_COLUMNS
@@ -235,12 +236,9 @@ def new_log_path(directory: Path, start_time_utc: str) -> Path:
     raise UserError(f"run log directory {directory}: too many logs started in the same second")
 
 
-RAW_TRAFFIC_SUFFIXES = {"serial": ".capture", "can": ".blf"}  # hal.raw_capture format; python-can BLF
-
-
 def raw_traffic_path(log_path: Path, transport: str) -> Path | None:
     """Where the raw traffic of the run logged at log_path goes: beside it, same name (None for the sim)."""
-    suffix = RAW_TRAFFIC_SUFFIXES.get(transport)
+    suffix = raw_traffic_suffix(transport)
     return None if suffix is None else Path(log_path).with_suffix(suffix)
 
 

@@ -9,8 +9,9 @@ import numpy as np
 import structlog
 
 from controller.commands.common import print_json
+from controller.replay_run import config_of, main_reference
+from runlog.raw_traffic import sibling_raw_traffic
 from runlog.reader import LogError, RunLog, read_log
-from runlog.schema import SEGMENTS
 
 SHOWN_MISMATCHES = 10
 P_LAW_TOLERANCE_V = 1e-9
@@ -52,8 +53,8 @@ def run(args) -> int:
     if args.raw is None:
         args.raw = sibling_raw_traffic(log)
     if args.raw:
+        from controller.replay_run import replay_on_wire
         from runlog.raw_traffic import check_raw_traffic
-        from runlog.wire_replay import replay_on_wire
 
         raw = check_raw_traffic(log, args.raw)
         wire = replay_on_wire(log, args.raw, parse_overrides(args.set), result.stop_requested_at)
@@ -84,19 +85,6 @@ def print_raw_report(path: str, raw, wire, stream=sys.stdout) -> None:
                  f"recorded), {wire.frame_mismatches} frame and {wire.command_mismatches} command mismatches\n")
     for m in wire.first:
         stream.write(f"  {m}\n")
-
-
-def sibling_raw_traffic(log: RunLog) -> str | None:
-    """The raw traffic recorded beside the log ([logging] raw_traffic = true), if there is one."""
-    from runlog.writer import RAW_TRAFFIC_SUFFIXES
-
-    if log.source_format != "arrow":
-        return None
-    for suffix in RAW_TRAFFIC_SUFFIXES.values():
-        candidate = log.path.with_suffix(suffix)
-        if candidate.exists():
-            return str(candidate)
-    return None
 
 
 def print_report(log: RunLog, result: ReplayResult, stream=sys.stdout) -> None:
@@ -183,39 +171,6 @@ def _stop_was_requested(core, tick: int, fb) -> bool:
     probe = copy.deepcopy(core)
     probe.step(tick, fb)
     return probe.state != State.STOPPING
-
-
-def config_of(log: RunLog, overrides: dict | None = None):
-    from rig.config import config_from_dict, merge_tables
-
-    raw = log.metadata.get("config")
-    if not isinstance(raw, dict):
-        raise LogError(log.path, "the log's metadata has no config: cannot rebuild the controller")
-    if overrides:
-        raw = merge_tables(raw, overrides)
-    return config_from_dict(raw, log.metadata.get("config_source", f"{log.path} (metadata)"))
-
-
-def main_reference(cfg, log: RunLog):
-    """The reference the run followed: regenerated from the config when it was a pose trajectory, else the logged rows."""
-    from controller.trajectory import Reference, configured_reference
-    from rig.errors import UserError
-
-    segment = log.column("segment") if log.has("segment") else None
-    main = np.flatnonzero(segment == SEGMENTS["main"]) if segment is not None else np.zeros(0, int)
-    pose_given = main.size == 0 or np.isfinite(log.column("pose_d_u")[main]).any()
-    if pose_given:
-        try:
-            return configured_reference(cfg), "regenerated from the config's trajectory"
-        except UserError as exc:
-            if main.size == 0:
-                raise LogError(log.path, f"cannot rebuild the reference: {exc}") from None
-    if main.size == 0:
-        raise LogError(log.path, "the log has no rows of the main reference (segment column) to replay against")
-    columns = {p: np.column_stack([log.column(f"{p}_{c}")[main] for c in range(1, 7)]) for p in ("ref", "ref_vel", "ref_acc")}
-    pose = np.column_stack([log.column(f"pose_d_{d}")[main] for d in ("u", "v", "w", "alpha", "beta", "gamma")])
-    t = np.arange(main.size) * cfg.period_s
-    return Reference(t, columns["ref"], columns["ref_vel"], columns["ref_acc"], pose), "the logged main-segment rows"
 
 
 def feedback_of(row: np.ndarray, index: dict, previous: np.ndarray | None):

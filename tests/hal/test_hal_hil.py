@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hal.backend import Command, DioOut
-from hal.factory import make_backend
+from controller.backends import make_backend
 from rig.config import load_config
 
 ROOT = Path(__file__).resolve().parents[2]

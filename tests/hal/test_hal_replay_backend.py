@@ -37,7 +37,7 @@ def test_changed_gain_changes_the_wire(tmp_path):
 
 def test_replay_without_log_is_a_clear_error(tmp_path):
     from hal.backend import BackendError
-    from hal.factory import make_backend
+    from controller.backends import make_backend
     from rig.config import parse_config
 
     with pytest.raises(BackendError, match="needs boards.replay_log"):

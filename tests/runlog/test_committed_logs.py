@@ -63,7 +63,7 @@ def test_hil_logs_match_their_raw_traffic_decoded_by_the_hal(log_name, raw_name,
 
 @pytest.mark.parametrize("log_name, raw_name", [("hil-serial.arrows", "hil-serial.capture"), ("hil-can.arrows", "hil-can.blf")])
 def test_changed_gain_changes_the_frames_on_the_wire(log_name, raw_name):
-    from runlog.wire_replay import replay_on_wire
+    from controller.replay_run import replay_on_wire
 
     log = read_log(LOGS / log_name)
     assert log.controller == "smc"

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from hal.backend import BoardStatus, Command, DioIn, DioOut, LinkError
-from hal.factory import make_backend
+from controller.backends import make_backend
 from rig.config import RigConfig, parse_config
 from sim_backend.backend import SimBackend
 

@@ -3,8 +3,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from controller.replay_run import ReplayClock, WireResult, capture_backend, config_of
 from hal.backend import Backend, BackendError, Command, Feedback
+from hal.clock import VirtualClock
 from rig.config import RigConfig
+from runlog.raw_traffic import sibling_raw_traffic
+from runlog.reader import read_log
 
 
 class ReplayBackend(Backend):
@@ -18,10 +22,6 @@ class ReplayBackend(Backend):
     """
 
     def __init__(self, cfg: RigConfig, **options):
-        from controller.commands.replay import config_of, sibling_raw_traffic
-        from runlog.reader import read_log
-        from runlog.wire_replay import VirtualClock, WireResult, _capture_backend
-
         if not cfg.boards.replay_log:
             raise BackendError("boards.transport = 'replay' needs boards.replay_log (a run log recorded with raw traffic)")
         log = read_log(Path(cfg.boards.replay_log))
@@ -30,23 +30,15 @@ class ReplayBackend(Backend):
             raise BackendError(f"boards.replay_log = {cfg.boards.replay_log!r}: no raw traffic beside it "
                                "(record the run with [logging] raw_traffic = true)")
         self.result = WireResult()
-        self.clock = VirtualClock()
-        self.inner = _capture_backend(log, config_of(log), Path(raw), self.result, self.clock)
+        self.inner = capture_backend(log, config_of(log), Path(raw), self.result, VirtualClock())
         self.recorded_ticks = log.column("tick")
         self.raw_path = raw
-        self._virtual_time = None
 
-    def tick_clock(self):
+    def tick_clock(self) -> ReplayClock:
         """The loop follows the recorded tick numbers (ticks the live run skipped are skipped again), without waiting."""
-        from runlog.wire_replay import ReplayClock
-
         return ReplayClock(self.recorded_ticks.astype("int64"))
 
     def open(self) -> list[dict]:
-        from runlog.wire_replay import hal_on_virtual_time
-
-        self._virtual_time = hal_on_virtual_time(self.clock)
-        self._virtual_time.__enter__()
         return self.inner.open()
 
     def exchange(self, cmd: Command) -> Feedback:
@@ -59,12 +51,7 @@ class ReplayBackend(Backend):
         self.inner.clear_faults()
 
     def close(self) -> None:
-        try:
-            self.inner.close()
-        finally:
-            if self._virtual_time is not None:
-                self._virtual_time.__exit__(None, None, None)
-                self._virtual_time = None
+        self.inner.close()
 
     def link_stats(self) -> dict:
         r = self.result
