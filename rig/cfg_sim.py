@@ -1,43 +1,16 @@
 """Config schema of the [sim] section: plant physics, sensors, unmodelled effects, faults (owned by sim_backend)."""
 from __future__ import annotations
 
-import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
-from pydantic import BeforeValidator, Field, model_validator
+from pydantic import Field, create_model, model_validator
 
 from rig.base import Section
+from rig.effects import EFFECTS
 
 Six = tuple[float, float, float, float, float, float]
 NonNeg = Annotated[float, Field(ge=0)]
 NonNegSix = tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg]
-PerCylinder = Union[float, tuple[float, ...]]  # typing.Union: config_doc names it "Union"
-
-
-def _per_cylinder(ge: float | None = None, gt: float | None = None, le: float | None = None):
-    """One value for all listed cylinders, or a list with one per listed cylinder; the limits apply to each."""
-
-    def check(value):
-        items = list(value) if isinstance(value, (list, tuple)) else [value]
-        for v in items:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"expected a number or a list of numbers, got {v!r}")
-            if ge is not None and v < ge:
-                raise ValueError(f"{v} is below the smallest allowed value {ge}")
-            if gt is not None and v <= gt:
-                raise ValueError(f"{v} must be greater than {gt}")
-            if le is not None and v > le:
-                raise ValueError(f"{v} is above the largest allowed value {le}")
-        return tuple(float(v) for v in items) if isinstance(value, (list, tuple)) else float(value)
-
-    return Annotated[PerCylinder, BeforeValidator(check)]
-
-
-AnyPC = _per_cylinder()
-NonNegPC = _per_cylinder(ge=0)
-PositivePC = _per_cylinder(gt=0)
-DelayPC = _per_cylinder(ge=0, le=0.5)
-PlayPC = _per_cylinder(ge=0, le=0.05)
 
 
 class HydraulicsSection(Section):
@@ -76,104 +49,16 @@ class SensorSection(Section):
     noise_std_m: float = Field(0.0, ge=0, le=0.01, description="white Gaussian LVDT noise, standard deviation, m")
 
 
-class Effect(Section):
-    """An unmodelled effect: on for the listed cylinders (1-based), off when the list is empty.
-
-    Every numeric parameter is either one value for all listed cylinders or a list with one value per
-    listed cylinder (same order as `cylinders`).
-    """
-
-    cylinders: tuple[int, ...] = Field((), description="cylinders (1-6) this effect acts on; empty = off")
-
-    @model_validator(mode="after")
-    def _check_cylinders_and_lists(self):
-        for c in self.cylinders:
-            if not 1 <= c <= 6:
-                raise ValueError(f"cylinders: {c} is not a cylinder number 1-6")
-        if len(set(self.cylinders)) != len(self.cylinders):
-            raise ValueError(f"cylinders: {list(self.cylinders)} lists a cylinder twice")
-        for name in type(self).model_fields:
-            value = getattr(self, name)
-            if name != "cylinders" and isinstance(value, tuple) and len(value) != len(self.cylinders):
-                raise ValueError(f"{name}: {len(value)} values for {len(self.cylinders)} cylinders {list(self.cylinders)}")
-        return self
-
-    def per_cylinder(self, name: str) -> dict[int, float]:
-        """{cylinder index 0-5: value} of one parameter for the listed cylinders."""
-        value = getattr(self, name)
-        values = value if isinstance(value, tuple) else (value,) * len(self.cylinders)
-        return {c - 1: float(v) for c, v in zip(self.cylinders, values)}
-
-
-class FrictionEffect(Effect):
-    """Seal friction: Coulomb + viscous + Stribeck, with stiction (sticks until the static force is exceeded)."""
-
-    coulomb_n: NonNegPC = Field(150.0, description="kinetic (Coulomb) friction force F_c, N")
-    static_n: NonNegPC = Field(250.0, description="breakaway (static) friction force F_s >= F_c, N")
-    stribeck_velocity_m_per_s: PositivePC = Field(0.01, description="Stribeck velocity v_s, m/s")
-    viscous_n_s_per_m: NonNegPC = Field(0.0, description="extra viscous friction, N s/m")
-
-
-class DeadbandEffect(Effect):
-    """Valve dead-band (spool overlap), asymmetric: no flow while -negative_v < spool < positive_v."""
-
-    positive_v: NonNegPC = Field(0.2, description="overlap on the expanding side, volt equivalent of spool travel, V")
-    negative_v: NonNegPC = Field(0.2, description="overlap on the retracting side, V")
-
-
-class ValveDynamicsEffect(Effect):
-    """Second-order servo-valve spool dynamics between the valve voltage and the spool."""
-
-    natural_frequency_rad_s: PositivePC = Field(628.0, description="spool natural frequency, rad/s (100 Hz valve)")
-    damping_ratio: PositivePC = Field(0.7, description="spool damping ratio")
-
-
-class DelayEffect(Effect):
-    """Transport delay between the DAC and the valve (fractional ticks allowed)."""
-
-    delay_s: DelayPC = Field(0.005, description="delay, s")
-
-
-class CompressibilityEffect(Effect):
-    """Oil compressibility: chamber pressures follow Eq. (5) instead of the algebraic Eq. (7)."""
-
-    bulk_modulus_pa: PositivePC = Field(2.0e8, description="effective bulk modulus beta_e (aerated oil + hoses), Pa")
-    dead_volume_m3: PositivePC = Field(5.0e-4, description="oil volume of each chamber at its own stroke end, incl. hoses, m^3")
-
-
-class SaturationEffect(Effect):
-    """Spool travel / flow saturation, per direction, as the largest effective valve input."""
-
-    expansion_v: PositivePC = Field(5.0, description="largest effective spool opening expanding, V equivalent")
-    retraction_v: PositivePC = Field(5.0, description="largest effective spool opening retracting, V equivalent")
-
-
-class BacklashEffect(Effect):
-    """Play in the LVDT linkage: the sensor core follows the rod only after the play is taken up."""
-
-    width_m: PlayPC = Field(0.0005, description="total play, m")
-
-
-class LoadBiasEffect(Effect):
-    """Unmodelled constant force on the rod (e.g. payload offset); positive pushes towards expansion."""
-
-    force_n: AnyPC = Field(-100.0, description="constant force along the leg, N")
-
-
-class EffectsSection(Section):
+class EffectsBase(Section):
     """The sim-to-real vocabulary: every effect off unless its `cylinders` list is non-empty."""
-
-    friction: FrictionEffect = FrictionEffect()
-    deadband: DeadbandEffect = DeadbandEffect()
-    valve_dynamics: ValveDynamicsEffect = ValveDynamicsEffect()
-    delay: DelayEffect = DelayEffect()
-    compressibility: CompressibilityEffect = CompressibilityEffect()
-    saturation: SaturationEffect = SaturationEffect()
-    backlash: BacklashEffect = BacklashEffect()
-    load_bias: LoadBiasEffect = LoadBiasEffect()
 
     def enabled(self) -> list[str]:
         return [name for name in type(self).model_fields if getattr(self, name).cylinders]
+
+
+# one table per effect of the registry (rig.effects), in its order
+EffectsSection = create_model("EffectsSection", __base__=EffectsBase, __doc__=EffectsBase.__doc__,
+                              **{name: (spec.config, spec.config()) for name, spec in EFFECTS.items()})
 
 
 class FaultEntry(Section):

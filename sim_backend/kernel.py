@@ -12,27 +12,16 @@ import math
 
 import numpy as np
 
-from sim_backend.effects import backlash, compressibility, deadband, delay, friction, saturation, valve_dynamics
+from rig import rigid_body
+from sim_backend.effects import backlash, compressibility, deadband, delay, friction, load_bias, saturation, valve_dynamics
 from sim_backend.jit import njit
+from sim_backend.params import (CYLINDER_ROWS, G_A1, G_A2, G_COM, G_CSTOP, G_GRAV, G_H, G_HOME, G_HYD_ON, G_HYST,  # noqa: F401
+                                G_IX, G_IY, G_IZ, G_K1E, G_K1R, G_K2E, G_K2R, G_KI, G_KSTOP, G_KSV, G_LMAX, G_LMIN,
+                                G_MASS, G_MOTION_RULE, G_R0, NGLOBAL, NPARAM, NSTATE, ROW)
 
-# per-cylinder parameter rows of cp
-K_E, K_R, C_E, C_R, CA_E, CA_R, M_A, F_MAX_E, F_MAX_R = 0, 1, 2, 3, 4, 5, 6, 7, 8
-FR_ON, FR_FC, FR_FS, FR_VS, FR_CV = 9, 10, 11, 12, 13
-DB_ON, DB_POS, DB_NEG = 14, 15, 16
-VD_ON, VD_WN, VD_Z = 17, 18, 19
-SAT_ON, SAT_E, SAT_R = 20, 21, 22
-CP_ON, CP_BETA, CP_V01, CP_V02 = 23, 24, 25, 26
-LB_F, BL_ON, BL_W = 27, 28, 29
-P1_LO, P1_HI, P2_LO, P2_HI, F_NULL = 30, 31, 32, 33, 34
-NPARAM = 35
-
-# global parameters of gp
-G_MASS, G_IX, G_IY, G_IZ, G_COM, G_GRAV, G_HOME, G_LMIN, G_LMAX = 0, 1, 2, 3, 4, 5, 6, 7, 8
-G_KSV, G_A1, G_A2, G_K1E, G_K2E, G_K1R, G_K2R, G_KI, G_R0 = 9, 10, 11, 12, 13, 14, 15, 16, 17
-G_HYST, G_KSTOP, G_CSTOP, G_HYD_ON, G_H, G_MOTION_RULE = 18, 19, 20, 21, 22, 23
-NGLOBAL = 24
-
-NSTATE = 36
+# every per-cylinder parameter row by name (K.FR_ON, K.DB_POS, ...): the plant and tests read them here
+globals().update(ROW)
+K_E, K_R, C_E, C_R, CA_E, CA_R, M_A, F_MAX_E, F_MAX_R, P1_LO, P1_HI, P2_LO, P2_HI, F_NULL = (ROW[n] for n in CYLINDER_ROWS)
 
 
 @njit
@@ -93,43 +82,13 @@ def legs(q, nu, gp, base, top):
     return R, n, r, length, speed, bias
 
 
+_body_into = njit(rigid_body.body_into)
+
+
 @njit
 def body_into(R, nu, gp, M, h, wrench):
     """Fill the top body's mass matrix M (6,6) in (v_o, omega), speed-product terms h (6,), gravity wrench (6,)."""
-    m = gp[G_MASS]
-    hc = gp[G_COM]
-    rc0, rc1, rc2 = R[0, 2] * hc, R[1, 2] * hc, R[2, 2] * hc
-    i0, i1, i2 = gp[G_IX], gp[G_IY], gp[G_IZ]
-    rr = rc0 * rc0 + rc1 * rc1 + rc2 * rc2
-    rc = (rc0, rc1, rc2)
-    for a in range(3):
-        for b in range(3):
-            M[a, b] = m if a == b else 0.0
-            M[3 + a, 3 + b] = (R[a, 0] * i0 * R[b, 0] + R[a, 1] * i1 * R[b, 1] + R[a, 2] * i2 * R[b, 2]
-                               + m * ((rr if a == b else 0.0) - rc[a] * rc[b]))
-    # m [rc]x in the lower-left block, its transpose (-m [rc]x) upper-right
-    M[3, 0], M[3, 1], M[3, 2] = 0.0, -m * rc2, m * rc1
-    M[4, 0], M[4, 1], M[4, 2] = m * rc2, 0.0, -m * rc0
-    M[5, 0], M[5, 1], M[5, 2] = -m * rc1, m * rc0, 0.0
-    for a in range(3):
-        for b in range(3):
-            M[a, 3 + b] = M[3 + b, a]
-    w0, w1, w2 = nu[3], nu[4], nu[5]
-    c0, c1, c2 = _cross(w0, w1, w2, rc0, rc1, rc2)
-    e0, e1, e2 = _cross(w0, w1, w2, c0, c1, c2)  # omega x (omega x rc)
-    # I_c omega with I_c = R diag(I) R^T
-    p0 = R[0, 0] * w0 + R[1, 0] * w1 + R[2, 0] * w2
-    p1 = R[0, 1] * w0 + R[1, 1] * w1 + R[2, 1] * w2
-    p2 = R[0, 2] * w0 + R[1, 2] * w1 + R[2, 2] * w2
-    Iw0 = R[0, 0] * i0 * p0 + R[0, 1] * i1 * p1 + R[0, 2] * i2 * p2
-    Iw1 = R[1, 0] * i0 * p0 + R[1, 1] * i1 * p1 + R[1, 2] * i2 * p2
-    Iw2 = R[2, 0] * i0 * p0 + R[2, 1] * i1 * p1 + R[2, 2] * i2 * p2
-    g0, g1, g2 = _cross(w0, w1, w2, Iw0, Iw1, Iw2)
-    k0, k1, k2 = _cross(rc0, rc1, rc2, e0, e1, e2)
-    h[0], h[1], h[2], h[3], h[4], h[5] = m * e0, m * e1, m * e2, g0 + m * k0, g1 + m * k1, g2 + m * k2
-    grav = -gp[G_GRAV] * m
-    t0, t1, t2 = _cross(rc0, rc1, rc2, 0.0, 0.0, grav)
-    wrench[0], wrench[1], wrench[2], wrench[3], wrench[4], wrench[5] = 0.0, 0.0, grav, t0, t1, t2
+    _body_into(R, nu, gp[G_MASS], gp[G_IX], gp[G_IY], gp[G_IZ], gp[G_COM], gp[G_GRAV], M, h, wrench)
 
 
 @njit
@@ -212,12 +171,8 @@ def wrench_matrix(n, r):
 
 @njit
 def effective_spool(xs, cp, i):
-    x = xs
-    if cp[DB_ON, i] > 0.0:
-        x = deadband.apply(x, cp[DB_POS, i], cp[DB_NEG, i])
-    if cp[SAT_ON, i] > 0.0:
-        x = saturation.apply(x, cp[SAT_E, i], cp[SAT_R, i])
-    return x
+    """The spool opening the flow equation sees: after the dead-band, then the saturation."""
+    return saturation.effective(deadband.effective(xs, cp, i), cp, i)
 
 
 def workspace():
@@ -242,48 +197,10 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
     legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
     hyd_on = gp[G_HYD_ON] > 0.0
     for i in range(6):
-        force[i] = 0.0
-        if cp[VD_ON, i] > 0.0:
-            xs = y[12 + i]
-            dy[12 + i] = y[18 + i]
-            dy[18 + i] = valve_dynamics.spool_acceleration(y[12 + i], y[18 + i], u[i], cp[VD_WN, i], cp[VD_Z, i])
-        else:
-            xs = u[i]
-            dy[12 + i] = 0.0
-            dy[18 + i] = 0.0
+        xs = valve_dynamics.spool_rates(y, u, cp, i, dy)
         dy[24 + i] = 0.0
         dy[30 + i] = 0.0
-        if not hyd_on:
-            continue
-        xe = effective_spool(xs, cp, i)
-        v = speed[i]
-        expanding = direction[i] > 0
-        if cp[CP_ON, i] > 0.0:
-            p1 = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
-            p2 = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
-            fh = cp[F_NULL, i] + p1 * gp[G_A1] - p2 * gp[G_A2]
-            k1 = gp[G_K1E] if expanding else gp[G_K1R]
-            k2 = gp[G_K2E] if expanding else gp[G_K2R]
-            stroke_pos = length[i] - gp[G_LMIN]
-            d1, d2 = compressibility.pressure_rates(
-                y[24 + i], y[30 + i], gp[G_KSV] * xe, v, stroke_pos, k1, k2, gp[G_KI], gp[G_R0],
-                gp[G_A1], gp[G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[G_LMAX] - gp[G_LMIN], gp[G_H])
-            dy[24 + i] = d1
-            dy[30 + i] = d2
-        else:
-            if expanding:
-                fh = cp[F_NULL, i] + cp[K_E, i] * xe - cp[C_E, i] * v
-            else:
-                fh = cp[F_NULL, i] + cp[K_R, i] * xe - cp[C_R, i] * v
-            fh = min(max(fh, -cp[F_MAX_R, i]), cp[F_MAX_E, i])
-        f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + cp[LB_F, i]
-        if length[i] < gp[G_LMIN]:
-            f += gp[G_KSTOP] * (gp[G_LMIN] - length[i]) - gp[G_CSTOP] * min(v, 0.0)
-        elif length[i] > gp[G_LMAX]:
-            f -= gp[G_KSTOP] * (length[i] - gp[G_LMAX]) + gp[G_CSTOP] * max(v, 0.0)
-        if cp[FR_ON, i] > 0.0 and stuck[i] == 0:
-            f -= friction.slip_force(v, slip_sign[i], cp[FR_FC, i], cp[FR_FS, i], cp[FR_VS, i], cp[FR_CV, i])
-        force[i] = f
+        force[i] = leg_force(y, i, xs, speed[i], length[i], direction[i] > 0, slip_sign[i], stuck[i], cp, gp, dy) if hyd_on else 0.0
     body_into(R, nu, gp, M, h, wrench)
     for i in range(6):
         A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
@@ -338,6 +255,33 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
     for a in range(6):
         dy[6 + a] = h[a]
     _pose_rates(q, nu, dy)
+
+
+@njit
+def leg_force(y, i, xs, v, length, expanding, slip_sign, stuck, cp, gp, dy):
+    """Net axial force on rod i, N: hydraulics (with its pressure rates into dy) - rod damping + load + end stop
+    - friction."""
+    xe = effective_spool(xs, cp, i)
+    if compressibility.is_on(cp, i):
+        fh = compressibility.chamber_force(y, i, xe, v, length, expanding, cp, gp, dy)
+    else:
+        fh = valve_force(xe, v, expanding, cp, i)
+    f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + load_bias.force(cp, i)
+    if length < gp[G_LMIN]:
+        f += gp[G_KSTOP] * (gp[G_LMIN] - length) - gp[G_CSTOP] * min(v, 0.0)
+    elif length > gp[G_LMAX]:
+        f -= gp[G_KSTOP] * (length - gp[G_LMAX]) + gp[G_CSTOP] * max(v, 0.0)
+    return f - friction.leg_force(v, slip_sign, stuck, cp, i)
+
+
+@njit
+def valve_force(xe, v, expanding, cp, i):
+    """Eq. (7)'s algebraic hydraulic force of cylinder i (no oil compressibility), within its force limits, N."""
+    if expanding:
+        fh = cp[F_NULL, i] + cp[K_E, i] * xe - cp[C_E, i] * v
+    else:
+        fh = cp[F_NULL, i] + cp[K_R, i] * xe - cp[C_R, i] * v
+    return min(max(fh, -cp[F_MAX_R, i]), cp[F_MAX_E, i])
 
 
 @njit
@@ -426,19 +370,11 @@ def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
     Returns (changed, project): the discrete state changed / newly stuck legs need their speed removed."""
     changed = False
     project = False
-    was_stuck = stuck.copy()
     for i in range(6):
-        if cp[FR_ON, i] > 0.0:
-            if was_stuck[i] == 0 and speed[i] * slip_sign[i] <= 0.0:
-                stuck[i] = 1
-                changed = True
-                project = True
-            elif was_stuck[i] != 0 and abs(lam[i]) > cp[FR_FS, i]:
-                stuck[i] = 0
-                slip_sign[i] = -1.0 if lam[i] > 0 else 1.0
-                changed = True
-        xs = y[12 + i] if cp[VD_ON, i] > 0.0 else u[i]
-        xe = effective_spool(xs, cp, i)
+        event = friction.stick_or_slip(speed[i], lam[i], slip_sign, stuck, cp, i)
+        changed = changed or event > 0
+        project = project or event == 2
+        xe = effective_spool(valve_dynamics.spool_position(y, u, cp, i), cp, i)
         new_dir = direction[i]
         moving = abs(speed[i]) > gp[G_HYST]
         if gp[G_MOTION_RULE] > 0.0 and moving:
@@ -498,10 +434,7 @@ def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, d
         derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k4, lam_tmp, ws)
         for j in range(NSTATE):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        for i in range(6):
-            if cp[CP_ON, i] > 0.0:
-                y[24 + i] = min(max(y[24 + i], cp[P1_LO, i]), cp[P1_HI, i])
-                y[30 + i] = min(max(y[30 + i], cp[P2_LO, i]), cp[P2_HI, i])
+        compressibility.clamp_pressures(y, cp)
     R, n, r, _, _, bias = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
     legs_into(y[0:6], y[6:12], gp, base, top, R, n, r, length, speed, bias)
     _move_sensor(sensor, length, cp, gp)
@@ -511,11 +444,7 @@ def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, d
 def _move_sensor(sensor, length, cp, gp):
     """LVDT core positions (stroke, m) after the rods moved to `length` (backlash: play operator)."""
     for i in range(6):
-        stroke_pos = length[i] - gp[G_LMIN]
-        if cp[BL_ON, i] > 0.0:
-            sensor[i] = backlash.play(sensor[i], stroke_pos, cp[BL_W, i])
-        else:
-            sensor[i] = stroke_pos
+        sensor[i] = backlash.sensor_position(sensor[i], length[i] - gp[G_LMIN], cp, i)
 
 
 @njit

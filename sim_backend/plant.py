@@ -17,11 +17,13 @@ from hal.backend import N_BOARDS, DioIn
 from rig.calibration import Calibration
 from rig.config import RigConfig
 from rig.kinematics import Geometry, forward
+from rig.rigid_body import GRAVITY_M_S2
 from sim_backend import kernel as K
 from sim_backend.convert import FastIO
+from sim_backend.effects import complete_rows
 from sim_backend.effects.delay import make_history
+from sim_backend.params import fill_effect_rows
 
-GRAVITY_M_S2 = 9.81
 STEP_STABILITY = 1.0  # largest omega * h of the RK4 sub-step (well inside RK4's oscillatory limit 2.8)
 
 
@@ -73,24 +75,8 @@ class Plant:
         cp[K.C_E], cp[K.C_R] = d["c_expansion_n_s_per_m"], d["c_retraction_n_s_per_m"]
         cp[K.CA_E], cp[K.CA_R] = hyd.rod_damping_expansion_n_s_per_m, hyd.rod_damping_retraction_n_s_per_m
         cp[K.M_A] = hyd.rod_mass_kg
-        table = {
-            "friction": (K.FR_ON, {"coulomb_n": K.FR_FC, "static_n": K.FR_FS, "stribeck_velocity_m_per_s": K.FR_VS, "viscous_n_s_per_m": K.FR_CV}),
-            "deadband": (K.DB_ON, {"positive_v": K.DB_POS, "negative_v": K.DB_NEG}),
-            "valve_dynamics": (K.VD_ON, {"natural_frequency_rad_s": K.VD_WN, "damping_ratio": K.VD_Z}),
-            "saturation": (K.SAT_ON, {"expansion_v": K.SAT_E, "retraction_v": K.SAT_R}),
-            "compressibility": (K.CP_ON, {"bulk_modulus_pa": K.CP_BETA, "dead_volume_m3": K.CP_V01}),
-            "backlash": (K.BL_ON, {"width_m": K.BL_W}),
-            "load_bias": (None, {"force_n": K.LB_F}),
-        }
-        for name, (on_row, fields) in table.items():
-            effect = getattr(eff, name)
-            for field, row in fields.items():
-                for i, value in effect.per_cylinder(field).items():
-                    cp[row, i] = value
-                    if on_row is not None:
-                        cp[on_row, i] = 1.0
-        cp[K.CP_V02] = cp[K.CP_V01]
-        cp[K.FR_FS] = np.maximum(cp[K.FR_FS], cp[K.FR_FC])
+        fill_effect_rows(cp, eff)
+        complete_rows(cp)
         gp = np.zeros(K.NGLOBAL)
         pay = cfg.payload
         gp[K.G_MASS], (gp[K.G_IX], gp[K.G_IY], gp[K.G_IZ]) = pay.mass_kg, pay.inertia_kg_m2
@@ -112,9 +98,7 @@ class Plant:
         cp[K.F_MAX_E], cp[K.F_MAX_R] = null["force_max_expansion_n"], null["force_max_retraction_n"]
         cp[K.P1_LO], cp[K.P1_HI] = null["p1_range"]
         cp[K.P2_LO], cp[K.P2_HI] = null["p2_range"]
-        self.delay_s = np.zeros(6)
-        for i, value in eff.delay.per_cylinder("delay_s").items():
-            self.delay_s[i] = value
+        self.delay_s = cp[K.DL_S].copy()
         return cp, gp
 
     def _substep(self) -> tuple[int, float]:

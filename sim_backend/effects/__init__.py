@@ -1,3 +1,23 @@
-"""Unmodelled effects: one module per effect name of the sim-to-real vocabulary (see docs/sim.md)."""
+"""Unmodelled effects: one module per effect of the registry (rig.effects), named after it (see docs/sim.md).
 
-NAMES = ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
+Each module holds the effect's sim physics: compiled pieces the kernel calls, and optionally
+complete_rows(cp), which fills the effect's derived parameter rows once its config rows are written.
+"""
+from __future__ import annotations
+
+import importlib
+
+from rig.effects import NAMES
+
+
+def module(name: str):
+    """The sim physics module of an effect of the registry."""
+    return importlib.import_module(f"{__name__}.{name}")
+
+
+def complete_rows(cp) -> None:
+    """Let every effect fill its derived parameter rows (e.g. the second chamber's dead volume)."""
+    for name in NAMES:
+        complete = getattr(module(name), "complete_rows", None)
+        if complete is not None:
+            complete(cp)

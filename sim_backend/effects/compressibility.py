@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import math
 
+from sim_backend import params as P
 from sim_backend.jit import njit
+
+CP_ON, CP_BETA, CP_V01, CP_V02 = (P.ROW[name] for name in ("CP_ON", "CP_BETA", "CP_V01", "CP_V02"))
+P1_LO, P1_HI, P2_LO, P2_HI, F_NULL = (P.ROW[name] for name in ("P1_LO", "P1_HI", "P2_LO", "P2_HI", "F_NULL"))
 
 
 @njit
@@ -35,3 +39,39 @@ def pressure_rates(p1, p2, x_sv, v, stroke_pos, k1, k2, flow_gain, r0, area1, ar
 def time_constants_s(beta, v01, v02, area1, area2, stroke, k1, k2, r0) -> tuple[float, float]:
     """Relaxation time constants V K R0 / beta of both chambers at mid-stroke."""
     return ((v01 + area1 * stroke / 2) * k1 * r0 / beta, (v02 + area2 * stroke / 2) * k2 * r0 / beta)
+
+
+def complete_rows(cp) -> None:
+    """The rod-side chamber has the piston side's dead volume (one config value for both)."""
+    cp[CP_V02] = cp[CP_V01]
+
+
+@njit
+def is_on(cp, i):
+    return cp[CP_ON, i] > 0.0
+
+
+@njit
+def chamber_force(y, i, xe, v, length, expanding, cp, gp, dy):
+    """Hydraulic force of cylinder i from its chamber pressures (N); writes the pressure rates into dy."""
+    p1 = min(max(y[P.Y_P1 + i], cp[P1_LO, i]), cp[P1_HI, i])
+    p2 = min(max(y[P.Y_P2 + i], cp[P2_LO, i]), cp[P2_HI, i])
+    fh = cp[F_NULL, i] + p1 * gp[P.G_A1] - p2 * gp[P.G_A2]
+    k1 = gp[P.G_K1E] if expanding else gp[P.G_K1R]
+    k2 = gp[P.G_K2E] if expanding else gp[P.G_K2R]
+    stroke_pos = length - gp[P.G_LMIN]
+    d1, d2 = pressure_rates(
+        y[P.Y_P1 + i], y[P.Y_P2 + i], gp[P.G_KSV] * xe, v, stroke_pos, k1, k2, gp[P.G_KI], gp[P.G_R0],
+        gp[P.G_A1], gp[P.G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[P.G_LMAX] - gp[P.G_LMIN], gp[P.G_H])
+    dy[P.Y_P1 + i] = d1
+    dy[P.Y_P2 + i] = d2
+    return fh
+
+
+@njit
+def clamp_pressures(y, cp):
+    """Keep the chamber pressures between tank and supply after a step."""
+    for i in range(6):
+        if cp[CP_ON, i] > 0.0:
+            y[P.Y_P1 + i] = min(max(y[P.Y_P1 + i], cp[P1_LO, i]), cp[P1_HI, i])
+            y[P.Y_P2 + i] = min(max(y[P.Y_P2 + i], cp[P2_LO, i]), cp[P2_HI, i])

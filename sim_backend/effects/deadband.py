@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 from sim_backend.jit import njit
+from sim_backend.params import ROW
+
+DB_ON, DB_POS, DB_NEG = ROW["DB_ON"], ROW["DB_POS"], ROW["DB_NEG"]
 
 
 @njit
@@ -11,3 +14,11 @@ def apply(x: float, positive: float, negative: float) -> float:
     if x < -negative:
         return x + negative
     return 0.0
+
+
+@njit
+def effective(x, cp, i):
+    """The spool opening of cylinder i after its dead-band (x itself when off)."""
+    if cp[DB_ON, i] > 0.0:
+        return apply(x, cp[DB_POS, i], cp[DB_NEG, i])
+    return x

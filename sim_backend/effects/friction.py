@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from sim_backend.jit import njit
+from sim_backend.params import ROW
 
 
 @njit
@@ -15,3 +18,35 @@ def slip_force(v: float, direction: float, coulomb: float, static: float, stribe
     """Friction force (N) opposing a slipping motion of sign `direction` at speed v."""
     ratio = v / stribeck_v
     return direction * (coulomb + (static - coulomb) * math.exp(-ratio * ratio)) + viscous * v
+
+
+FR_ON, FR_FC, FR_FS, FR_VS, FR_CV = (ROW[name] for name in ("FR_ON", "FR_FC", "FR_FS", "FR_VS", "FR_CV"))
+
+
+def complete_rows(cp) -> None:
+    """A breakaway force below the Coulomb force means none: F_s >= F_c."""
+    cp[FR_FS] = np.maximum(cp[FR_FS], cp[FR_FC])
+
+
+@njit
+def leg_force(v, slip_sign, stuck, cp, i):
+    """Friction on the slipping leg i, N (0 when off or stuck: a stuck leg's holding force is a constraint)."""
+    if cp[FR_ON, i] > 0.0 and stuck == 0:
+        return slip_force(v, slip_sign, cp[FR_FC, i], cp[FR_FS, i], cp[FR_VS, i], cp[FR_CV, i])
+    return 0.0
+
+
+@njit
+def stick_or_slip(speed, lam, slip_sign, stuck, cp, i):
+    """Start-of-step event of leg i: a slip that ended sticks (2: its speed must go), a holding force beyond F_s
+    breaks away (1); 0 when nothing changed."""
+    if cp[FR_ON, i] <= 0.0:
+        return 0
+    if stuck[i] == 0 and speed * slip_sign[i] <= 0.0:
+        stuck[i] = 1
+        return 2
+    if stuck[i] != 0 and abs(lam) > cp[FR_FS, i]:
+        stuck[i] = 0
+        slip_sign[i] = -1.0 if lam > 0 else 1.0
+        return 1
+    return 0

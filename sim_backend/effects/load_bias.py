@@ -1,7 +1,13 @@
 """load_bias: an unmodelled constant force F_b along the leg (payload offset, spring, hose pull); + pushes outwards."""
 from __future__ import annotations
 
+from sim_backend.jit import njit
+from sim_backend.params import ROW
 
-def force_per_cylinder(effect) -> dict[int, float]:
-    """{cylinder index: force N} from a [sim.effects.load_bias] table."""
-    return effect.per_cylinder("force_n")
+LB_F = ROW["LB_F"]
+
+
+@njit
+def force(cp, i):
+    """The constant force on rod i, N (0 where the effect is off)."""
+    return cp[LB_F, i]
