@@ -17,6 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
+from rig import rigid_body
+from rig.config import CylindersSection
+from rig.kinematics import Geometry
+
 
 @dataclass(frozen=True)
 class Coupling:
@@ -28,7 +32,7 @@ class Coupling:
     heave_factor: np.ndarray
     source: str
     gravity: np.ndarray | None = None
-    mid_stroke_m: float = 0.15
+    mid_stroke_m: float = 0.5 * CylindersSection().stroke_m
 
     @classmethod
     def none(cls, n_cyl: int) -> "Coupling":
@@ -36,58 +40,21 @@ class Coupling:
         return cls(np.zeros((n_cyl, n_cyl)), np.ones(n_cyl), "none (independent legs)", np.zeros((n_cyl, n_cyl)))
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def leg_wrench(geom, pose: np.ndarray) -> np.ndarray:
-    """A (6, 6) with leg speeds l' = A (v_o, omega): the kinematics' Jacobian J = A T with T taken out."""
-    from rig.kinematics import angular_rate_matrix, jacobian
-
-    rows = jacobian(geom, pose).copy()
-    rows[:, 3:] = rows[:, 3:] @ np.linalg.inv(angular_rate_matrix(pose[3], pose[4]))
-    return rows
-
-
 def leg_space_mass(cfg) -> np.ndarray:
     """M_L (6, 6) at home, kg: the top body's spatial inertia about the top-frame origin seen through the legs, plus M_A."""
-    from rig.kinematics import Geometry
-
-    wrench = leg_wrench(Geometry.from_config(cfg), np.zeros(6))
-    pay = cfg.payload
-    mass, com = pay.mass_kg, skew(np.array([0.0, 0.0, pay.com_height_m]))
-    body = np.zeros((6, 6))
-    body[:3, :3] = mass * np.eye(3)
-    body[3:, 3:] = np.diag(pay.inertia_kg_m2) - mass * com @ com
-    body[3:, :3], body[:3, 3:] = mass * com, -mass * com
-    inverse = np.linalg.inv(wrench)
-    rods = np.asarray(cfg.sim.hydraulics.rod_mass_kg, float)
-    return inverse.T @ body @ inverse + np.diag(rods)
-
-
-def static_leg_forces(geom, payload, stroke: np.ndarray) -> np.ndarray:
-    """Leg forces (6,) holding the payload at rest at the pose these strokes give, N (A^T f = - gravity wrench)."""
-    from rig.kinematics import forward, rotation
-
-    pose = forward(geom, geom.min_length_m + stroke).pose
-    wrench = leg_wrench(geom, pose)
-    com = rotation(pose[3], pose[4], pose[5]) @ np.array([0.0, 0.0, payload.com_height_m])
-    weight = np.array([0.0, 0.0, -9.81 * payload.mass_kg])
-    return np.linalg.solve(wrench.T, -np.r_[weight, np.cross(com, weight)])
+    return rigid_body.leg_space_mass(Geometry.from_config(cfg), cfg.payload, cfg.sim.hydraulics.rod_mass_kg, np.zeros(6))
 
 
 def gravity_stiffness(cfg) -> np.ndarray:
     """d(static leg forces)/d(strokes) at home, (6, 6) N/m, by central differences of 1 mm."""
-    from rig.kinematics import Geometry
-
     geom = Geometry.from_config(cfg)
     home = np.full(6, 0.5 * geom.stroke_m)
     out = np.empty((6, 6))
     for j in range(6):
         step = np.zeros(6)
         step[j] = 1e-3
-        out[:, j] = (static_leg_forces(geom, cfg.payload, home + step)
-                     - static_leg_forces(geom, cfg.payload, home - step)) / 2e-3
+        out[:, j] = (rigid_body.static_leg_forces_at_strokes(geom, cfg.payload, home + step)
+                     - rigid_body.static_leg_forces_at_strokes(geom, cfg.payload, home - step)) / 2e-3
     return out
 
 

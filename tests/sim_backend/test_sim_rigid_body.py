@@ -105,3 +105,28 @@ def test_full_valve_against_the_end_stops_and_random_drive_stay_finite():
         plant.set_dac_counts(rng.integers(0, 4096, 6))
         plant.advance(0.01)
         assert np.all(np.isfinite(plant.y)) and np.all(np.abs(plant.stroke_speed_m_per_s()) < 10.0)
+
+
+POSES = [np.zeros(6), np.array([0.01, -0.02, 0.03, 0.05, -0.04, 0.1]), np.array([-0.03, 0.02, -0.04, -0.06, 0.03, -0.2])]
+
+
+@pytest.mark.parametrize("pose", POSES)
+def test_diagnosis_coupling_and_kernel_share_one_rigid_body(pose):
+    """The leg-space mass matrix and static leg forces of rig.rigid_body (the diagnosis' coupling) are the kernel's."""
+    from identification.diagnosis.coupling import leg_space_mass
+    from rig import rigid_body
+    from sim_backend import kernel as K
+
+    cfg = RigConfig.model_validate(OFFSET_COM)
+    plant = Plant(cfg)
+    geom = Geometry.from_config(cfg)
+    R, n, r, _, _, _ = K.legs(pose, np.zeros(6), plant.gp, plant.base, plant.top)
+    M, _, _ = K.body_matrices(R, np.zeros(6), plant.gp)
+    A_inv = np.linalg.inv(K.wrench_matrix(n, r))
+    kernel_leg_mass = A_inv.T @ M @ A_inv + np.diag(plant.cp[K.M_A])
+    rig_leg_mass = rigid_body.leg_space_mass(geom, cfg.payload, cfg.sim.hydraulics.rod_mass_kg, pose)
+    np.testing.assert_allclose(rig_leg_mass, kernel_leg_mass, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(rigid_body.static_leg_forces(geom, cfg.payload, pose),
+                               K.static_leg_forces(pose, plant.gp, plant.base, plant.top), rtol=1e-9, atol=1e-9)
+    if not pose.any():
+        np.testing.assert_allclose(leg_space_mass(cfg), kernel_leg_mass, rtol=1e-9, atol=1e-9)
