@@ -5,12 +5,13 @@ import sys
 import time
 from pathlib import Path
 
-from identification.diagnosis import nominal as nominal_source
+from identification.diagnosis import nominal_rows as nominal_source
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
-from controller.commands.common import check_output_dir, staged_directory
+from controller.commands.common import check_output_dir
+from controller.outputs import staged_directory
 from rig.errors import UserError
 
 

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from controller.commands.common import check_output_file, write_atomic
+from controller.commands.common import check_output_file
+from controller.outputs import write_atomic
 from rig.errors import UserError
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from controller.commands.common import check_output_dir, config_from_args, staged_directory
+from controller.commands.common import check_output_dir, config_from_args
+from controller.outputs import staged_directory
 from rig.errors import UserError
 
 

@@ -61,7 +61,7 @@ def plot_log(log: RunLog, out: Path) -> Path:
             _plot_signal_response(log, fig.add_subplot(grid[1 + error_rows + i // n_cols, i % n_cols]), c)
     fig.suptitle(_title(log))
     try:
-        from controller.commands.common import write_atomic
+        from controller.outputs import write_atomic
 
         write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".").lower() or None))
     except OSError as exc:
