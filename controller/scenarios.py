@@ -13,10 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.job import run_offline
 from identification.diagnosis.data import LogArrays, from_runlog
+from identification.rig_signal import build_reference
+from rig.config import load_config, merge_tables, parse_config
+from rig.effects import EFFECTS as REGISTRY
+from runlog.reader import read_log
 
-EFFECTS = ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
-BASE_CONFIG = Path(__file__).resolve().parents[2] / "config" / "sim.toml"
+EFFECTS = tuple(REGISTRY)
+BASE_CONFIG = Path(__file__).resolve().parents[1] / "config" / "sim.toml"
 
 
 @dataclass
@@ -40,36 +45,20 @@ class Scenario:
 
 
 def random_scenario(effect: str, rng: np.random.Generator, seed: int) -> Scenario:
-    """Realistic magnitudes on 1-3 random cylinders (a delay sits on all six half of the time)."""
+    """Realistic magnitudes (the registry's samplers) on 1-3 random cylinders (some effects, e.g. a delay, sit on
+    all six for a share of the cases)."""
     count = int(rng.integers(1, 4))
     cylinders = tuple(sorted(int(c) for c in rng.choice(np.arange(1, 7), count, replace=False)))
-    if effect == "delay" and rng.random() < 0.5:
+    share = REGISTRY[effect].all_cylinders_share if effect in REGISTRY else 0.0
+    if share > 0 and rng.random() < share:
         cylinders = (1, 2, 3, 4, 5, 6)
     params = random_params(effect, rng)
     return Scenario(effect, cylinders if effect != "none" else (), params, seed)
 
 
 def random_params(effect: str, rng: np.random.Generator) -> dict:
-    u = rng.uniform
-    if effect == "friction":
-        coulomb = u(120, 260)
-        return {"coulomb_n": coulomb, "static_n": coulomb * u(1.2, 1.8), "stribeck_velocity_m_per_s": u(0.004, 0.02)}
-    if effect == "deadband":
-        return {"positive_v": u(0.06, 0.3), "negative_v": u(0.06, 0.3)}
-    if effect == "valve_dynamics":
-        return {"natural_frequency_rad_s": 2 * np.pi * u(6, 15), "damping_ratio": u(0.5, 0.9)}
-    if effect == "delay":
-        return {"delay_s": u(0.004, 0.02)}
-    if effect == "compressibility":
-        return {"bulk_modulus_pa": u(2e7, 5e7), "dead_volume_m3": u(2e-4, 4e-4)}
-    if effect == "saturation":
-        side = "expansion_v" if rng.random() < 0.5 else "retraction_v"
-        return {side: u(0.15, 0.3)}
-    if effect == "backlash":
-        return {"width_m": u(0.0004, 0.0012)}
-    if effect == "load_bias":
-        return {"force_n": float(rng.choice([-1, 1]) * u(60, 200))}
-    return {}
+    """Sim-schema parameters of the effect from its sampler in the registry; none for 'none'."""
+    return REGISTRY[effect].sample(rng) if effect in REGISTRY else {}
 
 
 def multisine(n: int, rate_hz: float, rng, amplitude_m: float, top_hz: float) -> np.ndarray:
@@ -94,11 +83,6 @@ def generate(scenario: Scenario, ident_periods_samples: int = 4096, run_s: float
 
     With keep_logs_in the run logs stay there (ident/, run/, holdout/) and metadata['path'] names each.
     """
-    from controller.job import run_offline
-    from identification.rig_signal import build_reference
-    from rig.config import load_config, merge_tables, parse_config
-    from runlog.reader import read_log
-
     base = load_config(BASE_CONFIG)
     raw = merge_tables(base.raw, scenario.overrides())
     raw = merge_tables(raw, {"identification": {"length_samples": ident_periods_samples}})
