@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from identification.diagnosis.model import N_NOM
+from rig.effects import EFFECTS
 
 DEFAULT_K_KSV = (878.8, 630.3)  # N/V expanding, retracting: rig.toml [cylinders] defaults (Eq. 16)
 R0_PA_S_PER_M3 = 8.10e8
@@ -15,8 +16,9 @@ def bulk_modulus_for(time_constant_s: float, r0: float = R0_PA_S_PER_M3) -> tupl
     The chamber relaxes with tau = V1 K1 R0 / beta at mid-stroke (sim_backend.effects.compressibility), V1 =
     dead volume + A1 stroke / 2, taken at the sim schema's default hydraulics and dead volume.
     """
-    from rig.cfg_sim import CompressibilityEffect, HydraulicsSection
+    from rig.cfg_sim import HydraulicsSection
     from rig.config import CylindersSection
+    from rig.effects import CompressibilityEffect
 
     hyd, dead = HydraulicsSection(), CompressibilityEffect().dead_volume_m3
     dead = float(dead[0] if isinstance(dead, (list, tuple)) else dead)
@@ -31,29 +33,27 @@ def moving_mass_kg(theta_row: np.ndarray, k_ksv: tuple[float, float]) -> float:
 
 def effect_table(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv: tuple[float, float],
                  r0: float = R0_PA_S_PER_M3) -> dict:
-    """Sim-schema parameters per listed cylinder from fitted rows (a_e, a_r, b_e, b_r, effect...)."""
+    """Sim-schema parameters per listed cylinder from fitted rows (a_e, a_r, b_e, b_r, effect...), by the
+    registry's patch keys (rig.effects)."""
     masses = [moving_mass_kg(r, k_ksv) for r in rows]
     p = rows[:, N_NOM:]
     table: dict = {"cylinders": list(cylinders)}
-    if effect == "friction":
-        force = [float(m * fc) for m, fc in zip(masses, p[:, 0])]
-        table.update(coulomb_n=force, static_n=[f * r for f, r in zip(force, p[:, 1])])
-    elif effect == "deadband":
-        table.update(positive_v=p[:, 0].tolist(), negative_v=p[:, 1].tolist())
-    elif effect == "valve_dynamics":
-        table.update(natural_frequency_rad_s=p[:, 0].tolist(), damping_ratio=p[:, 1].tolist())
-    elif effect == "delay":
-        table.update(delay_s=p[:, 0].tolist())
-    elif effect == "compressibility":
-        moduli = [bulk_modulus_for(tau, r0) for tau in p[:, 0]]
-        table.update(bulk_modulus_pa=[m for m, _ in moduli], dead_volume_m3=[v for _, v in moduli])
-    elif effect == "saturation":
-        table.update(expansion_v=p[:, 0].tolist(), retraction_v=p[:, 1].tolist())
-    elif effect == "backlash":
-        table.update(width_m=p[:, 0].tolist())
-    elif effect == "load_bias":
-        table.update(force_n=[float(m * g) for m, g in zip(masses, p[:, 0])])
+    for key in EFFECTS[effect].patch:
+        table[key.key] = convert(key.conversion, p[:, key.param], masses, table, r0)
     return table
+
+
+def convert(conversion: str, values: np.ndarray, masses: list[float], table: dict, r0: float) -> list[float]:
+    """One patch key's values per cylinder from a fitted candidate parameter (conversions: rig.effects.PatchKey)."""
+    if conversion == "as_is":
+        return values.tolist()
+    if conversion == "times_mass":
+        return [float(m * v) for m, v in zip(masses, values)]
+    if conversion.startswith("times:"):
+        return [f * r for f, r in zip(table[conversion.removeprefix("times:")], values)]
+    if conversion in ("bulk_modulus", "dead_volume"):
+        return [bulk_modulus_for(tau, r0)[0 if conversion == "bulk_modulus" else 1] for tau in values]
+    raise ValueError(f"unknown patch conversion {conversion!r}")
 
 
 def patch_dict(effect: str, cylinders: list[int], rows: np.ndarray, k_ksv=DEFAULT_K_KSV) -> dict:
