@@ -24,7 +24,7 @@ from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import ambiguity
 from identification.diagnosis.nominal import from_ident_log
-from identification.diagnosis.scenarios import EFFECTS, generate, random_scenario
+from controller.scenarios import EFFECTS, generate, random_scenario
 
 LABELS = EFFECTS + ("none", "unexplained")
 

@@ -14,6 +14,8 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import lfilter, lfilter_zi, ss2tf
 
+from rig.effects import EFFECTS
+
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
 # in valve volts (pose-dependent weight), bounded to ~25 mV so that a real load bias stays an effect;
 # the platform's pull, - kappa sum_j rho_ij l_j'' (identification.diagnosis.coupling), with rho from the
@@ -54,29 +56,8 @@ class Candidate:
             (open_side, open_side)]
 
 
-CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
-    Candidate("friction", ("coulomb_m_per_s2", "static_over_coulomb"), (0.0, 1.0), (30.0, 3.0),
-              ((0.1, 0.3, 0.8, 2.0, 5.0), (1.0, 1.5)),
-              "l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc (viscous part refit in b)"),
-    Candidate("deadband", ("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
-              ((0.02, 0.06, 0.12, 0.2, 0.3), (0.02, 0.06, 0.12, 0.2, 0.3)),
-              "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
-    Candidate("valve_dynamics", ("natural_frequency_rad_s", "damping_ratio"), (30.0, 0.3), (3000.0, 2.0),
-              ((60.0, 120.0, 300.0), (0.6, 1.2)),
-              "u_eff'' + 2 zeta wn u_eff' + wn^2 u_eff = wn^2 u (second-order spool)"),
-    Candidate("delay", ("delay_s",), (0.0,), (0.1,), ((0.004, 0.01, 0.02),),
-              "u_eff(t) = u(t - T), fractional ticks by interpolation"),
-    Candidate("compressibility", ("time_constant_s", "oil_damping_share"), (0.0005, 0.0), (0.06, 1.0),
-              ((0.003, 0.008, 0.02), (0.6, 1.0)),
-              "tau w' + w = a u - s b l', l'' = w - (1 - s) b l' (oil lags the valve force and orifice damping, not the rod's seals)"),
-    Candidate("saturation", ("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
-              ((0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0), (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0)),
-              "u_eff = clip(u, -s_r, s_e)", one_sided=True),
-    Candidate("backlash", ("width_m",), (0.0,), (0.01,), ((0.0002, 0.0006, 0.0015),),
-              "measured position follows l with play of total width w"),
-    Candidate("load_bias", ("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, -0.3, 0.3, 1.0),),
-              "l'' = a u - b l' + g (constant load force / moving mass)"),
-)}
+# the registry's candidates (rig.effects), in its order; their 1-DOF forms are the functions below
+CANDIDATES: dict[str, Candidate] = {name: Candidate(name, **vars(spec.candidate)) for name, spec in EFFECTS.items()}
 EFFECT_NAMES = tuple(CANDIDATES)
 
 

@@ -17,7 +17,7 @@ from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.nominal import from_ident_log
 from identification.diagnosis.report import ambiguity, write_outputs
-from identification.diagnosis.scenarios import Scenario, generate
+from controller.scenarios import Scenario, generate
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = (2048, 20.0, 20.0)
@@ -87,7 +87,7 @@ def test_outputs_have_the_issue_keys_and_the_patch_reproduces_the_rig(diagnosed,
 
     from controller.job import run_offline
     from identification.diagnosis.data import from_runlog
-    from identification.diagnosis.scenarios import quiet_stdout
+    from controller.scenarios import quiet_stdout
     from rig.config import merge_tables, parse_config
     from runlog.reader import read_log
 
