@@ -257,3 +257,62 @@ def test_stiction_holds_below_breakaway_and_slips_above():
     plant = plant_with(fric)
     _, slid, _ = open_loop(plant, lambda t: np.full(6, above), 0.3)
     assert np.all(slid[-1] - slid[0] > 1e-3) and not plant.stuck.any()
+
+
+def derived_effect_lists() -> dict[str, tuple[str, ...]]:
+    """Every place that lists the effects, as it stands: each must be the registry's list (rig.effects)."""
+    import importlib
+
+    from controller.scenarios import EFFECTS as SCENARIO_EFFECTS
+    from identification.diagnosis.model import CANDIDATES
+    from rig.cfg_sim import EffectsSection
+    from rig.effects import EFFECTS
+    from sim_backend import effects as sim_effects
+    from sim_backend.params import ROW
+
+    def present(names, check):
+        return tuple(n for n in names if check(n))
+
+    return {
+        "config schema [sim.effects]": tuple(EffectsSection.model_fields),
+        "sim physics modules": present(EFFECTS, lambda n: importlib.util.find_spec(f"{sim_effects.__name__}.{n}") is not None),
+        "plant parameter rows": present(EFFECTS, lambda n: all(r in ROW for r in EFFECTS[n].rows)),
+        "diagnosis candidates": tuple(CANDIDATES),
+        "scenario samplers": SCENARIO_EFFECTS,
+        "sim_backend.effects.NAMES": tuple(sim_effects.NAMES),
+    }
+
+
+def registry_disagreements(lists: dict[str, tuple[str, ...]]) -> list[str]:
+    from rig.effects import NAMES
+
+    return [f"{place}: {list(names)} is not the registry's {list(NAMES)}" for place, names in lists.items() if tuple(names) != NAMES]
+
+
+def test_every_effect_list_is_the_registry():
+    assert registry_disagreements(derived_effect_lists()) == []
+
+
+def test_the_registry_check_names_a_place_missing_an_effect():
+    lists = derived_effect_lists()
+    lists["diagnosis candidates"] = tuple(n for n in lists["diagnosis candidates"] if n != "backlash")
+    assert [d.split(":")[0] for d in registry_disagreements(lists)] == ["diagnosis candidates"]
+
+
+def test_each_descriptor_fills_its_rows_and_its_patch_and_sampler_are_valid_config():
+    from identification.diagnosis.engine import default_start
+    from identification.diagnosis.patch import patch_dict
+    from rig.effects import EFFECTS
+    from sim_backend import kernel as K
+
+    for name, spec in EFFECTS.items():
+        params = spec.sample(np.random.default_rng(1))
+        plant = plant_with({name: {"cylinders": [2], **params}})
+        for config_field, row in spec.plant_rows.items():
+            assert plant.cp[K.ROW[row], 1] == pytest.approx(getattr(getattr(plant.cfg.sim.effects, name), config_field)), (name, row)
+        if spec.on_row:
+            assert plant.cp[K.ROW[spec.on_row]].tolist() == [0, 1, 0, 0, 0, 0], name
+        fitted = np.c_[default_start(1), np.array([[0.5 * (lo + hi) for lo, hi in zip(spec.candidate.lower, spec.candidate.upper)]])]
+        table = patch_dict(name, [2], fitted)["sim"]["effects"][name]
+        assert set(table) - {"cylinders"} <= set(spec.config.model_fields), name
+        parse_config("", "patch", overrides={"sim": {"effects": {name: table}}})
