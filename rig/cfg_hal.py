@@ -1,9 +1,14 @@
 """Config schema of the [boards] section: three dual-cylinder boards and their transport (owned by hal)."""
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field, model_validator
 
 from rig.base import Section
+
+TransportName = Literal["sim", "serial", "can", "replay"]
+# the one list of boards.transport names: hal.transports, sim_backend.emulator_transport and
+# controller.backends register their parts under these (tests/hal/test_transport_tables.py)
+TRANSPORT_NAMES: tuple[str, ...] = get_args(TransportName)
 
 
 class BoardEntry(Section):
@@ -63,7 +68,7 @@ class EmulatorSection(Section):
 class BoardsSection(Section):
     """Transport and board table."""
 
-    transport: Literal["sim", "serial", "can", "replay"] = "sim"
+    transport: TransportName = "sim"
     baud: int = Field(115200, gt=0, description="serial baud rate, bit/s")
     reply_timeout_s: float = Field(0.004, gt=0, lt=0.01, description="wait for a board reply within the tick, s")
     ports_file: str = Field("", description="JSON file written by `platformd sim-boards` naming the devices to open (relative to the working directory); overrides port / can.channel")

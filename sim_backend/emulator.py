@@ -275,7 +275,7 @@ class BoardEmulator:
     def _wire_time_s(self, request: MsgType, reply: MsgType) -> float:
         """8N1 line time of a request and its reply at [boards.emulator] line_baud (ptys have none)."""
         baud = self.cfg.boards.emulator.line_baud
-        if not baud or self.cfg.boards.transport != "serial":
+        if not baud or not self.transport.serial_line:
             return 0.0
         return 10 * (frame_length(request) + frame_length(reply)) / baud
 

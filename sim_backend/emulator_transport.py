@@ -1,7 +1,9 @@
 """The emulator's end of the wire: one pseudo-terminal per board, a python-can bus, or an slcan adapter on a pty.
 
 Every transport offers receive(wait_s) -> [(board_id, Message)], send(board_id, type, values, action),
-disconnect(board_id), close() and ports_entry() (what the ports file tells the host to open).
+disconnect(board_id), close(), ports_entry() (what the ports file tells the host to open) and serial_line
+(whether replies travel as hal.protocol serial frames, whose 8N1 line time [boards.emulator] line_baud adds).
+EMULATOR_TRANSPORTS picks one per boards.transport name.
 `action` comes from the fault injector: 'ok', 'corrupt' (serial: one byte flipped; CAN: an error
 frame instead of the reply; slcan: a truncated frame) or 'garbage' (serial: random bytes first; slcan: a noise
 line first, see SLCAN_NOISE).
@@ -16,6 +18,8 @@ import can
 import numpy as np
 
 from hal.dbc import load_dbc
+from rig.config import RigConfig
+from rig.errors import UserError
 
 CAN_ERR_BUSOFF = 0x40  # linux/can/error.h: error class bit of an error frame's id
 from hal.protocol import FrameDecoder, Message, MsgType, can_id, encode_frame, split_can_id
@@ -55,6 +59,8 @@ class Pty:
 
 class PtyTransport:
     """Three boards, one pty each, speaking the serial framing of hal.protocol."""
+
+    serial_line = True
 
     def __init__(self, board_ids: list[int], seed: int = 0):
         self.ptys = {bid: Pty() for bid in board_ids}
@@ -100,6 +106,8 @@ class PtyTransport:
 
 class CanBusTransport:
     """All boards on one python-can bus (e.g. `virtual` for in-process tests)."""
+
+    serial_line = False
 
     def __init__(self, bus: can.BusABC, board_ids: list[int], interface: str = "virtual", channel: str = ""):
         self.bus = bus
@@ -175,6 +183,8 @@ class SlcanTransport:
     The host opens the pty with python-can's `slcan` interface; frames the host transmits are
     delivered to the emulated boards, and the boards' frames are written back as received frames.
     """
+
+    serial_line = False
 
     def __init__(self, board_ids: list[int], seed: int = 0):
         self.pty = Pty()
@@ -253,3 +263,29 @@ class SlcanTransport:
 
     def close(self) -> None:
         self.pty.close()
+
+
+def pty_transport_for(cfg: RigConfig) -> PtyTransport:
+    return PtyTransport([b.id for b in cfg.boards.board], seed=cfg.boards.emulator.faults.seed)
+
+
+def can_transport_for(cfg: RigConfig) -> CanBusTransport | SlcanTransport:
+    """The emulated slcan adapter, or the boards on a bus of a python-can interface another process can reach."""
+    ids = [b.id for b in cfg.boards.board]
+    interface = cfg.boards.can.interface
+    if interface == "slcan":
+        return SlcanTransport(ids, seed=cfg.boards.emulator.faults.seed)
+    if interface == "virtual":
+        raise UserError(
+            f"{cfg.source}: boards.can.interface = 'virtual' only reaches buses in the same process; "
+            "for a separate sim-boards process use interface = 'slcan' (the emulator acts as the adapter)"
+        )
+    try:
+        bus = can.Bus(interface=interface, channel=cfg.boards.can.channel, bitrate=cfg.boards.can.bitrate, **cfg.boards.can.options)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+        raise UserError(f"{cfg.source}: boards.can: cannot open {interface!r} channel {cfg.boards.can.channel!r}: {exc}") from None
+    return CanBusTransport(bus, ids, interface, cfg.boards.can.channel)
+
+
+# boards.transport -> the emulator's end of that wire, for `platformd sim-boards` (the wire transports of hal.transports)
+EMULATOR_TRANSPORTS = {"serial": pty_transport_for, "can": can_transport_for}

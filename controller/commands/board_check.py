@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from controller.commands.common import add_config_argument, config_from_args
+from hal.transports import WIRE_TRANSPORTS
 from rig.errors import UserError
 
 FIRST_FAILING_EXIT = 1
@@ -30,8 +31,9 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     cfg = config_from_args(args)
     entry = _board_entry(cfg, args.board)
-    if cfg.boards.transport not in ("serial", "can"):
-        raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: board-check speaks to 'serial' or 'can' boards")
+    if cfg.boards.transport not in WIRE_TRANSPORTS:
+        names = " or ".join(repr(name) for name in WIRE_TRANSPORTS)
+        raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: board-check speaks to {names} boards")
     if args.port and cfg.boards.transport != "serial":
         raise UserError("--port: only for boards.transport = 'serial' (CAN uses boards.can)")
     json_path = _checked_output(args.json, args.config) if args.json else None

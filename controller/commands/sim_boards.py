@@ -111,28 +111,13 @@ def _config(args) -> RigConfig:
 
 
 def _make_transport(cfg: RigConfig):
-    from sim_backend.emulator_transport import CanBusTransport, PtyTransport, SlcanTransport
+    from sim_backend.emulator_transport import EMULATOR_TRANSPORTS
 
-    ids = [b.id for b in cfg.boards.board]
-    if cfg.boards.transport == "serial":
-        return PtyTransport(ids, seed=cfg.boards.emulator.faults.seed)
-    if cfg.boards.transport != "can":
-        raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: sim-boards emulates 'serial' or 'can' boards")
-    interface = cfg.boards.can.interface
-    if interface == "slcan":
-        return SlcanTransport(ids, seed=cfg.boards.emulator.faults.seed)
-    if interface == "virtual":
-        raise UserError(
-            f"{cfg.source}: boards.can.interface = 'virtual' only reaches buses in the same process; "
-            "for a separate sim-boards process use interface = 'slcan' (the emulator acts as the adapter)"
-        )
-    import can
-
-    try:
-        bus = can.Bus(interface=interface, channel=cfg.boards.can.channel, bitrate=cfg.boards.can.bitrate, **cfg.boards.can.options)
-    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
-        raise UserError(f"{cfg.source}: boards.can: cannot open {interface!r} channel {cfg.boards.can.channel!r}: {exc}") from None
-    return CanBusTransport(bus, ids, interface, cfg.boards.can.channel)
+    make = EMULATOR_TRANSPORTS.get(cfg.boards.transport)
+    if make is None:
+        names = " or ".join(repr(name) for name in EMULATOR_TRANSPORTS)
+        raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: sim-boards emulates {names} boards")
+    return make(cfg)
 
 
 def _plant(cfg: RigConfig, make_plant):
