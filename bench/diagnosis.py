@@ -23,7 +23,7 @@ sys.path[0:0] = [str(Path(__file__).resolve().parents[1])]  # bench/identificati
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import ambiguity
-from identification.diagnosis.nominal import from_ident_log
+from identification.diagnosis.nominal_rows import from_ident_log
 from controller.scenarios import EFFECTS, generate, random_scenario
 
 LABELS = EFFECTS + ("none", "unexplained")

@@ -50,7 +50,7 @@ def err_pct(value, true) -> float:
 def run_table1(cfg) -> tuple[list[dict], dict]:
     """Each model on sim_backend.nominal.NominalPlant through the normal loop (run_offline, P law), six cylinders each."""
     from controller.job import run_offline
-    from sim_backend.nominal import NominalPlant
+    from sim_backend.nominal_plant import NominalPlant
 
     reference = build_reference(cfg, (1, 2, 3, 4, 5, 6))
     ref1 = reference.stroke_m[:, :1]

@@ -17,7 +17,7 @@ import numpy as np
 from rig.config import RigConfig
 from sim_backend.effects import NAMES
 from sim_backend.jit import njit
-from sim_backend.nominal import NominalPlant, simulate_nominal
+from sim_backend.nominal_plant import NominalPlant, simulate_nominal
 from sim_backend.plant import Plant
 
 SIM_SECONDS = 10.0

@@ -1,22 +1,16 @@
 """Switching-gain design of the paper's section 4: M_TL, C_TL (Eq. 21) and the limits of Eq. (25) per cylinder and direction."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
+from rig import cylinder
 from rig.config import RigConfig
-from rig.ident_result import load_identification
 from rig.errors import UserError
+from rig.ident_result import cylinder_number, direction_wn_zeta, load_identification
 
 
 class GainsError(UserError):
     """The identification result cannot be read or lacks a value."""
-
-
-def equivalent_mass_damping(wn: float, zeta: float, kp: float, k_ksv: float) -> tuple[float, float]:
-    """Eq. (21): M_TL = Kp K Ksv / wn^2, C_TL = 2 zeta sqrt(Kp K Ksv M_TL)."""
-    m = kp * k_ksv / wn**2
-    return m, 2 * zeta * math.sqrt(kp * k_ksv * m)
 
 
 def limits(m: float, c_damp: float, k_ksv: float, c: float) -> dict:
@@ -53,9 +47,7 @@ def design(ident: dict, cfg: RigConfig, origin: str = "identification") -> dict:
     k_ksv = {"expansion": cfg.cylinders.k_ksv_expansion_n_per_v, "retraction": cfg.cylinders.k_ksv_retraction_n_per_v}
     out = []
     for index, entry in enumerate(ident["cylinders"]):
-        number = entry.get("cylinder", index + 1)
-        if not isinstance(number, int) or not 1 <= number <= 6:
-            raise GainsError(f"{origin}: cylinders[{index}].cylinder must be 1-6, got {number!r}")
+        number = cylinder_number(entry, index, origin, GainsError)
         smc = cfg.controller.smc.cylinder[number - 1]
         row = {"cylinder": number}
         for direction in ("expansion", "retraction"):
@@ -63,7 +55,7 @@ def design(ident: dict, cfg: RigConfig, origin: str = "identification") -> dict:
             where = f"{origin}: cylinders[{index}].{direction}"
             if not isinstance(est, dict):
                 raise GainsError(f"{where}: missing")
-            m, c_damp = _mass_damping(est, kp, k_ksv[direction], where)
+            m, c_damp = _mass_damping(entry, index, direction, kp, k_ksv[direction], origin)
             lim = limits(m, c_damp, k_ksv[direction], smc.c_per_s)
             row[direction] = {"M_TL": round(m, 4), "C_TL": round(c_damp, 4), **{k: round(v, 6) for k, v in lim.items()},
                               "violations": violations(lim, smc.c_per_s, getattr(smc, direction))}
@@ -71,14 +63,14 @@ def design(ident: dict, cfg: RigConfig, origin: str = "identification") -> dict:
     return {"cylinders": out}
 
 
-def _mass_damping(est: dict, kp: float, k_ksv: float, where: str) -> tuple[float, float]:
+def _mass_damping(entry: dict, index: int, direction: str, kp: float, k_ksv: float, origin: str) -> tuple[float, float]:
+    """M_TL, C_TL of one direction: as stated, else by Eq. (21) from its (wn, zeta)."""
+    est = entry[direction]
     if "M_TL" in est and "C_TL" in est:
         values = (est["M_TL"], est["C_TL"])
     else:
-        for key in ("wn", "zeta"):
-            if not isinstance(est.get(key), (int, float)) or est[key] <= 0:
-                raise GainsError(f"{where}.{key}: expected a positive number, got {est.get(key)!r}")
-        values = equivalent_mass_damping(float(est["wn"]), float(est["zeta"]), kp, k_ksv)
+        wn, zeta = direction_wn_zeta(entry, index, direction, origin, GainsError)
+        values = tuple(float(v) for v in cylinder.eq21(wn, zeta, kp, k_ksv))
     if not all(isinstance(v, (int, float)) and v > 0 for v in values):
-        raise GainsError(f"{where}: M_TL and C_TL must be positive numbers, got {values!r}")
+        raise GainsError(f"{origin}: cylinders[{index}].{direction}: M_TL and C_TL must be positive numbers, got {values!r}")
     return float(values[0]), float(values[1])

@@ -30,6 +30,7 @@ from identification.layout import LayoutError, SignalLayout, find_layout
 from identification.oe import fit_oe, problem_from_record, simulate
 from identification.paper_fit import PaperFit, paper_fit
 from identification.preprocess import SplitResponse, preprocess
+from rig.cylinder import eq21
 from rig.errors import UserError
 
 METHODS = ("oe", "paper", "scm")
@@ -81,13 +82,6 @@ class CylinderEstimate:
     span_steps: float | np.ndarray = 0.01  # row durations over span (s)
     span_input: np.ndarray = field(default_factory=lambda: np.zeros(0))  # what the model's P law followed over span
     span_u_before: np.ndarray | None = None  # commands pending at the span's start
-
-
-def eq21(kp_v_per_m: float, k_ksv_n_per_v: float, wn: float, zeta: float) -> tuple[float, float]:
-    """Equivalent mass M_TL (kg) and damping C_TL (kg/s) of Eq. (21)."""
-    stiffness = kp_v_per_m * k_ksv_n_per_v
-    mass = stiffness / wn**2
-    return mass, 2.0 * zeta * np.sqrt(stiffness * mass)
 
 
 def run_paper_pipeline(ref: np.ndarray, pos: np.ndarray, layout: SignalLayout, rate_hz: float, window_s: float = 7.0) -> PaperPipeline:
@@ -292,7 +286,7 @@ def identify_arrays(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
 
 
 def direction_entry(est: DirectionEstimate, kp: float, k_ksv: float) -> dict:
-    mass, damping = eq21(kp, k_ksv, est.wn, est.zeta)
+    mass, damping = eq21(est.wn, est.zeta, kp, k_ksv)
     return {"wn": est.wn, "zeta": est.zeta, "M_TL": float(mass), "C_TL": float(damping),
             "wn_std": est.wn_std, "zeta_std": est.zeta_std}
 

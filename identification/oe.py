@@ -1,10 +1,10 @@
 """Default estimator 'oe': switched second-order output-error fit of the sampled P loop over the whole record.
 
-For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) of identification.loop_model are
+For each cylinder the parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) of rig.cylinder are
 fitted with scipy.optimize.least_squares so that the simulated closed loop, driven by the recorded
 reference with the log's Kp and command delay, reproduces the measured positions. Every residual
 evaluation simulates the base parameters and the forward-difference perturbations in one compiled
-batch (identification.loop_jit), so the Jacobian comes with it. Uncertainties: the Gauss-Newton
+batch (rig.cylinder.simulate_p_loop), so the Jacobian comes with it. Uncertainties: the Gauss-Newton
 covariance s^2 (J^T J)^-1 per cylinder with s^2 from the residuals, inflated by the residuals'
 correlation time (1 + 2 sum of their autocorrelation), since closed-loop filtered sensor noise is
 not white.
@@ -16,9 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from identification.loop_jit import simulate_p_loop_fast as simulate_p_loop
+from rig.cylinder import N_PARAMS, simulate_p_loop
 
-N_PARAMS = 6  # wn_e, zeta_e, wn_r, zeta_r, g_e, g_r
 LOWER = np.array([1.0, 0.05, 1.0, 0.05, -50.0, -50.0])
 UPPER = np.array([100.0, 5.0, 100.0, 5.0, 50.0, 50.0])  # clip of the starting point
 LOG_SCALED = np.array([True, True, True, True, False, False])
@@ -86,52 +85,78 @@ def fit_oe(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30) -> O
 
 
 def fit_one(problem: OeProblem, c: int, init: np.ndarray, max_evaluations: int):
-    """(params, stds, model, rms, evaluations) of cylinder column c.
+    """(params, stds, model, rms, evaluations) of cylinder column c."""
+    one = OeProblem(problem.ref[c:c + 1], problem.pos[c:c + 1],
+                    None if problem.u_before is None else problem.u_before[c:c + 1],
+                    problem.kp, problem.dt, problem.delay, problem.score_from,
+                    None if problem.weight is None else problem.weight[c:c + 1])
+    params, stds, model, rms, evaluations = fit_shared(one, init, max_evaluations)
+    return params, stds, model[0], rms, evaluations
 
+
+def fit_shared(problem: OeProblem, init: np.ndarray, max_evaluations: int = 30, bias_per_record: bool = False):
+    """(params, stds, model (R, n), rms, evaluations) of one parameter set shared by all R rows (records) of problem.
+
+    params: (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r); with bias_per_record (wn_e, zeta_e, wn_r, zeta_r, g_1..g_R),
+    one bias g_j = g_e = g_r per record instead of one per direction (a load that changes with each record's pose).
     Levenberg-Marquardt (MINPACK) on x = (ln wn_e, ln zeta_e, ln wn_r, ln zeta_r, g_e, g_r): the logs
     keep wn and zeta positive without bounds, and MINPACK's own QR avoids LAPACK calls, which are
     slow when BLAS threads contend on a loaded machine.
     """
-    one = OeProblem(problem.ref[c:c + 1], problem.pos[c:c + 1],
-                    None if problem.u_before is None else problem.u_before[c:c + 1],
-                    problem.kp, problem.dt, problem.delay, problem.score_from)
-    measured = one.pos[0, one.score_from:]
-    weight = np.ones(len(measured)) if problem.weight is None else problem.weight[c, one.score_from:]
-    x0 = to_search(np.clip(init, LOWER, UPPER))
-    steps = np.where(LOG_SCALED, REL_STEP, np.maximum(np.abs(x0) * REL_STEP, 1e-7))
+    records = problem.ref.shape[0]
+    measured = problem.pos[:, problem.score_from:]
+    weight = np.ones(measured.shape) if problem.weight is None else problem.weight[:, problem.score_from:]
+    start = np.clip(init, LOWER, UPPER)
+    log_scaled = LOG_SCALED
+    if bias_per_record:
+        start, log_scaled = np.r_[start[:4], np.zeros(records)], np.r_[LOG_SCALED[:4], np.zeros(records, bool)]
+    x0 = to_search(start, log_scaled)
+    n_search = len(x0)
+    steps = np.where(log_scaled, REL_STEP, np.maximum(np.abs(x0) * REL_STEP, 1e-7))
     cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def record_rows(x):
+        """(R, 6) model parameters of every record at search point x."""
+        p = from_search(x, log_scaled)
+        if bias_per_record:
+            return np.column_stack([np.tile(p[:4], (records, 1)), p[4:], p[4:]])
+        return np.tile(p, (records, 1))
 
     def evaluate(x):
         key = x.tobytes()
         if key not in cache:
-            # the base and the forward-difference perturbations in one batch
-            batch = np.repeat(x[None, :], N_PARAMS + 1, axis=0)
+            # the base and the forward-difference perturbations in one batch, for every record
+            batch = np.repeat(x[None, :], n_search + 1, axis=0)
             batch[1:] += np.diag(steps)
-            whole = simulate(one, np.apply_along_axis(from_search, 1, batch))
-            sim = np.nan_to_num(whole[:, one.score_from:], nan=1e3, posinf=1e3, neginf=-1e3)  # an unstable trial loop
+            trial = np.stack([record_rows(b) for b in batch], axis=1).reshape(-1, N_PARAMS)
+            whole = simulate(problem, trial).reshape(records, n_search + 1, -1)
+            sim = np.nan_to_num(whole[:, :, problem.score_from:], nan=1e3, posinf=1e3, neginf=-1e3)  # an unstable trial loop
+            jac = (sim[:, 1:] - sim[:, :1]) * weight[:, None, :] / steps[None, :, None]
             cache.clear()
-            cache[key] = ((sim[0] - measured) * weight, ((sim[1:] - sim[:1]) * weight / steps[:, None]).T, whole[0])
+            cache[key] = (((sim[:, 0] - measured) * weight).ravel(), jac.transpose(0, 2, 1).reshape(-1, n_search), whole[:, 0])
         return cache[key]
 
     result = least_squares(lambda x: evaluate(x)[0], x0, jac=lambda x: evaluate(x)[1], method="lm",
                            x_scale="jac", max_nfev=max_evaluations, xtol=1e-7, ftol=1e-4, gtol=1e-9)
     residual, jac, model = evaluate(result.x)
-    used = weight > 0
+    used = weight.ravel() > 0
     residual, jac = residual[used], jac[used]
-    params = from_search(result.x)
-    stds = parameter_std(residual, jac.T) * np.where(LOG_SCALED, params, 1.0)  # d wn = wn d ln wn
+    params = from_search(result.x, log_scaled)
+    stds = parameter_std(residual, jac.T) * np.where(log_scaled, params, 1.0)  # d wn = wn d ln wn
     return params, stds, model, float(np.sqrt(np.mean(residual**2))), int(result.nfev)
 
 
-def to_search(params: np.ndarray) -> np.ndarray:
+def to_search(params: np.ndarray, log_scaled: np.ndarray = LOG_SCALED) -> np.ndarray:
+    """The search vector: logarithms of the log-scaled parameters."""
     x = np.array(params, float)
-    x[LOG_SCALED] = np.log(x[LOG_SCALED])
+    x[log_scaled] = np.log(x[log_scaled])
     return x
 
 
-def from_search(x: np.ndarray) -> np.ndarray:
+def from_search(x: np.ndarray, log_scaled: np.ndarray = LOG_SCALED) -> np.ndarray:
+    """The parameters of a search vector (inverse of to_search)."""
     params = np.array(x, float)
-    params[LOG_SCALED] = np.exp(np.clip(params[LOG_SCALED], -20, 20))
+    params[log_scaled] = np.exp(np.clip(params[log_scaled], -20, 20))
     return params
 
 

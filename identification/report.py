@@ -11,8 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from identification.estimate import CylinderEstimate  # noqa: E402
-from identification.loop_jit import simulate_p_loop_fast as simulate_p_loop  # noqa: E402
 from identification.paper_fit import model_pulse, second_order  # noqa: E402
+from rig.cylinder import simulate_p_loop  # noqa: E402
 
 
 def _grid(count: int, title: str):

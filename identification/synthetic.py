@@ -1,12 +1,14 @@
 """Synthetic identify runs for tests and the Table 1 bench: the nominal direction-dependent plant under the sampled P loop.
 
-Independent of the estimator's exact-ZOH model (identification.loop_model): the plant is
-integrated on a fine sub-step grid with the mode chosen by the sign of velocity at each sub-step,
-and the controller sees the LVDT through noise and an ADC quantiser, as on the rig.
+Independent of the estimator's per-tick model (rig.cylinder.tick): the plant is integrated on a
+fine sub-step grid (rig.cylinder.segment per sub-step) with the mode chosen by the sign of velocity
+at each sub-step, and the controller sees the LVDT through noise and an ADC quantiser, as on the rig.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from rig.cylinder import coefficients, segment
 
 
 def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retraction: tuple[float, float], kp: float,
@@ -24,8 +26,8 @@ def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retrac
     ref = np.atleast_2d(np.asarray(ref, float).T).T
     n, cols = ref.shape
     rng = np.random.default_rng(seed)
-    a = {+1: expansion[0] ** 2 / kp, -1: retraction[0] ** 2 / kp}
-    b = {+1: 2 * expansion[1] * expansion[0], -1: 2 * retraction[1] * retraction[0]}
+    (a_e, b_e), (a_r, b_r) = coefficients(expansion[0], expansion[1], kp), coefficients(retraction[0], retraction[1], kp)
+    a, b = {+1: a_e, -1: a_r}, {+1: b_e, -1: b_r}
     h = 1.0 / rate_hz / substeps
     decay = {s: np.exp(-b[s] * h) for s in (1, -1)}
     pos = ref[0].copy()
@@ -52,9 +54,9 @@ def simulate_nominal_rig(ref: np.ndarray, expansion: tuple[float, float], retrac
             dec = np.where(out, decay[1], decay[-1])
             drive = a_s * u - coulomb_m_per_s2 * sign
             stuck = (vel == 0) & (np.abs(a_s * u) <= coulomb_m_per_s2)
-            v_inf = np.where(stuck, 0.0, drive / b_s)
-            new_vel = np.where(stuck, 0.0, v_inf + (vel - v_inf) * dec)
-            pos = pos + np.where(stuck, 0.0, v_inf * h + (vel - v_inf) * (1 - dec) / b_s)
+            moved_vel, moved = segment(vel, drive, b_s, dec, h)
+            new_vel = np.where(stuck, 0.0, moved_vel)
+            pos = pos + np.where(stuck, 0.0, moved)
             if coulomb_m_per_s2 > 0:
                 new_vel = np.where(new_vel * vel < 0, 0.0, new_vel)  # friction stops the rod at a reversal
             vel = new_vel

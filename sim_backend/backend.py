@@ -27,7 +27,7 @@ class SimBackend(Backend):
         self.cal = Calibration(cfg.cylinders)
         if plant is None:
             if nominal:
-                from sim_backend.nominal import NominalPlant
+                from sim_backend.nominal_plant import NominalPlant
 
                 plant = NominalPlant.from_config(cfg, seed=seed)
             else:

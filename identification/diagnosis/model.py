@@ -14,6 +14,8 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import lfilter, lfilter_zi, ss2tf
 
+from rig.cylinder import segment
+
 from rig.effects import EFFECTS
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
@@ -262,10 +264,9 @@ def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: floa
 
 
 def linear_step(x, v, drive, b, decay, ds):
-    """Exact step of l'' = drive - b l' over ds with constant drive."""
-    v_inf = drive / b
-    x_new = x + v_inf * ds + (v - v_inf) * (1 - decay) / b
-    return x_new, v_inf + (v - v_inf) * decay
+    """Exact step of l'' = drive - b l' over ds with constant drive (decay = exp(-b ds)): rig.cylinder's segment."""
+    v_new, moved = segment(v, drive, b, decay, ds)
+    return x + moved, v_new
 
 
 def friction_step(x, v, drive, b, decay, ds, coulomb, breakaway):

@@ -15,7 +15,7 @@ import pytest
 
 from identification.diagnosis.coupling import for_logs
 from identification.diagnosis.engine import Settings, diagnose
-from identification.diagnosis.nominal import from_ident_log
+from identification.diagnosis.nominal_rows import from_ident_log
 from identification.diagnosis.report import ambiguity, write_outputs
 from controller.scenarios import Scenario, generate
 

@@ -2,11 +2,10 @@
 import numpy as np
 import pytest
 
-from identification.estimate import EstimateError, eq21, identify_arrays, identify_record
-from identification.loop_jit import simulate_p_loop_fast
-from identification.loop_model import simulate_p_loop
+from identification.estimate import EstimateError, identify_arrays, identify_record
 from identification.signals import SignalSpec, identify_reference
 from identification.synthetic import simulate_nominal_rig
+from rig.cylinder import eq21, simulate_p_loop as simulate_p_loop_fast
 
 KP = 25.0
 SPEC = SignalSpec(length_samples=2048, sweep_samples=1536)
@@ -54,14 +53,14 @@ def test_several_cylinders_at_once_match_one_at_a_time(record):
     assert both[1].expansion.wn == pytest.approx(one.expansion.wn, rel=1e-9)
 
 
-def test_compiled_and_numpy_loop_models_agree():
+def test_batched_loop_rows_are_independent():
     rng = np.random.default_rng(1)
     ref = 0.15 + 0.01 * np.sin(np.arange(1500) * 0.05) + 0.002 * rng.standard_normal(1500)
     params = np.array([[15.0, 0.6, 13.0, 0.7, 0.0, 0.0], [16.0, 0.65, 12.0, 0.8, 0.5, 0.5], [14.0, 0.6, 14.0, 0.6, 0.4, -0.3]])
     y0 = np.full(3, 0.149)
-    a = simulate_p_loop(ref, params, KP, 0.01, 1, y0)
-    b = simulate_p_loop_fast(ref, params, KP, 0.01, 1, y0)
-    assert np.max(np.abs(a - b)) < 1e-12
+    batch = simulate_p_loop_fast(ref, params, KP, 0.01, 1, y0)
+    for row, p in zip(batch, params):
+        assert np.array_equal(row, simulate_p_loop_fast(ref, p, KP, 0.01, 1, y0[:1])[0])
 
 
 def test_loop_model_is_the_sampled_closed_loop_of_eq19():
@@ -85,9 +84,9 @@ def test_loop_model_is_the_sampled_closed_loop_of_eq19():
 
 
 def test_eq21_reproduces_table3():
-    mass, damping = eq21(25.0, 878.8, 15.4, 0.7)
+    mass, damping = eq21(15.4, 0.7, 25.0, 878.8)
     assert mass == pytest.approx(92.6, abs=0.1) and damping == pytest.approx(1997.2, abs=1.0)
-    mass, damping = eq21(25.0, 630.3, 13.2, 0.8)
+    mass, damping = eq21(13.2, 0.8, 25.0, 630.3)
     assert mass == pytest.approx(90.4, abs=0.1) and damping == pytest.approx(1909.9, abs=1.0)
 
 

@@ -9,7 +9,7 @@ from identification.estimate import identify_record
 from identification.from_log import arrays_from_log
 from identification.rig_signal import build_reference
 from rig.config import parse_config
-from sim_backend.nominal import NominalPlant
+from sim_backend.nominal_plant import NominalPlant
 
 TRUE = {"expansion": (15.0, 0.58), "retraction": (13.0, 0.66)}  # Table 1 model 2
 

@@ -1,12 +1,17 @@
 """The nominal model: exact per-direction second order, its constructors, and the Table 3 fit on known truth."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from identification.table3 import identify_table3
+from rig import cylinder
 from rig.config import RigConfig
-from sim_backend.nominal import NominalModelError, NominalPlant, simulate_nominal, simulate_p_loop
-from sim_backend.table3 import identify_table3, table3_targets
+from rig.cylinder import simulate_p_loop, table3_wn_zeta as table3_targets
+from sim_backend.nominal_plant import NominalModelError, NominalPlant, simulate_nominal
+
+PAPER_TABLES = Path("/work/shared/paper/tables.json")
 
 
 @pytest.mark.parametrize("sign, zeta", [(+1, 0.6), (-1, 0.8)])
@@ -15,7 +20,7 @@ def test_delay_free_p_loop_has_exactly_the_given_wn_and_zeta(sign, zeta):
     dt = 1e-4
     t = np.arange(30000) * dt
     ref = np.full(t.size, 0.01 * sign)
-    x, _ = simulate_p_loop(15.4, 0.6, 13.2, 0.8, 25.0, ref, dt, delay_ticks=0, x0=0.0)
+    x = simulate_p_loop(ref, [15.4, 0.6, 13.2, 0.8, 0.0, 0.0], 25.0, dt, 0, [0.0])[0]
     wd = wn * np.sqrt(1 - zeta**2)
     exact = 0.01 * sign * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / np.sqrt(1 - zeta**2) * np.sin(wd * t)))
     # until the first overshoot peak the direction never changes; the ZOH at 1e-4 s costs half a step
@@ -84,3 +89,24 @@ def test_nominal_plant_interface():
     assert np.all(plant.true_stroke_m() == plant.stroke_m) and np.all(plant.dio_in() & 2)
     plant.reset()
     assert plant.true_stroke_m().tolist() == [0.15] * 6
+
+
+def test_table3_is_the_papers_and_the_configs_default():
+    """rig.cylinder.TABLE3 against the transcribed paper tables (when present) and the [sim.nominal] defaults."""
+    nom = RigConfig().sim.nominal
+    assert cylinder.table3_column("expansion", 0) == tuple(nom.expansion_wn_rad_s)
+    assert cylinder.table3_column("retraction", 1) == tuple(nom.retraction_zeta)
+    if not PAPER_TABLES.exists():
+        pytest.skip("paper tables not on this machine")
+    paper = json.loads(PAPER_TABLES.read_text())["table3_platform"]["cylinders"]
+    for ours, theirs in zip(cylinder.TABLE3, paper):
+        for row, d in zip(ours, cylinder.DIRECTIONS):
+            assert row == tuple(theirs[d][k] for k in ("wn", "zeta", "M_TL", "C_TL"))
+
+
+def test_eq21_and_coefficients_invert():
+    mass, damping = cylinder.eq21(15.4, 0.7, 25.0, 878.8)
+    assert cylinder.eq21_inverse(mass, damping, 25.0, 878.8) == pytest.approx((15.4, 0.7), rel=1e-12)
+    a, b = cylinder.coefficients(13.2, 0.8, 25.0)
+    assert cylinder.closed_loop(a, b, 25.0) == pytest.approx((13.2, 0.8), rel=1e-12)
+    assert cylinder.coefficients_from_mass(mass, damping, 878.8) == pytest.approx(cylinder.coefficients(15.4, 0.7, 25.0), rel=1e-12)

@@ -4,9 +4,10 @@ The fit models the one-tick command delay and the ZOH, so it returns the delay-f
 """
 import pytest
 
+from identification.table3 import identify_table3
 from rig.config import RigConfig, config_from_dict, merge_tables
+from rig.cylinder import table3_wn_zeta as table3_targets
 from sim_backend.plant import Plant
-from sim_backend.table3 import identify_table3, table3_targets
 
 WN_TOL = 0.25  # rad/s (Table 3 prints wn to 0.2 rad/s)
 ZETA_TOL = 0.03

@@ -1,7 +1,7 @@
 """Table 3 check of a plant: per cylinder, P-loop steps up and down (docs/timing.md loop), fitted by the
-nominal second-order model with the one-tick command delay and ZOH, giving (wn, zeta) per direction.
+identification's output-error fitter (identification.oe) with the one-tick command delay and ZOH, giving (wn, zeta) per direction.
 
-    python -m sim_backend.table3 [--config FILE] [--cylinders 1,2] [--one-at-a-time] [--plot steps.png] [--json]
+    python -m identification.table3 [--config FILE] [--cylinders 1,2] [--one-at-a-time] [--plot steps.png] [--json]
 
 The fit models the loop exactly as it ran (u_k = Kp (ref_k - pos_k) applied over [t_{k+1}, t_{k+2})), so
 the (wn, zeta) it returns describe the delay-free Eq. (19) closed loop, i.e. the plant's M_TL, C_TL, K Ksv.
@@ -13,10 +13,10 @@ import json
 import sys
 
 import numpy as np
-from scipy.optimize import least_squares
 
+from identification.oe import OeProblem, fit_shared
+from rig import cylinder
 from rig.config import RigConfig, load_config
-from sim_backend.nominal import simulate_p_loop
 
 STEP_M = 0.02
 HOLD_S = 0.2
@@ -46,28 +46,24 @@ def p_loop_step(plant, cylinders, step_m: float, kp: float, rate_hz: float, hold
     return ref, pos
 
 
+def step_problem(records, kp: float, dt: float) -> OeProblem:
+    """The step records [(ref, pos), ...] as one output-error problem: each starts at rest with no command pending."""
+    ref = np.array([r for r, _ in records], float)
+    pos = np.array([p for _, p in records], float)
+    return OeProblem(ref, pos, np.zeros((len(records), 1)), kp, dt, 1, 0)
+
+
 def fit_directions(records, kp: float, dt: float, start=(15.0, 0.7, 13.0, 0.8)) -> dict:
-    """(wn, zeta) per direction from [(ref, pos), ...] by a closed-loop output-error fit with one tick of delay.
+    """(wn, zeta) per direction from [(ref, pos), ...] by identification.oe's fit of the loop with one tick of delay.
 
-    Each record also gets a constant load term (an acceleration bias): the change of the legs' gravity
-    load with the pose (part of Psi, Eqs. 17-18) would otherwise leak into wn and zeta.
+    The records share (wn, zeta); each also gets a constant acceleration bias: the change of the legs'
+    gravity load with the pose (part of Psi, Eqs. 17-18) would otherwise leak into wn and zeta.
     """
-    n_rec = len(records)
-
-    def residual(theta):
-        out = []
-        for j, (ref, pos) in enumerate(records):
-            model, _ = simulate_p_loop(theta[0], theta[1], theta[2], theta[3], kp, ref, dt, delay_ticks=1, x0=pos[0],
-                                       bias_m_per_s2=theta[4 + j])
-            out.append(model - pos)
-        return np.concatenate(out)
-
-    lower, upper = [1, 0.05, 1, 0.05] + [-5.0] * n_rec, [60, 3, 60, 3] + [5.0] * n_rec
-    fit = least_squares(residual, np.r_[start, np.zeros(n_rec)], bounds=(lower, upper), x_scale=[1, 0.1, 1, 0.1] + [0.01] * n_rec)
-    rms = float(np.sqrt(np.mean(fit.fun**2)))
-    wn_e, zeta_e, wn_r, zeta_r = (float(v) for v in fit.x[:4])
+    params, _, _, rms, _ = fit_shared(step_problem(records, kp, dt), np.r_[start, 0.0, 0.0], max_evaluations=100,
+                                      bias_per_record=True)
+    wn_e, zeta_e, wn_r, zeta_r = (float(v) for v in params[:4])
     return {"expansion": {"wn": wn_e, "zeta": zeta_e}, "retraction": {"wn": wn_r, "zeta": zeta_r}, "rms_m": rms,
-            "bias_m_per_s2": [float(v) for v in fit.x[4:]]}
+            "bias_m_per_s2": [-float(g) for g in params[4:]]}
 
 
 def identify_table3(cfg: RigConfig, plant_factory, cylinders=range(6), step_m: float = STEP_M, together: bool = True) -> list[dict]:
@@ -104,21 +100,19 @@ def plot_steps(rows: list[dict], kp: float, rate_hz: float, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    targets = table3_targets()
+    targets = cylinder.table3_wn_zeta()
     fig, axes = plt.subplots(len(rows), 2, figsize=(10, 2.2 * len(rows)), squeeze=False, sharex=True)
     for r, row in enumerate(rows):
-        tgt = targets[row["cylinder"] - 1]
+        paper = wn_zeta_row(targets[row["cylinder"] - 1]) + [0.0, 0.0]
         for j, (ref, pos) in enumerate(row["records"]):
             t = np.arange(len(pos)) / rate_hz
-            fit, _ = simulate_p_loop(row["expansion"]["wn"], row["expansion"]["zeta"], row["retraction"]["wn"], row["retraction"]["zeta"],
-                                     kp, ref, 1.0 / rate_hz, 1, x0=pos[0], bias_m_per_s2=row["bias_m_per_s2"][j])
-            paper, _ = simulate_p_loop(tgt["expansion"]["wn"], tgt["expansion"]["zeta"], tgt["retraction"]["wn"], tgt["retraction"]["zeta"],
-                                       kp, ref, 1.0 / rate_hz, 1, x0=pos[0])
+            fitted = wn_zeta_row(row) + [-row["bias_m_per_s2"][j]] * 2
+            fit, paper_model = cylinder.simulate_p_loop(ref, [fitted, paper], kp, 1.0 / rate_hz, 1, [pos[0]] * 2, np.zeros((2, 1)))
             ax = axes[r, j]
             ax.plot(t, 1e3 * ref, color="0.6", lw=0.8, label="reference")
             ax.plot(t, 1e3 * pos, ".", ms=2.5, label="plant (ADC)")
             ax.plot(t, 1e3 * fit, lw=1.0, label="fit")
-            ax.plot(t, 1e3 * paper, "--", lw=1.0, label="Table 3 model")
+            ax.plot(t, 1e3 * paper_model, "--", lw=1.0, label="Table 3 model")
             d = ("expansion", "retraction")[j]
             ax.set_title(f"cylinder {row['cylinder']} {d}: wn {row[d]['wn']:.2f} zeta {row[d]['zeta']:.3f}", fontsize=8)
             ax.set_ylabel("stroke (mm)", fontsize=8)
@@ -130,13 +124,9 @@ def plot_steps(rows: list[dict], kp: float, rate_hz: float, path: str) -> None:
     plt.close(fig)
 
 
-def table3_targets() -> list[dict]:
-    """Table 3 (wn, zeta) per cylinder and direction, from the [sim.nominal] defaults."""
-    from rig.cfg_sim import NominalSection
-
-    nom = NominalSection()
-    return [{"expansion": {"wn": nom.expansion_wn_rad_s[c], "zeta": nom.expansion_zeta[c]},
-             "retraction": {"wn": nom.retraction_wn_rad_s[c], "zeta": nom.retraction_zeta[c]}} for c in range(6)]
+def wn_zeta_row(row: dict) -> list[float]:
+    """[wn_e, zeta_e, wn_r, zeta_r] of a {'expansion': {'wn', 'zeta'}, 'retraction': ...} row."""
+    return [row[d][k] for d in cylinder.DIRECTIONS for k in ("wn", "zeta")]
 
 
 def calibrate(cfg: RigConfig, iterations: int = 4) -> dict:
@@ -155,7 +145,7 @@ def calibrate(cfg: RigConfig, iterations: int = 4) -> dict:
     hyd = cfg.sim.hydraulics
     mass = np.array(hyd.rod_mass_kg, float)
     damp = {"expansion": np.array(hyd.rod_damping_expansion_n_s_per_m, float), "retraction": np.array(hyd.rod_damping_retraction_n_s_per_m, float)}
-    targets = table3_targets()
+    targets = cylinder.table3_wn_zeta()
     for it in range(iterations):
         patch = {"sim": {"hydraulics": {"rod_mass_kg": mass.tolist(), "rod_damping_expansion_n_s_per_m": damp["expansion"].tolist(),
                                         "rod_damping_retraction_n_s_per_m": damp["retraction"].tolist()}}}
@@ -164,11 +154,9 @@ def calibrate(cfg: RigConfig, iterations: int = 4) -> dict:
         rows = identify_table3(trial, lambda: Plant(trial))
         for c, (row, tgt) in enumerate(zip(rows, targets)):
             dm = []
-            for d in ("expansion", "retraction"):
-                m_fit = kp * k[d] / row[d]["wn"] ** 2
-                m_tgt = kp * k[d] / tgt[d]["wn"] ** 2
-                c_fit = 2 * row[d]["zeta"] * row[d]["wn"] * m_fit
-                c_tgt = 2 * tgt[d]["zeta"] * tgt[d]["wn"] * m_tgt
+            for d in cylinder.DIRECTIONS:
+                m_fit, c_fit = cylinder.eq21(row[d]["wn"], row[d]["zeta"], kp, k[d])
+                m_tgt, c_tgt = cylinder.eq21(tgt[d]["wn"], tgt[d]["zeta"], kp, k[d])
                 dm.append(m_tgt - m_fit)
                 damp[d][c] += c_tgt - c_fit
             mass[c] = max(0.0, mass[c] + float(np.mean(dm)))
