@@ -48,7 +48,7 @@ def err_pct(value, true) -> float:
 
 
 def run_table1(cfg) -> tuple[list[dict], dict]:
-    """Each model on sim_backend.nominal.NominalPlant through the normal loop (run_offline, P law), six cylinders each."""
+    """Each model on sim_backend.nominal_plant.NominalPlant through the normal loop (run_offline, P law), six cylinders each."""
     from controller.job import run_offline
     from sim_backend.nominal_plant import NominalPlant
 
@@ -100,7 +100,7 @@ def run_table1(cfg) -> tuple[list[dict], dict]:
 def print_table1(rows, worst) -> None:
     keys = ("paper_published", "paper", "scm_published", "scm", "oe", "paper_continuous_loop")
     heads = ("paper (published)", "paper method", "SCM (published)", "plain SCM", "oe (default)", "paper method, cont. loop")
-    print("Table 1 on sim_backend.nominal.NominalPlant through the loop (100 Hz P loop, 1 tick delay, LVDT noise 50 um, 12-bit ADC/DAC)")
+    print("Table 1 on sim_backend.nominal_plant.NominalPlant through the loop (100 Hz P loop, 1 tick delay, LVDT noise 50 um, 12-bit ADC/DAC)")
     print("cells: wn zeta (error % of wn / zeta); our methods: mean over the six cylinders (worst line: worst cylinder)")
     print(f"{'model':<6}{'dir':<11}{'true':>11}" + "".join(f"{h:>29}" for h in heads))
     for r in rows:
