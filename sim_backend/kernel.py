@@ -82,7 +82,7 @@ def legs(q, nu, gp, base, top):
     return R, n, r, length, speed, bias
 
 
-_body_into = njit(rigid_body.body_into)
+_body_into = njit(rigid_body.body_into, inline="always")  # a plain call costs ~15 % of a step
 
 
 @njit
@@ -197,10 +197,29 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
     legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
     hyd_on = gp[G_HYD_ON] > 0.0
     for i in range(6):
-        xs = valve_dynamics.spool_rates(y, u, cp, i, dy)
+        force[i] = 0.0
+        # the effects' pieces take and return scalars: writing the state arrays through a call costs ~30 % of a step
+        if cp[valve_dynamics.VD_ON, i] > 0.0:
+            xs = y[12 + i]
+            dy[12 + i] = y[18 + i]
+            dy[18 + i] = valve_dynamics.spool_acceleration(y[12 + i], y[18 + i], u[i], cp[valve_dynamics.VD_WN, i], cp[valve_dynamics.VD_Z, i])
+        else:
+            xs = u[i]
+            dy[12 + i] = 0.0
+            dy[18 + i] = 0.0
         dy[24 + i] = 0.0
         dy[30 + i] = 0.0
-        force[i] = leg_force(y, i, xs, speed[i], length[i], direction[i] > 0, slip_sign[i], stuck[i], cp, gp, dy) if hyd_on else 0.0
+        if not hyd_on:
+            continue
+        xe = effective_spool(xs, cp, i)
+        v = speed[i]
+        expanding = direction[i] > 0
+        if compressibility.is_on(cp, i):
+            fh, dy[24 + i], dy[30 + i] = compressibility.chamber_force(y[24 + i], y[30 + i], xe, v, length[i], expanding, cp, gp, i)
+        else:
+            fh = valve_force(xe, v, expanding, cp, i)
+        f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + load_bias.force(cp, i)
+        force[i] = end_stop_force(f, v, length[i], gp) - friction.leg_force(v, slip_sign[i], stuck[i], cp, i)
     body_into(R, nu, gp, M, h, wrench)
     for i in range(6):
         A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
@@ -258,20 +277,13 @@ def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws
 
 
 @njit
-def leg_force(y, i, xs, v, length, expanding, slip_sign, stuck, cp, gp, dy):
-    """Net axial force on rod i, N: hydraulics (with its pressure rates into dy) - rod damping + load + end stop
-    - friction."""
-    xe = effective_spool(xs, cp, i)
-    if compressibility.is_on(cp, i):
-        fh = compressibility.chamber_force(y, i, xe, v, length, expanding, cp, gp, dy)
-    else:
-        fh = valve_force(xe, v, expanding, cp, i)
-    f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + load_bias.force(cp, i)
+def end_stop_force(f, v, length, gp):
+    """Rod force f plus the end stop's contact force beyond either end of the stroke, N."""
     if length < gp[G_LMIN]:
         f += gp[G_KSTOP] * (gp[G_LMIN] - length) - gp[G_CSTOP] * min(v, 0.0)
     elif length > gp[G_LMAX]:
         f -= gp[G_KSTOP] * (length - gp[G_LMAX]) + gp[G_CSTOP] * max(v, 0.0)
-    return f - friction.leg_force(v, slip_sign, stuck, cp, i)
+    return f
 
 
 @njit
@@ -371,7 +383,7 @@ def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
     changed = False
     project = False
     for i in range(6):
-        event = friction.stick_or_slip(speed[i], lam[i], slip_sign, stuck, cp, i)
+        stuck[i], slip_sign[i], event = friction.stick_or_slip(speed[i], lam[i], slip_sign[i], stuck[i], cp, i)
         changed = changed or event > 0
         project = project or event == 2
         xe = effective_spool(valve_dynamics.spool_position(y, u, cp, i), cp, i)
@@ -434,7 +446,9 @@ def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, d
         derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k4, lam_tmp, ws)
         for j in range(NSTATE):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        compressibility.clamp_pressures(y, cp)
+        for i in range(6):
+            if compressibility.is_on(cp, i):
+                y[24 + i], y[30 + i] = compressibility.clamped(y[24 + i], y[30 + i], cp, i)
     R, n, r, _, _, bias = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
     legs_into(y[0:6], y[6:12], gp, base, top, R, n, r, length, speed, bias)
     _move_sensor(sensor, length, cp, gp)

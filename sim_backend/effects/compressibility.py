@@ -52,26 +52,21 @@ def is_on(cp, i):
 
 
 @njit
-def chamber_force(y, i, xe, v, length, expanding, cp, gp, dy):
-    """Hydraulic force of cylinder i from its chamber pressures (N); writes the pressure rates into dy."""
-    p1 = min(max(y[P.Y_P1 + i], cp[P1_LO, i]), cp[P1_HI, i])
-    p2 = min(max(y[P.Y_P2 + i], cp[P2_LO, i]), cp[P2_HI, i])
+def chamber_force(p1_state, p2_state, xe, v, length, expanding, cp, gp, i):
+    """(hydraulic force N, P1', P2') of cylinder i from its chamber pressure states (scalars in and out:
+    writing the kernel's arrays through a call costs a noticeable share of a step)."""
+    p1, p2 = clamped(p1_state, p2_state, cp, i)
     fh = cp[F_NULL, i] + p1 * gp[P.G_A1] - p2 * gp[P.G_A2]
     k1 = gp[P.G_K1E] if expanding else gp[P.G_K1R]
     k2 = gp[P.G_K2E] if expanding else gp[P.G_K2R]
     stroke_pos = length - gp[P.G_LMIN]
     d1, d2 = pressure_rates(
-        y[P.Y_P1 + i], y[P.Y_P2 + i], gp[P.G_KSV] * xe, v, stroke_pos, k1, k2, gp[P.G_KI], gp[P.G_R0],
+        p1_state, p2_state, gp[P.G_KSV] * xe, v, stroke_pos, k1, k2, gp[P.G_KI], gp[P.G_R0],
         gp[P.G_A1], gp[P.G_A2], cp[CP_BETA, i], cp[CP_V01, i], cp[CP_V02, i], gp[P.G_LMAX] - gp[P.G_LMIN], gp[P.G_H])
-    dy[P.Y_P1 + i] = d1
-    dy[P.Y_P2 + i] = d2
-    return fh
+    return fh, d1, d2
 
 
 @njit
-def clamp_pressures(y, cp):
-    """Keep the chamber pressures between tank and supply after a step."""
-    for i in range(6):
-        if cp[CP_ON, i] > 0.0:
-            y[P.Y_P1 + i] = min(max(y[P.Y_P1 + i], cp[P1_LO, i]), cp[P1_HI, i])
-            y[P.Y_P2 + i] = min(max(y[P.Y_P2 + i], cp[P2_LO, i]), cp[P2_HI, i])
+def clamped(p1, p2, cp, i):
+    """The chamber pressure deviations of cylinder i kept between tank and supply."""
+    return min(max(p1, cp[P1_LO, i]), cp[P1_HI, i]), min(max(p2, cp[P2_LO, i]), cp[P2_HI, i])

@@ -38,15 +38,13 @@ def leg_force(v, slip_sign, stuck, cp, i):
 
 @njit
 def stick_or_slip(speed, lam, slip_sign, stuck, cp, i):
-    """Start-of-step event of leg i: a slip that ended sticks (2: its speed must go), a holding force beyond F_s
-    breaks away (1); 0 when nothing changed."""
+    """Start-of-step event of leg i: (stuck, slip sign, event); a slip that ended sticks (event 2: its speed must
+    go), a holding force lam beyond F_s breaks away (1); 0 when nothing changed. Scalars in and out: writing
+    the kernel's arrays through a call costs a noticeable share of a step."""
     if cp[FR_ON, i] <= 0.0:
-        return 0
-    if stuck[i] == 0 and speed * slip_sign[i] <= 0.0:
-        stuck[i] = 1
-        return 2
-    if stuck[i] != 0 and abs(lam) > cp[FR_FS, i]:
-        stuck[i] = 0
-        slip_sign[i] = -1.0 if lam > 0 else 1.0
-        return 1
-    return 0
+        return stuck, slip_sign, 0
+    if stuck == 0 and speed * slip_sign <= 0.0:
+        return 1, slip_sign, 2
+    if stuck != 0 and abs(lam) > cp[FR_FS, i]:
+        return 0, -1.0 if lam > 0 else 1.0, 1
+    return stuck, slip_sign, 0
