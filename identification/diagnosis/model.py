@@ -15,7 +15,6 @@ from scipy.linalg import expm
 from scipy.signal import lfilter, lfilter_zi, ss2tf
 
 from rig.cylinder import segment
-
 from rig.effects import EFFECTS
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
