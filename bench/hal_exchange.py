@@ -21,13 +21,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from controller.realtime import enter_realtime, leave_realtime  # noqa: E402
-from hal.backend import Command, DioOut, LinkError  # noqa: E402
-from controller.backends import make_backend  # noqa: E402
-from hal.protocol import MsgType, frame_length  # noqa: E402
-from rig.config import load_config  # noqa: E402
+from controller.realtime import enter_realtime, leave_realtime
+from hal.backend import Command, DioOut, LinkError
+from controller.backends import make_backend
+from hal.protocol import MsgType, frame_length
+from rig.config import load_config
 
 GOAL_P99_US = 2000.0
 FIGURE = ROOT / "out" / "hal_exchange.png"

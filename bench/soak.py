@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from controller.job import configure_logging, execute  # noqa: E402
-from controller.trajectory import configured_reference  # noqa: E402
-from hal.backend import BoardStatus, LinkError  # noqa: E402
-from rig.config import load_config, parse_config  # noqa: E402
-from runlog.reader import read_log  # noqa: E402
+from controller.job import configure_logging, execute
+from controller.trajectory import configured_reference
+from hal.backend import BoardStatus, LinkError
+from rig.config import load_config, parse_config
+from runlog.reader import read_log
 
 CONFIGS = {"serial": ROOT / "config" / "hil-serial.toml", "can": ROOT / "config" / "hil-can.toml"}
 FIGURE = ROOT / "out" / "soak_rss.png"

@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 from pydantic import Field, create_model, model_validator
 
 from rig.base import Section
+from rig.cylinder import table3_column
 from rig.effects import EFFECTS
 
 Six = tuple[float, float, float, float, float, float]
@@ -71,12 +72,12 @@ class FaultEntry(Section):
 
 
 class NominalSection(Section):
-    """The paper's per-cylinder model (Eqs. 16/19) for sim_backend.nominal: Table 3 (wn, zeta) per direction."""
+    """The paper's per-cylinder model (Eqs. 16/19) for sim_backend.nominal_plant: Table 3 (wn, zeta) per direction."""
 
-    expansion_wn_rad_s: Six = Field((15.4, 15.2, 15.2, 15.4, 15.6, 15.2), description="closed-loop wn expanding (Kp of [controller]), rad/s")
-    expansion_zeta: Six = Field((0.7,) * 6, description="closed-loop damping ratio expanding")
-    retraction_wn_rad_s: Six = Field((13.2, 13.0, 13.2, 13.4, 13.4, 13.0), description="closed-loop wn retracting, rad/s")
-    retraction_zeta: Six = Field((0.8,) * 6, description="closed-loop damping ratio retracting")
+    expansion_wn_rad_s: Six = Field(table3_column("expansion", 0), description="closed-loop wn expanding (Kp of [controller]), rad/s")
+    expansion_zeta: Six = Field(table3_column("expansion", 1), description="closed-loop damping ratio expanding")
+    retraction_wn_rad_s: Six = Field(table3_column("retraction", 0), description="closed-loop wn retracting, rad/s")
+    retraction_zeta: Six = Field(table3_column("retraction", 1), description="closed-loop damping ratio retracting")
 
     @model_validator(mode="after")
     def _positive(self):

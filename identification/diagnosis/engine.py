@@ -14,6 +14,7 @@ from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit
 from identification.diagnosis.model import CANDIDATES, COUPLING_COLUMN, N_NOM, Candidate, WindowSet, simulate
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
+from rig.cylinder import TABLE3_KP_V_PER_M, coefficients
 
 log = structlog.get_logger("diagnosis")
 
@@ -166,8 +167,10 @@ def leg_local(rows: np.ndarray, coupling: Coupling) -> np.ndarray:
 
 
 def default_start(n_cyl: int) -> np.ndarray:
-    """Table 3 of the paper at Kp = 25 V/m: a = wn^2 / Kp, b = 2 zeta wn."""
-    return np.tile([15.3**2 / 25, 13.2**2 / 25, 2 * 0.7 * 15.3, 2 * 0.8 * 13.2] + [0.0] * (N_NOM - 4), (n_cyl, 1))
+    """A typical Table 3 cylinder at the table's Kp (wn 15.3 / 13.2 rad/s, zeta 0.7 / 0.8) as (a_e, a_r, b_e, b_r)."""
+    a_e, b_e = coefficients(15.3, 0.7, TABLE3_KP_V_PER_M)
+    a_r, b_r = coefficients(13.2, 0.8, TABLE3_KP_V_PER_M)
+    return np.tile([a_e, a_r, b_e, b_r] + [0.0] * (N_NOM - 4), (n_cyl, 1))
 
 
 def split_logs(ident, runs, holdout):
