@@ -61,20 +61,21 @@ def stop(boards) -> str:
     return boards.stderr_text
 
 
-def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
-    """A small P loop through make_backend: bounded tracking, every reply arrives, none damaged."""
-    config, _boards = hil_integrator
-    cfg = load_config(config)
+def sine_through_backend(cfg, ticks: int = 300, kp: float = 500.0):
+    """A small P loop through make_backend: (worst tracking error mm, link stats, longest gap between exchanges s)."""
     backend = make_backend(cfg)
     backend.open()
     # integrator plant, 0.015-0.02 m/s per V: a 7.5-10 rad/s loop, so about 2 mm of lag on this sine
-    period, ticks, kp = cfg.period_s, 300, 500.0
+    period = cfg.period_s
     cmd = Command(dio_out=np.full(3, int(DioOut.VALVE_ENABLE | DioOut.PUMP_ENABLE), dtype=np.uint8))
-    errors = []
+    errors, gaps = [], []
     start_m = None
-    t0 = time.perf_counter()
+    t0 = last = time.perf_counter()
     for k in range(ticks):
         fb = backend.exchange(cmd)
+        now = time.perf_counter()
+        gaps.append(now - last)
+        last = now
         if start_m is None and fb.all_ok:
             start_m = fb.position_m.copy()
         if start_m is None:
@@ -86,10 +87,26 @@ def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
         time.sleep(max(0.0, t0 + (k + 1) * period - time.perf_counter()))
     stats = backend.link_stats()
     backend.close()
-    worst_mm = 1e3 * np.max(np.abs(errors))
-    assert worst_mm < 4.0, f"tracking error {worst_mm:.2f} mm"
+    return 1e3 * np.max(np.abs(errors)), stats, max(gaps[1:])
+
+
+def test_own_loop_tracks_a_sine_with_no_frame_lost(hil_integrator):
+    """Bounded tracking, every reply arrives, none damaged. This unprivileged test loop can be descheduled
+    past the boards' 30 ms watchdog on a busy machine (the board then rightly latches): only then, and
+    only once, the run is repeated, with a warning naming the stall."""
+    config, _boards = hil_integrator
+    cfg = load_config(config)
+    worst_mm, stats, longest_gap_s = sine_through_backend(cfg)
+    tripped = any(s["faults_reported"] for s in stats.values())
+    if (worst_mm >= 4.0 or tripped) and longest_gap_s > cfg.safety.watchdog_timeout_s:
+        warnings.warn(f"HIL own loop: test loop stalled {1e3 * longest_gap_s:.0f} ms (board watchdog "
+                      f"{1e3 * cfg.safety.watchdog_timeout_s:.0f} ms); run repeated")
+        worst_mm, stats, longest_gap_s = sine_through_backend(cfg)
+    ticks = 300
+    assert worst_mm < 4.0, f"tracking error {worst_mm:.2f} mm (longest gap {1e3 * longest_gap_s:.0f} ms)"
     for name, s in stats.items():
         assert s["crc_errors"] == 0, name
+        assert s["faults_reported"] == 0, (name, s)
         assert s["frames_received"] >= s["frames_sent"] - 1, (name, s)  # late perhaps, lost never
         assert s["misses"] <= ticks // 10, (name, s)  # late replies happen when this unprivileged test loop is descheduled
         assert s["rtt_us"]["p50"] < 4000, (name, s)
