@@ -16,6 +16,7 @@ import numpy as np
 import structlog
 
 from identification.estimate import identify_record, law_mismatch_v, result_document
+from identification.timing import Timing, infer_timing
 from rig.config import RigConfig
 from rig.errors import UserError
 
@@ -43,11 +44,13 @@ class ExcitedSegment:
     u: np.ndarray | None
     cylinders: list[int]
     kp: float
-    delay: int
+    delay: int  # the log's command_delay_ticks (1 when it states none)
     period: int | None
     lead_in: int | None
     source: str
     valid: np.ndarray | None = None  # (n, c) fresh samples
+    delay_stated: int | None = None  # command_delay_ticks as the log states it, None when it states nothing
+    kp_note: str = ""  # where Kp came from when the log does not state it
 
 
 def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | None) -> ExcitedSegment:
@@ -70,13 +73,12 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
             raise IdentifyError(f"{log.path}: no cylinder's reference moves: not an identification run")
     if log.controller not in ("p", "unknown"):
         raise IdentifyError(f"{log.path}: controller is {log.controller!r}; identification needs a run under P control (controller: p)")
-    kp = log.kp_v_per_m if log.controller == "p" else None
-    if kp is None:
-        if cfg is None:
-            raise IdentifyError(f"{log.path}: the log does not state kp_v_per_m; give --config with controller.kp_v_per_m")
-        kp = cfg.controller.kp_v_per_m
-        progress(f"the log does not state Kp; using controller.kp_v_per_m = {kp} from the config")
     rows = main_rows(log)
+    kp = log.kp_v_per_m if log.controller == "p" else None
+    kp_note = ""
+    if kp is None:
+        kp, kp_note = kp_from_data(log, chosen, rows, cfg)
+        progress(kp_note)
     period = log.metadata.get("scm_period_samples")
     lead_in = log.metadata.get("scm_lead_in_samples")  # counted from the log's first row
     if lead_in is not None:
@@ -87,9 +89,65 @@ def arrays_from_log(path, cfg: RigConfig | None, cylinders: tuple[int, ...] | No
     ref = np.column_stack([log.ref(c)[rows] for c in chosen])
     pos = np.column_stack([log.pos(c)[rows] for c in chosen])
     u = np.column_stack([log.u(c)[rows] for c in chosen]) if all(log.has(f"u_{c}") for c in chosen) else None
+    stated = log.metadata.get("command_delay_ticks")
     return ExcitedSegment(t, ref, pos, u, chosen, float(kp), log.command_delay_ticks,
-                     None if period is None else int(period), None if lead_in is None else int(lead_in), str(log.path),
-                     fresh_samples(log, chosen, rows, cfg))
+                          None if period is None else int(period), None if lead_in is None else int(lead_in), str(log.path),
+                          fresh_samples(log, chosen, rows, cfg), None if stated is None else int(stated), kp_note)
+
+
+KP_FIT_QUALITY = 0.98  # share of the commands' variance a P law must explain to be taken from the data
+KP_CONFIG_TOLERANCE = 0.02
+
+
+def kp_from_data(log, cylinders: list[int], rows: slice, cfg: RigConfig | None) -> tuple[float, str]:
+    """Kp of a log that does not state it: from the logged commands (u = Kp (ref - pos) by least squares), else the config."""
+    fitted = p_law_gain(log, cylinders, rows)
+    configured = None if cfg is None else float(cfg.controller.kp_v_per_m)
+    if fitted is None:
+        if configured is None:
+            raise IdentifyError(f"{log.path}: the log states no kp_v_per_m and its commands do not follow a P law "
+                                "u = Kp (ref - pos); give --config with controller.kp_v_per_m")
+        return configured, f"the log states no Kp and its commands show no P law; using controller.kp_v_per_m = {configured:g} from the config"
+    note = f"the log states no Kp; inferred Kp = {fitted:.4g} V/m from its commands (u = Kp (ref - pos))"
+    if configured is not None and abs(fitted - configured) > KP_CONFIG_TOLERANCE * configured:
+        note += f", not the config's {configured:g} V/m: using the data's"
+    return fitted, note
+
+
+def p_law_gain(log, cylinders: list[int], rows: slice) -> float | None:
+    """The P gain the logged commands follow (unsaturated samples), or None when they follow no P law."""
+    if not all(log.has(f"u_{c}") for c in cylinders):
+        return None
+    error = np.concatenate([log.ref(c)[rows] - log.pos(c)[rows] for c in cylinders])
+    u = np.concatenate([log.u(c)[rows] for c in cylinders])
+    free = np.abs(u) < 0.98 * np.max(np.abs(u)) if np.any(u) else np.zeros(len(u), bool)
+    if np.count_nonzero(free) < 100 or not np.any(error[free]):
+        return None
+    gain = float(np.dot(u[free], error[free]) / np.dot(error[free], error[free]))
+    explained = 1.0 - np.sum((u[free] - gain * error[free]) ** 2) / np.sum(u[free] ** 2)
+    return gain if gain > 0 and explained >= KP_FIT_QUALITY else None
+
+
+def segment_timing(arrays: ExcitedSegment, cfg: RigConfig, insisted: int | None = None) -> Timing:
+    """The command timing the segment's data support (docs/identification.md, 'Command timing')."""
+    dt = float(np.median(np.diff(arrays.t)))
+
+    def median_fit_rms(delay_ticks: float) -> float:
+        whole, part = int(np.floor(delay_ticks)), float(delay_ticks - np.floor(delay_ticks))
+        u = None if arrays.u is None else delayed_commands(arrays.u, part)
+        estimates = identify_record(arrays.t, arrays.ref, arrays.pos, u, arrays.kp, whole, "oe", arrays.cylinders,
+                                    arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
+        return float(np.median([e.fit_rms_m for e in estimates]))
+
+    return infer_timing(median_fit_rms, dt, arrays.delay_stated, insisted, fractional=arrays.u is not None)
+
+
+def delayed_commands(u: np.ndarray, part_ticks: float) -> np.ndarray:
+    """The logged commands (n, c) late by a fraction of a tick: each tick's hold blends it with the one before."""
+    if part_ticks <= 0:
+        return u
+    before = np.vstack([u[:1], u[:-1]])
+    return (1.0 - part_ticks) * u + part_ticks * before
 
 
 def fresh_samples(log, cylinders: list[int], rows: slice, cfg: RigConfig | None) -> np.ndarray | None:
@@ -113,12 +171,23 @@ def main_rows(log) -> slice:
     return slice(int(main[0]), int(main[-1]) + 1)
 
 
-def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylinders: tuple[int, ...] | None = None) -> dict:
-    """Estimate every excited cylinder of a log, write identification.json and report.html into out."""
+def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylinders: tuple[int, ...] | None = None,
+                      command_delay_ticks: int | None = None) -> dict:
+    """Estimate every excited cylinder of a log, write identification.json and report.html into out.
+
+    command_delay_ticks: the user's timing, used as given (still checked); None: the log's, checked
+    against the data, or inferred from the data when the log states none.
+    """
+    from dataclasses import replace
+
     from rig.config import parse_config
 
     arrays = arrays_from_log(path, cfg, cylinders)
     cfg = cfg or parse_config("", "<defaults>")
+    progress("checking the command timing against the data (nominal fits with the command 0-3 ticks late)")
+    timing = segment_timing(arrays, cfg, command_delay_ticks)
+    report_timing(timing)
+    arrays = replace(arrays, delay=timing.command_delay_ticks)
     progress(f"estimating cylinders {','.join(map(str, arrays.cylinders))} from {arrays.source} "
              f"(method {method}, Kp {arrays.kp:g} V/m, command delay {arrays.delay} tick(s))")
     started = time.perf_counter()
@@ -130,7 +199,8 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
         progress(f"logged commands differ from Kp (ref - pos) by up to {np.max(mismatch) * 1e3:.1f} mV RMS (filtered position, "
                  "clamping or quantisation in the controller): the model is driven by the logged commands")
     doc = result_document(estimates, arrays.kp, method, cfg.cylinders.k_ksv_expansion_n_per_v,
-                          cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source)
+                          cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source,
+                          timing=timing.as_dict())
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULT_FILE).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     progress("estimates ready; drawing the report")
@@ -144,3 +214,12 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
              wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
              fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])
     return doc
+
+
+def report_timing(timing: Timing) -> None:
+    """The timing line on stderr; loud when the data contradict what the log states."""
+    if timing.contradicted:
+        print(f"identify: WARNING: {timing.describe()}", file=sys.stderr, flush=True)
+    else:
+        progress(timing.describe())
+

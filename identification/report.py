@@ -82,6 +82,20 @@ def fig_bode(est, direction: str, out: Path, number: int) -> str:
     return _save(fig, out, f"fig0{number}_bode_{direction}.png")
 
 
+def timing_paragraph(timing: dict | None) -> str:
+    """The command timing used, where it came from, and both conventions' fit RMS (identification.json's timing)."""
+    if not timing:
+        return ""
+    rms = ", ".join(f"d = {d}: {1e3 * v:.3f} mm" for d, v in timing["fit_rms_m_by_delay"].items())
+    loud = timing["source"] == "stated, contradicted by the data"
+    text = (f"Command timing: {timing['command_delay_ticks']} tick(s), <b>{html.escape(timing['source'])}</b> "
+            f"(nominal fit RMS {rms}).")
+    if timing["excess_delay_s"] > 0:
+        text += (f" The nominal model fits best with {1e3 * timing['excess_delay_s']:.1f} ms more delay: a delay of the "
+                 "rig, or a lag the second-order model lacks (spool, oil); <code>platformd diagnose</code> tells which.")
+    return f"<p style='color:#b00'>{text}</p>" if loud else f"<p>{text}</p>"
+
+
 def model_response(e: CylinderEstimate, pos, params, kp, delay) -> tuple[slice, np.ndarray]:
     """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) over the estimate's span,
     driven as the estimator drives it (the logged commands with the P law's correction, or the reference)."""
@@ -160,6 +174,7 @@ def write_report(out: Path, doc: dict, est: list[CylinderEstimate], t, ref: dict
         f"command delay {delay} tick(s) at {1 / dt:g} Hz. Test signal: period {lay.period} samples, "
         f"{lay.periods} period(s) from sample {lay.start} ({'found from the reference' if lay.detected else 'stated by the log'}); "
         "the last period is analysed by the paper's pipeline, the output-error fit scores every period after the first.</p>",
+        timing_paragraph(doc.get("timing")),
         "<h2>Estimates (Eq. 19 closed loop; M<sub>TL</sub>, C<sub>TL</sub> by Eq. 21)</h2>", estimates_table(doc),
         "<h2>All methods (&omega;<sub>n</sub>, &zeta;)</h2>", comparison_table(est),
         "<p>The paper's method and plain SCM fit Eq. (20) to the reference-to-position response and ignore the loop's "

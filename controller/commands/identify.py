@@ -15,8 +15,24 @@ def add_arguments(parser) -> None:
     parser.add_argument("--cylinders", metavar="LIST", help="comma-separated cylinders, e.g. 1,3 (default: all six, or every excited one of the log)")
     parser.add_argument("--out", metavar="DIR", help="output directory (default: ident-<timestamp>)")
     parser.add_argument("--method", choices=("oe", "paper", "scm"), help="estimator (default: identification.method of the config, 'oe')")
+    parser.add_argument("--command-delay-ticks", type=delay_ticks, metavar="N",
+                        help="with --from-log: the loop's command timing (0 same sample, 1 next), used as given; "
+                             "default: the log's, checked against the data, or inferred when the log states none")
     parser.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing its identification.json, "
                         "report.html and figures together (without it a non-empty --out is refused)")
+
+
+def delay_ticks(text: str) -> int:
+    """argparse type of --command-delay-ticks: a whole number of ticks, 0..10."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of ticks (0 or 1 for every loop we know), got {text!r}") from None
+    if not 0 <= value <= 10:
+        raise argparse.ArgumentTypeError(f"must be 0..10 ticks, got {value}")
+    return value
 
 
 def parse_cylinders(text: str | None) -> tuple[int, ...] | None:
@@ -58,10 +74,12 @@ def identify(args) -> int:
         method = args.method or (cfg.identification.method if cfg else "oe")
         check_output_dir(out, inputs=[args.from_log, args.config], force=args.force)
         with staged_directory(out, RESULT_FILE) as stage:  # the result and its report land together, or not at all
-            identify_from_log(args.from_log, stage, cfg, method, cylinders)
+            identify_from_log(args.from_log, stage, cfg, method, cylinders, args.command_delay_ticks)
     else:
         if not args.config:
             raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")
+        if args.command_delay_ticks is not None:
+            raise UserError("--command-delay-ticks goes with --from-log (a run of this loop has the timing it records)")
         cfg = config_from_args(args)
         check_output_dir(out, inputs=[args.config], force=args.force)
         with staged_directory(out, RESULT_FILE) as stage:

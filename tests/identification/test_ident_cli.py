@@ -75,12 +75,30 @@ def test_bad_input_exits_2(argv, message, capsys, tmp_path, monkeypatch):
     assert message in capsys.readouterr().err
 
 
-def test_csv_without_kp_needs_a_config(tmp_path, capsys):
-    foreign_csv(tmp_path / "other.csv")
+def test_csv_without_kp_takes_it_from_the_commands(tmp_path, capsys):
+    """No controller or Kp line: the commands follow u = Kp (ref - pos), so Kp comes from the data, said so."""
+    truth = foreign_csv(tmp_path / "other.csv")
     text = (tmp_path / "other.csv").read_text().replace("# controller: p\n# kp_v_per_m: 30\n", "")
     (tmp_path / "anon.csv").write_text(text)
+    assert main(["identify", "--from-log", str(tmp_path / "anon.csv"), "--out", str(tmp_path / "o")]) == 0
+    doc = json.loads((tmp_path / "o" / "identification.json").read_text())
+    assert doc["kp_v_per_m"] == pytest.approx(30.0, rel=1e-3)
+    assert doc["cylinders"][0]["expansion"]["wn"] == pytest.approx(truth[2][0][0], rel=0.005)
+    assert "inferred Kp = 30" in capsys.readouterr().err
+
+
+def test_csv_whose_commands_follow_no_p_law_needs_a_config(tmp_path, capsys):
+    foreign_csv(tmp_path / "other.csv")
+    lines = (tmp_path / "other.csv").read_text().replace("# controller: p\n# kp_v_per_m: 30\n", "").splitlines()
+    rng = np.random.default_rng(3)
+    for k in range(4, len(lines)):  # commands of some other law: the logged u no longer follows ref - pos
+        fields = lines[k].split(",")
+        fields[3] = f"{float(fields[3]) + rng.normal(0, 0.5):.6g}"
+        fields[7] = f"{float(fields[7]) + rng.normal(0, 0.5):.6g}"
+        lines[k] = ",".join(fields)
+    (tmp_path / "anon.csv").write_text("\n".join(lines) + "\n")
     assert main(["identify", "--from-log", str(tmp_path / "anon.csv"), "--out", str(tmp_path / "o")]) == 2
-    assert "kp_v_per_m" in capsys.readouterr().err
+    assert "kp_v_per_m" in capsys.readouterr().err and not (tmp_path / "o" / "identification.json").exists()
 
 
 def test_from_log_on_the_committed_identify_run(tmp_path):

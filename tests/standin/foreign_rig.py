@@ -1,6 +1,6 @@
 """A rig stand-in written apart from sim_backend: six P-controlled cylinders logged as another lab's DAQ would.
 
-Nothing here imports the project. It has its own integrator (semi-implicit Euler at 0.5 ms), its own
+Nothing here imports the project. It has its own integrator (RK4 at 0.5 ms), its own
 Stewart geometry and rigid-body model, its own effects written from their physics, and writes the
 minimal CSV interchange file (t, ref_i, pos_i, u_i; no metadata). What it lets a test choose:
 
@@ -260,28 +260,82 @@ def _gravity_wrench(mass, com_world):
 
 
 @numba.njit(cache=True)
+def _leg_forces(x_dot, spool, u_cmd, force_state, k, c, fx):
+    """Per leg: the force on the rod, the spool's acceleration, the lagged force's rate and the direction (0 expanding, 1 retracting)."""
+    coulomb, stribeck, deadband, spool_wn, spool_zeta = fx[0], fx[1], fx[2], fx[3], fx[4]
+    lag, sat, load = fx[6], fx[7], fx[9]
+    force = np.zeros(6)
+    spool_acc = np.zeros(6)
+    force_rate = np.zeros(6)
+    direction = np.zeros(6, np.int64)
+    for leg in range(6):
+        u_valve = spool[leg] if spool_wn[leg] > 0 else u_cmd[leg]
+        u_eff = min(max(u_valve, -sat[leg]), sat[leg])
+        if deadband[leg] > 0:
+            u_eff = u_eff - deadband[leg] if u_eff > deadband[leg] else (
+                u_eff + deadband[leg] if u_eff < -deadband[leg] else 0.0)
+        v = x_dot[leg]
+        d = 0 if (v > 1e-3 or (abs(v) <= 1e-3 and u_eff >= 0)) else 1
+        direction[leg] = d
+        drive = k[leg, d] * u_eff - c[leg, d] * v
+        if lag[leg] > 0:  # oil compressibility: the chamber pressures build with a time constant
+            force_rate[leg] = (drive - force_state[leg]) / lag[leg]
+            drive = force_state[leg]
+        friction = 0.0
+        if coulomb[leg] > 0 or stribeck[leg] > 0:
+            friction = -(coulomb[leg] + stribeck[leg] * math.exp(-(v / 0.01) ** 2)) * math.tanh(v / 0.004)
+        force[leg] = drive + friction + load[leg]
+        if spool_wn[leg] > 0:
+            w = spool_wn[leg]
+            spool_acc[leg] = w * w * (u_cmd[leg] - spool[leg]) - 2 * spool_zeta[leg] * w * spool[6 + leg]
+    return force, spool_acc, force_rate, direction
+
+
+@numba.njit(cache=True)
+def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold):
+    """d/dt of [pos (leg strokes, or pose), vel (leg rates, or pose rates), spool, spool rate, lagged force]."""
+    out = np.zeros(30)
+    spool = state[12:24]
+    if coupled:
+        q, qd = state[0:6], state[6:12]
+        lengths, jac, r = _legs(q, base, top, height)
+        x_dot = jac @ qd
+    else:
+        x_dot = state[6:12]
+    force, spool_acc, force_rate, direction = _leg_forces(x_dot, spool, u_cmd, state[24:30], k, c, fx)
+    out[0:6] = state[6:12]
+    if coupled:
+        com_w = r @ com
+        mm = _body_mass(mass, com_w, r @ inertia @ r.T) + leg_mass * (jac.T @ jac)
+        out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + _gravity_wrench(mass, com_w))
+    else:
+        for leg in range(6):
+            out[6 + leg] = force[leg] / m[leg, direction[leg]]
+    out[12:18] = state[18:24]
+    out[18:24] = spool_acc
+    out[24:30] = force_rate
+    return out
+
+
+@numba.njit(cache=True)
 def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, mass, com, inertia, leg_mass, full_scale):
+    """RK4 sub-steps between ticks; the logging loop samples, computes u_k, and the command acts `convention` ticks later."""
     n_ticks = ref.shape[0]
     dt = 1.0 / (RATE_HZ * SUBSTEPS)
-    coulomb, stribeck, deadband, spool_wn, spool_zeta = fx[0], fx[1], fx[2], fx[3], fx[4]
-    delay, lag, sat, play, load = fx[5], fx[6], fx[7], fx[8], fx[9]
+    delay, play = fx[5], fx[8]
     pos_log = np.empty((n_ticks, 6))
     u_log = np.zeros((n_ticks, 6))
-    x = np.full(6, MID_M)  # rod strokes
-    v = np.zeros(6)
-    sensed = x.copy()  # the LVDT core behind any play
-    spool = np.zeros(6)
-    spool_rate = np.zeros(6)
-    force_state = np.zeros(6)
-    q = np.zeros(6)
-    qd = np.zeros(6)
+    state = np.zeros(30)
     hold = np.zeros(6)
     l_min = np.zeros(6)
     if coupled:
-        lengths, jac, r = _legs(q, base, top, height)
+        lengths, jac, r = _legs(state[0:6], base, top, height)
         l_min = lengths - MID_M
-        com_w = r @ com
-        hold = np.linalg.solve(jac.T, -_gravity_wrench(mass, com_w))  # the hydraulics hold the start pose
+        hold = np.linalg.solve(jac.T, -_gravity_wrench(mass, r @ com))  # the hydraulics hold the start pose
+    else:
+        state[0:6] = MID_M
+    sensed = np.full(6, MID_M)  # the LVDT core behind any play
+    u_cmd = np.zeros(6)
     for tick in range(n_ticks):
         for leg in range(6):
             counts = round((sensed[leg] + noise[tick, leg]) / STROKE_M * full_scale)
@@ -289,48 +343,21 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
             pos_log[tick, leg] = counts * STROKE_M / full_scale
             u_log[tick, leg] = min(max(KP * (ref[tick, leg] - pos_log[tick, leg]), -U_MAX_V), U_MAX_V)
         for sub in range(SUBSTEPS):
-            t_now = (tick * SUBSTEPS + sub) * dt
-            force = np.zeros(6)
+            t_now = (tick * SUBSTEPS + sub + 0.5) * dt  # commands change on sub-step edges: read mid-step
             for leg in range(6):
-                # the command in force now: computed `convention` ticks earlier, and `delay` seconds later still
-                k_cmd = int(math.floor((t_now - delay[leg]) * RATE_HZ + 1e-9)) - convention
-                u_cmd = u_log[k_cmd, leg] if 0 <= k_cmd <= tick else 0.0
-                if spool_wn[leg] > 0:
-                    w = spool_wn[leg]
-                    spool_rate[leg] += dt * (w * w * (u_cmd - spool[leg]) - 2 * spool_zeta[leg] * w * spool_rate[leg])
-                    spool[leg] += dt * spool_rate[leg]
-                else:
-                    spool[leg] = u_cmd
-                u_eff = min(max(spool[leg], -sat[leg]), sat[leg])
-                if deadband[leg] > 0:
-                    u_eff = u_eff - deadband[leg] if u_eff > deadband[leg] else (
-                        u_eff + deadband[leg] if u_eff < -deadband[leg] else 0.0)
-                d = 0 if (v[leg] > 1e-3 or (abs(v[leg]) <= 1e-3 and u_eff >= 0)) else 1
-                drive = k[leg, d] * u_eff - c[leg, d] * v[leg]
-                if lag[leg] > 0:  # oil compressibility: the chamber pressures build with a time constant
-                    force_state[leg] += dt * (drive - force_state[leg]) / lag[leg]
-                    drive = force_state[leg]
-                friction = 0.0
-                if coulomb[leg] > 0 or stribeck[leg] > 0:
-                    s = math.tanh(v[leg] / 0.004)
-                    friction = -(coulomb[leg] + stribeck[leg] * math.exp(-(v[leg] / 0.01) ** 2)) * s
-                force[leg] = drive + friction + load[leg]
-                if not coupled:
-                    mass_leg = m[leg, d]
-                    v[leg] += dt * force[leg] / mass_leg
+                k_cmd = int(math.floor((t_now - delay[leg]) * RATE_HZ)) - convention
+                u_cmd[leg] = u_log[k_cmd, leg] if 0 <= k_cmd <= tick else 0.0
+            args = (u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold)
+            k1 = _derivative(state, *args)
+            k2 = _derivative(state + 0.5 * dt * k1, *args)
+            k3 = _derivative(state + 0.5 * dt * k2, *args)
+            k4 = _derivative(state + dt * k3, *args)
+            state = state + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             if coupled:
-                lengths, jac, r = _legs(q, base, top, height)
-                com_w = r @ com
-                inertia_w = r @ inertia @ r.T
-                mm = _body_mass(mass, com_w, inertia_w) + leg_mass * (jac.T @ jac)
-                wrench = jac.T @ (force + hold) + _gravity_wrench(mass, com_w)
-                qd += dt * np.linalg.solve(mm, wrench)
-                q += dt * qd
-                lengths, jac, r = _legs(q, base, top, height)
+                lengths, jac, r = _legs(state[0:6], base, top, height)
                 x = lengths - l_min
-                v = jac @ qd
             else:
-                x += dt * v
+                x = state[0:6]
             for leg in range(6):
                 half = 0.5 * play[leg]
                 if x[leg] - sensed[leg] > half:

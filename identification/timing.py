@@ -1,0 +1,92 @@
+"""Command timing of a log inferred from its data: the loop's convention (0 or 1 tick) and any delay beyond it.
+
+The convention is the whole number of ticks the logging loop puts between a sample and the command
+computed from it taking effect (docs/timing.md): 0 for a loop that applies the command in the same
+sample, 1 for this project's loop. The nominal model is fitted (output error, every cylinder, the
+median RMS over cylinders so that a delay on some legs only does not move it) with the command
+applied 0, 1, 2 and 3 ticks late, then at fractional delays around the best (the logged command
+blended between neighbouring ticks). The convention is the whole tick at or just below the best
+delay (0 or 1); what lies beyond it is a delay of the rig, the `delay` effect, not timing.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+CONVENTIONS = (0, 1)
+PROBED_DELAYS = (0, 1, 2, 3)
+CLEARLY_BETTER = 0.8  # the other convention fits with less than 80 % of the stated one's RMS: the data contradict the log
+CONVENTION_SLACK_TICKS = 0.15  # a best delay within 0.15 tick below a convention is that convention (fit noise)
+EXCESS_MIN_TICKS = 0.15  # a best delay this far beyond the convention is a delay of the rig (1.5 ms at 100 Hz)
+STATED, INFERRED, CONTRADICTED = "stated", "inferred", "stated, contradicted by the data"
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The command timing used for a log, where it came from, and what the data say."""
+
+    command_delay_ticks: int
+    source: str
+    fit_rms_m_by_delay: dict[str, float]
+    excess_delay_s: float
+    stated: int | None = None
+    insisted: bool = False
+
+    def as_dict(self) -> dict:
+        """The `timing` object of identification.json and diagnosis.json (keys fixed by issue 15)."""
+        return {"command_delay_ticks": self.command_delay_ticks, "source": self.source,
+                "fit_rms_m_by_delay": {k: v for k, v in self.fit_rms_m_by_delay.items() if k in ("0", "1")},
+                "excess_delay_s": self.excess_delay_s}
+
+    @property
+    def contradicted(self) -> bool:
+        return self.source == CONTRADICTED
+
+    def describe(self) -> str:
+        """One line for stderr and the report."""
+        rms = ", ".join(f"d = {k}: {1e3 * v:.3f} mm" for k, v in self.fit_rms_m_by_delay.items())
+        line = f"command delay {self.command_delay_ticks} tick(s), {self.source} (nominal fit RMS {rms})"
+        if self.contradicted:
+            other = 1 - self.command_delay_ticks if not self.insisted else 1 - self.stated
+            line += (f"; the log states {self.stated}, the data fit {other} clearly better"
+                     + (": kept as you insisted" if self.insisted else f": using {self.command_delay_ticks}"))
+        if self.excess_delay_s > 0:
+            line += (f"; the nominal model fits best with {1e3 * self.excess_delay_s:.1f} ms more (a delay of the rig, or a "
+                     "lag the second-order model lacks: spool, oil; `platformd diagnose` tells which)")
+        return line
+
+
+def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int | None = None,
+                 insisted: int | None = None, fractional: bool = True) -> Timing:
+    """Timing from a function giving the nominal fit's RMS (m) with the command applied `delay` ticks late.
+
+    stated: what the log says (None: nothing). insisted: the user's --command-delay-ticks, used as given
+    (still checked against the data and reported). fractional: the function takes fractional delays
+    (a log with commands); else only whole ticks are tried.
+    """
+    rms = {d: float(fit_rms_m(d)) for d in PROBED_DELAYS}
+    best_ticks = best_delay_ticks(fit_rms_m, rms) if fractional else float(min(rms, key=rms.get))
+    data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))
+    claimed = insisted if insisted is not None else stated
+    if claimed is None:
+        delay, source = data_says, INFERRED
+    elif claimed in CONVENTIONS and rms[1 - claimed] < CLEARLY_BETTER * rms[claimed]:
+        delay, source = (claimed if insisted is not None else 1 - claimed), CONTRADICTED
+    else:
+        delay, source = claimed, STATED
+    excess_ticks = best_ticks - delay
+    excess = excess_ticks * dt_s if excess_ticks >= EXCESS_MIN_TICKS else 0.0
+    return Timing(delay, source, {str(d): rms[d] for d in PROBED_DELAYS}, float(excess),
+                  stated if insisted is None else insisted, insisted is not None)
+
+
+def best_delay_ticks(fit_rms_m: Callable[[float], float], whole: dict[int, float]) -> float:
+    """The delay (ticks, fractional) of the best fit: bounded search around the best whole tick."""
+    from scipy.optimize import minimize_scalar
+
+    best = min(whole, key=whole.get)
+    lo, hi = max(min(whole), best - 1), min(max(whole), best + 1)
+    found = minimize_scalar(fit_rms_m, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
+    return float(found.x) if found.fun < whole[best] else float(best)

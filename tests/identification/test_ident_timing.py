@@ -1,0 +1,75 @@
+"""identify --from-log infers the command timing from the data (issue 15): bare CSVs of a rig stand-in
+written apart from the project, a log that states the wrong timing, a delay beyond the convention, and
+the project's own committed log (where the data must agree with what it states)."""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "standin"))
+import foreign_rig as fr  # noqa: E402
+
+COMMITTED_IDENT = Path(__file__).resolve().parents[1] / "logs" / "identify-tsp.arrows"
+
+
+def standin_csv(path: Path, convention: int, extra_delay_s: float = 0.0, header: str = "") -> None:
+    rig = fr.StandIn(convention=convention, seed=11, effects=fr.Effects(transport_delay_s=np.full(6, extra_delay_s)))
+    fr.write_csv(path, rig.run(fr.periodic_test_signal()))
+    if header:
+        path.write_text(header + path.read_text())
+
+
+def identify(csv: Path, out: Path, *extra) -> dict:
+    assert main(["identify", "--from-log", str(csv), "--out", str(out), *extra]) == 0
+    return json.loads((out / "identification.json").read_text())
+
+
+@pytest.mark.parametrize("convention", [0, 1])
+def test_bare_csv_timing_inferred_and_estimates_within_goal(tmp_path, convention, capsys):
+    standin_csv(tmp_path / "rig.csv", convention)
+    doc = identify(tmp_path / "rig.csv", tmp_path / "out")
+    timing = doc["timing"]
+    assert timing["command_delay_ticks"] == convention and timing["source"] == "inferred"
+    assert set(timing) == {"command_delay_ticks", "source", "fit_rms_m_by_delay", "excess_delay_s"}
+    assert set(timing["fit_rms_m_by_delay"]) == {"0", "1"} and timing["excess_delay_s"] == 0.0
+    assert timing["fit_rms_m_by_delay"][str(1 - convention)] > 3 * timing["fit_rms_m_by_delay"][str(convention)]
+    assert doc["command_delay_ticks"] == convention and doc["kp_v_per_m"] == pytest.approx(fr.KP, rel=1e-3)
+    for entry in doc["cylinders"]:
+        for d, (wn, zeta, _) in zip(("expansion", "retraction"), fr.TABLE3[entry["cylinder"] - 1]):
+            assert entry[d]["wn"] == pytest.approx(wn, rel=0.005)
+            assert entry[d]["zeta"] == pytest.approx(zeta, rel=0.01)
+    assert "inferred" in capsys.readouterr().err
+
+
+def test_stated_timing_contradicted_by_the_data_is_said_loudly_and_the_data_win(tmp_path, capsys):
+    standin_csv(tmp_path / "rig.csv", 0, header="# command_delay_ticks: 1\n")
+    doc = identify(tmp_path / "rig.csv", tmp_path / "out")
+    assert doc["timing"]["source"] == "stated, contradicted by the data" and doc["timing"]["command_delay_ticks"] == 0
+    assert "WARNING" in capsys.readouterr().err
+    insisted = identify(tmp_path / "rig.csv", tmp_path / "insisted", "--command-delay-ticks", "1")
+    assert insisted["timing"]["command_delay_ticks"] == 1 and insisted["timing"]["source"] == "stated, contradicted by the data"
+    assert "kept as you insisted" in capsys.readouterr().err
+
+
+def test_a_delay_beyond_the_convention_is_reported_as_excess(tmp_path):
+    standin_csv(tmp_path / "rig.csv", 1, extra_delay_s=0.006)
+    timing = identify(tmp_path / "rig.csv", tmp_path / "out")["timing"]
+    assert timing["command_delay_ticks"] == 1 and timing["excess_delay_s"] == pytest.approx(0.006, abs=0.0015)
+
+
+def test_the_projects_own_log_agrees_with_what_it_states(tmp_path):
+    """The full sim's oil and spool lag read as extra delay to the second-order model: reported, not timing."""
+    timing = identify(COMMITTED_IDENT, tmp_path / "out")["timing"]
+    assert timing["command_delay_ticks"] == 1 and timing["source"] == "stated"
+    assert timing["fit_rms_m_by_delay"]["1"] < timing["fit_rms_m_by_delay"]["0"]
+
+
+def test_command_delay_ticks_option_is_checked(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stopped:  # argparse's usage error
+        main(["identify", "--from-log", str(COMMITTED_IDENT), "--out", str(tmp_path / "o"), "--command-delay-ticks", "x"])
+    assert stopped.value.code == 2
+    assert "--command-delay-ticks" in capsys.readouterr().err
