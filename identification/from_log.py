@@ -118,8 +118,13 @@ def p_law_gain(log, cylinders: list[int], rows: slice) -> float | None:
     """The P gain the logged commands follow (unsaturated samples), or None when they follow no P law."""
     if not all(log.has(f"u_{c}") for c in cylinders):
         return None
-    error = np.concatenate([log.ref(c)[rows] - log.pos(c)[rows] for c in cylinders])
-    u = np.concatenate([log.u(c)[rows] for c in cylinders])
+    return p_gain_of(np.column_stack([log.ref(c)[rows] for c in cylinders]), np.column_stack([log.pos(c)[rows] for c in cylinders]),
+                     np.column_stack([log.u(c)[rows] for c in cylinders]))
+
+
+def p_gain_of(ref: np.ndarray, pos: np.ndarray, u: np.ndarray) -> float | None:
+    """Kp of u = Kp (ref - pos) by least squares over the unsaturated samples; None when that law explains too little."""
+    error, u = np.ravel(ref - pos), np.ravel(u)
     free = np.abs(u) < 0.98 * np.max(np.abs(u)) if np.any(u) else np.zeros(len(u), bool)
     if np.count_nonzero(free) < 100 or not np.any(error[free]):
         return None
@@ -130,16 +135,22 @@ def p_law_gain(log, cylinders: list[int], rows: slice) -> float | None:
 
 def segment_timing(arrays: ExcitedSegment, cfg: RigConfig, insisted: int | None = None) -> Timing:
     """The command timing the segment's data support (docs/identification.md, 'Command timing')."""
-    dt = float(np.median(np.diff(arrays.t)))
+    return record_timing(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.cylinders, arrays.delay_stated,
+                         insisted, arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
+
+
+def record_timing(t, ref, pos, u, kp: float, cylinders: list[int], stated: int | None, insisted: int | None = None,
+                  period: int | None = None, lead_in: int | None = None, window_s: float = 7.0, valid=None) -> Timing:
+    """Timing of a test-signal record (n, c) from oe fits with the command applied late by whole and fractional ticks."""
+    dt = float(np.median(np.diff(t)))
 
     def median_fit_rms(delay_ticks: float) -> float:
         whole, part = int(np.floor(delay_ticks)), float(delay_ticks - np.floor(delay_ticks))
-        u = None if arrays.u is None else delayed_commands(arrays.u, part)
-        estimates = identify_record(arrays.t, arrays.ref, arrays.pos, u, arrays.kp, whole, "oe", arrays.cylinders,
-                                    arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
+        late = None if u is None else delayed_commands(u, part)
+        estimates = identify_record(t, ref, pos, late, kp, whole, "oe", cylinders, period, lead_in, window_s, valid)
         return float(np.median([e.fit_rms_m for e in estimates]))
 
-    return infer_timing(median_fit_rms, dt, arrays.delay_stated, insisted, fractional=arrays.u is not None)
+    return infer_timing(median_fit_rms, dt, stated, insisted, fractional=u is not None)
 
 
 def delayed_commands(u: np.ndarray, part_ticks: float) -> np.ndarray:

@@ -3,14 +3,17 @@ from __future__ import annotations
 
 import sys
 import time
+
+import numpy as np
 from pathlib import Path
 
 from identification.diagnosis import nominal_rows as nominal_source
-from identification.diagnosis.coupling import for_logs
+from identification.diagnosis.structure import coupled_timing, ident_timing, resolve_coupling, undecided, with_inferred_kp, with_timing
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
 from controller.commands.common import check_output_dir
+from controller.commands.identify import delay_ticks
 from controller.outputs import staged_directory
 from rig.errors import UserError
 
@@ -24,6 +27,9 @@ def add_arguments(parser) -> None:
     source.add_argument("--model", metavar="identification.json", help="nominal model from an identification result")
     source.add_argument("--config", metavar="SIM_CONFIG", help="nominal model of a sim config (also scales sim_patch.toml)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory (diagnosis.json, report.html, sim_patch.toml)")
+    parser.add_argument("--command-delay-ticks", type=delay_ticks, metavar="N",
+                        help="the logging loop's command timing (0 same sample, 1 next), used as given; default: the "
+                             "ident log's, checked against its data, or inferred when it states none")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing the files of an "
                         "earlier diagnosis together (without it a non-empty --out is refused)")
@@ -37,6 +43,18 @@ def run(args) -> int:
     check_identification_run(ident, args.ident)
     inputs = [args.ident, args.real, args.holdout, args.model, args.config]
     check_output_dir(args.out, inputs=inputs, force=args.force)
+    say = (lambda line: None) if args.quiet else (lambda line: print(f"diagnose: {line}", file=sys.stderr, flush=True))
+    ident, kp_note = with_inferred_kp(ident)
+    if kp_note:
+        say(kp_note)
+    say("checking the command timing against the ident log (nominal fits with the command 0-3 ticks late)")
+    timing = ident_timing(ident, args.command_delay_ticks)
+    ident, real, holdout = with_timing([ident, real, holdout], timing)
+    if timing is not None:
+        if timing.contradicted:
+            print(f"diagnose: WARNING: {timing.describe()}", file=sys.stderr, flush=True)
+        else:
+            say(timing.describe())
     k_ksv = (878.8, 630.3)
     cfg = None
     if args.model:
@@ -51,11 +69,21 @@ def run(args) -> int:
         rows, note = nominal_source.from_ident_log(ident)
     if not args.quiet:
         print(f"diagnose: {note}", file=sys.stderr)
-    coupling = for_logs(ident, cfg, args.config or "")
-    if not args.quiet:
-        print(f"diagnose: platform coupling from {coupling.source}", file=sys.stderr)
+    coupling, coupling_report = resolve_coupling(ident, [ident, real], cfg, args.config or "")
+    if undecided(timing) and np.any(coupling.rho):
+        say("the uncoupled fits cannot tell the timing: refitting the coupled model with the command 0 and 1 tick late")
+        timing = coupled_timing(timing, [ident, real], rows, coupling)
+        ident, real, holdout = with_timing([ident, real, holdout], timing)
+        say(timing.describe())
+    say(f"platform coupling: {coupling_report['source']}, scale {coupling_report['scale']:g} ({coupling_report['note']}; "
+        f"measured scale {coupling_report['measured_scale']})")
     diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet), coupling=coupling)
-    diag.notes += [note, f"platform coupling: {coupling.source}"]
+    diag.notes += [note, f"platform coupling: {coupling_report['note']}"]
+    if timing is not None:
+        diag.notes.append(f"command timing: {timing.describe()}")
+    diag.summary["timing"] = timing.as_dict() if timing is not None else {
+        "command_delay_ticks": ident.command_delay_ticks, "source": "stated", "fit_rms_m_by_delay": {}, "excess_delay_s": 0.0}
+    diag.summary["coupling"] = coupling_report
     with staged_directory(args.out, "diagnosis.json") as stage:  # all files of this run land together, or none
         write_outputs(diag, stage, k_ksv)
     out = Path(args.out)

@@ -146,6 +146,18 @@ def burn_in_notes(sets: dict[str, WindowSet], names: dict[str, str], horizon: in
             for label, ws in sets.items() if ws.burn_ok is not None and ws.burn_ok.size and not ws.burn_ok.any()]
 
 
+def nominal_refit_rms(logs: list[LogArrays], nominal: np.ndarray | None, coupling: Coupling,
+                      settings: Settings | None = None) -> float:
+    """RMS (m) of the coupled nominal model refit on the logs' windows (no effect): how well the structure fits."""
+    settings = settings or Settings(progress=False)
+    ws = build_windows(logs, max(5, int(round(settings.horizon_s * logs[0].rate_hz))),
+                       max(1, int(round(settings.fit_stride_s * logs[0].rate_hz))), coupling)
+    start = leg_local(nominal if nominal is not None else default_start(ws.n_cyl)[:, :4], coupling)
+    ws.direction_rule = "motion"
+    result = fit(ws, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
+    return float(np.sqrt(np.mean(result.rms**2)))
+
+
 def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarray, settings: Settings) -> FitResult:
     """Refit the nominal under both direction rules and keep the one that fits better (sets both window sets)."""
     results = {}
