@@ -235,9 +235,22 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
         diag.effect, mask = "unexplained", gappy
     else:
         diag.effect, mask = best, located
+    if diag.effect in diag.fits and worsens_holdout(diag, diag.effect, mask):
+        # an effect whose fit makes the held-out gap worse explains nothing: never the answer (issue 15)
+        held_gappy = diag.holdout["nominal"] > settings.gap_factor * diag.floor_holdout
+        diag.notes.append(f"{best} fits the fit logs but makes the held-out gap worse on cylinders "
+                          f"{[int(c) for c in np.array(diag.cylinder_ids)[mask]]}: not taken")
+        diag.effect, mask = ("unexplained", gappy & held_gappy) if (gappy & held_gappy).any() else ("none", np.zeros_like(gappy))
     diag.located_mask = mask
     diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[mask]]
     diag.ranking = ranking(diag, order, scores, mask if mask.any() else np.ones_like(mask))
+
+
+def worsens_holdout(diag: Diagnosis, effect: str, mask: np.ndarray) -> bool:
+    """The effect's held-out gap over the masked cylinders is larger than the nominal's."""
+    before = float(np.sqrt(np.mean(diag.holdout["nominal"][mask] ** 2)))
+    after = float(np.sqrt(np.mean(diag.holdout[effect][mask] ** 2)))
+    return after > before
 
 
 def locate_gap(diag: Diagnosis) -> None:

@@ -82,3 +82,33 @@ def test_patch_for_every_effect_is_valid_sim_config():
         assert getattr(cfg.sim.effects, name).cylinders == (2, 5)
         merged = parse_config("", "base", merge_tables({"sim": {"seed": 3}}, patch))
         assert merged.sim.seed == 3
+
+
+def test_an_effect_that_worsens_the_held_out_gap_is_never_the_answer(monkeypatch):
+    """A candidate that fits the fit logs best but doubles the held-out gap: the verdict falls back (issue 15)."""
+    from types import SimpleNamespace
+
+    from identification.diagnosis import engine
+    from identification.diagnosis.model import CANDIDATES
+
+    monkeypatch.setattr(engine, "per_cylinder_gaps", lambda diag: [])
+    n = 6
+    floor = np.full(n, 1e-4)
+    fit_gap = np.r_[1.4e-4, 1.4e-4, np.full(n - 2, 1e-4)]  # two cylinders 1.4x their floor (gap_factor 1.3 below)
+    fits = {name: SimpleNamespace(rms=fit_gap.copy(), n_points=1000, candidate=c, theta=np.zeros((n, 12)))
+            for name, c in CANDIDATES.items()}
+    fits["backlash"].rms = np.r_[1.05e-4, 1.05e-4, np.full(n - 2, 1e-4)]
+    holdout = {name: np.full(n, 1.2e-4) for name in CANDIDATES} | {"nominal": np.full(n, 1.2e-4), "refit": np.full(n, 1.2e-4)}
+
+    def diag_with(held_backlash):
+        holdout["backlash"] = np.r_[held_backlash, held_backlash, np.full(n - 2, 1.2e-4)]
+        return SimpleNamespace(fit_gap=fit_gap, floor=floor, fits=fits, holdout=dict(holdout), floor_holdout=np.full(n, 1e-4),
+                               cylinder_ids=(1, 2, 3, 4, 5, 6), notes=[], refit=SimpleNamespace(rms=fit_gap.copy()))
+
+    settings = engine.Settings(gap_factor=1.3)
+    helps = diag_with(0.9e-4)
+    engine.decide(helps, settings)
+    assert helps.effect == "backlash" and helps.cylinders == [1, 2]
+    worse = diag_with(2.3e-4)  # the "fix" nearly doubles the held-out error (the clean-rig miss of issue 15: -91 %)
+    engine.decide(worse, settings)
+    assert worse.effect == "none" and worse.cylinders == [] and "held-out gap worse" in worse.notes[-1]
