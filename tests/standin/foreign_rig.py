@@ -365,3 +365,40 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
                 elif sensed[leg] - x[leg] > half:
                     sensed[leg] = x[leg] + half
     return pos_log, u_log
+
+
+# --- hidden effects for tests and benches ------------------------------------------------------------
+def hidden_effect(name: str, rng: np.random.Generator) -> tuple[Effects, list[int]]:
+    """One effect of the diagnosis' vocabulary on one or two random legs, at a size a real rig shows (1-based legs)."""
+    effects = Effects()
+    if name == "none":
+        return effects, []
+    legs = sorted(rng.choice(6, size=int(rng.integers(1, 3)), replace=False).tolist())
+    for leg in legs:
+        if name == "friction":
+            effects.coulomb_n[leg] = rng.uniform(200, 400)
+            effects.stribeck_extra_n[leg] = rng.uniform(50, 150)
+        elif name == "deadband":
+            effects.deadband_v[leg] = rng.uniform(0.15, 0.3)
+        elif name == "valve_dynamics":
+            effects.spool_wn_rad_s[leg] = rng.uniform(35, 70)
+            effects.spool_zeta[leg] = rng.uniform(0.6, 0.9)
+        elif name == "delay":
+            effects.transport_delay_s[leg] = rng.uniform(0.012, 0.025)
+        elif name == "compressibility":
+            effects.force_lag_s[leg] = rng.uniform(0.012, 0.025)
+        elif name == "saturation":
+            effects.saturation_v[leg] = rng.uniform(0.3, 0.5)
+        elif name == "backlash":
+            effects.play_m[leg] = rng.uniform(0.0006, 0.0015)
+        elif name == "load_bias":
+            effects.load_n[leg] = rng.choice([-1, 1]) * rng.uniform(150, 300)
+        else:
+            raise ValueError(f"unknown effect {name!r}")
+    return effects, [leg + 1 for leg in legs]
+
+
+def diagnosis_logs(rig: StandIn, seed: int) -> dict[str, dict[str, np.ndarray]]:
+    """The three runs of a diagnosis: an 80 s identification signal, then 60 s and 60 s of six-DOF-like motion."""
+    return {"ident": rig.run(periodic_test_signal(periods=19, seed=seed)),
+            "real": rig.run(motion_run(60, seed=seed + 1)), "hold": rig.run(motion_run(60, seed=seed + 2))}

@@ -1,0 +1,114 @@
+"""Benchmark of identify and diagnose on bare CSVs of a rig stand-in written apart from the project (issue 15).
+
+Conventions 0 and 1 (the command in the same sample or the next), independent legs or a coupled platform
+with its own layout and an off-centre payload, each clean or with one hidden effect; nothing is stated in
+the files. Per convention and coupling: the inferred timing right, identification error (independent legs:
+Table 3 is the truth), diagnosis effect and exact cylinders, median held-out shrink, `none` on clean rigs,
+time per diagnosis. Goals (issue 15): 0.5 % wn, 1 % zeta, >= 90 %, >= 90 %, >= 70 %, every clean rig
+`none`, the delay right on every case, <= 30 s. The last line is one JSON object.
+
+    python bench/foreign_rigs.py [--effects friction,delay,...] [--seed S]
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# the packages before bench/ (bench/identification.py would shadow one), and the stand-in, which lives with its tests
+sys.path[0:0] = [str(ROOT), str(ROOT / "tests" / "standin")]
+
+import foreign_rig as fr  # noqa: E402
+from controller.cli import main as platformd  # noqa: E402
+
+ALL = ("none", "friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
+
+
+def quiet_platformd(args: list[str]) -> int:
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        return platformd(args)
+
+
+def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    effects, legs = fr.hidden_effect(effect, rng)
+    rig = fr.StandIn(convention=convention, coupled=coupled, effects=effects, seed=seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for name, run in fr.diagnosis_logs(rig, seed).items():
+            fr.write_csv(tmp / f"{name}.csv", run)
+        assert quiet_platformd(["identify", "--from-log", str(tmp / "ident.csv"), "--out", str(tmp / "ident")]) == 0
+        ident = json.loads((tmp / "ident" / "identification.json").read_text())
+        started = time.perf_counter()
+        assert quiet_platformd(["diagnose", "--ident", str(tmp / "ident.csv"), "--real", str(tmp / "real.csv"),
+                                "--holdout", str(tmp / "hold.csv"), "--out", str(tmp / "diag"), "--quiet"]) == 0
+        seconds = time.perf_counter() - started
+        diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
+    return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
+            "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
+            "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],
+            "coupling": diag["coupling"]["scale"], "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
+            "seconds": seconds}
+
+
+def ident_error(doc: dict) -> dict:
+    """Worst relative error (%) against Table 3 over the cylinders and directions."""
+    wn, zeta = [], []
+    for entry in doc["cylinders"]:
+        for d, (w, z, _) in zip(("expansion", "retraction"), fr.TABLE3[entry["cylinder"] - 1]):
+            wn.append(abs(entry[d]["wn"] / w - 1) * 100)
+            zeta.append(abs(entry[d]["zeta"] / z - 1) * 100)
+    return {"wn": max(wn), "zeta": max(zeta)}
+
+
+def figures(cases: list[dict]) -> dict:
+    effect = [c for c in cases if c["hidden"] != "none"]
+    clean = [c for c in cases if c["hidden"] == "none"]
+    right = [c for c in effect if c["found"] == c["hidden"]]
+    errors = [c["ident_err"] for c in cases if c["ident_err"]]
+    return {"cases": len(cases),
+            "delay_right": f"{sum(c['ident_delay'] == c['convention'] and c['diag_delay'] == c['convention'] for c in cases)}/{len(cases)}",
+            "effect_pct": 100 * len(right) / max(1, len(effect)),
+            "cylinders_pct": 100 * sum(sorted(c["cylinders"]) == c["legs"] for c in effect) / max(1, len(effect)),
+            "median_shrink_pct": float(np.median([c["shrink_pct"] for c in right])) if right else None,
+            "clean_none": f"{sum(c['found'] == 'none' for c in clean)}/{len(clean)}",
+            "ident_worst_err_pct": {k: max(e[k] for e in errors) for k in ("wn", "zeta")} if errors else None,
+            "median_diagnosis_s": float(np.median([c["seconds"] for c in cases]))}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--effects", default=",".join(ALL), help="comma-separated: none and effect names")
+    parser.add_argument("--seed", type=int, default=3)
+    args = parser.parse_args()
+    effects = [e for e in args.effects.split(",") if e]
+    plan = [(conv, coupled, e) for coupled in (False, True) for conv in (0, 1) for e in effects]
+    cases = []
+    for i, (conv, coupled, effect) in enumerate(plan):
+        case = run_case(conv, coupled, effect, args.seed * 1000 + i)
+        cases.append(case)
+        ok = case["found"] == effect and sorted(case["cylinders"]) == case["legs"]
+        print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
+              f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
+              f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling']:.2f} {'ok' if ok else 'MISS'} "
+              f"({case['seconds']:.1f} s)", file=sys.stderr, flush=True)
+    split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
+             figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
+             for coupled in (False, True) for conv in (0, 1)}
+    for name, f in split.items():
+        print(f"{name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
+              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  ident {f['ident_worst_err_pct']}")
+    print(json.dumps({"bench": "foreign_rigs", "seed": args.seed, "effects": effects, "all": figures(cases), **split}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
