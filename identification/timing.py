@@ -69,17 +69,20 @@ def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int |
     rms = {d: float(fit_rms_m(d)) for d in PROBED_DELAYS}
     best_ticks = best_delay_ticks(fit_rms_m, rms) if fractional else float(min(rms, key=rms.get))
     data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))
-    claimed = insisted if insisted is not None else stated
-    if claimed is None:
-        delay, source = data_says, INFERRED
-    elif claimed in CONVENTIONS and rms[1 - claimed] < CLEARLY_BETTER * rms[claimed]:
-        delay, source = (claimed if insisted is not None else 1 - claimed), CONTRADICTED
-    else:
-        delay, source = claimed, STATED
+    delay, source = decide(rms, data_says, insisted if insisted is not None else stated, insisted is not None)
     excess_ticks = best_ticks - delay
     excess = excess_ticks * dt_s if excess_ticks >= EXCESS_MIN_TICKS else 0.0
     return Timing(delay, source, {str(d): rms[d] for d in PROBED_DELAYS}, float(excess),
                   stated if insisted is None else insisted, insisted is not None)
+
+
+def decide(rms: dict[int, float], data_says: int, claimed: int | None, insisted: bool) -> tuple[int, str]:
+    """(delay, source) from the conventions' fit RMS and what the log or the user claims."""
+    if claimed is None:
+        return data_says, INFERRED
+    if claimed in CONVENTIONS and rms[1 - claimed] < CLEARLY_BETTER * rms[claimed]:
+        return (claimed if insisted else 1 - claimed), CONTRADICTED
+    return claimed, STATED
 
 
 def best_delay_ticks(fit_rms_m: Callable[[float], float], whole: dict[int, float]) -> float:

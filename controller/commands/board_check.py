@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from controller.commands.common import add_config_argument, config_from_args
+from controller.commands.common import add_config_argument, config_from_args, whole_number
 from hal.transports import WIRE_TRANSPORTS
 from rig.errors import UserError
 
@@ -50,14 +50,7 @@ def run(args) -> int:
     return FIRST_FAILING_EXIT if any(c["result"] == "FAIL" for c in clauses) else 0
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 10 <= value <= 100_000:
-        raise argparse.ArgumentTypeError(f"expected 10..100000, got {value}")
-    return value
+_count = whole_number(10, 100_000)
 
 
 def _seconds(text: str) -> float:

@@ -81,6 +81,22 @@ def duration_seconds(text: str) -> float:
 NUMBER_LIST_PATTERN = re.compile(r"^-\.?\d[\d.,eE+-]*$")
 
 
+def whole_number(lo: int, hi: int, hint: str = ""):
+    """An argparse type: a whole number in lo..hi, with a usage error saying so (hint: what the values mean)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number{hint}, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"expected {lo}..{hi}{hint}, got {value}")
+        return value
+    return parse
+
+
+delay_ticks = whole_number(0, 10, " of ticks (0 or 1 for every loop we know)")  # --command-delay-ticks
+
+
 def accept_negative_number_lists(parser: argparse.ArgumentParser) -> None:
     """Let options such as --pose take a value that starts with '-' (argparse would read it as an option)."""
     parser._negative_number_matcher = NUMBER_LIST_PATTERN  # the one hook argparse has for this

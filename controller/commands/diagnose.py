@@ -12,8 +12,7 @@ from identification.diagnosis.structure import coupled_timing, ident_timing, res
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
-from controller.commands.common import check_output_dir
-from controller.commands.identify import delay_ticks
+from controller.commands.common import check_output_dir, delay_ticks
 from controller.outputs import staged_directory
 from rig.errors import UserError
 

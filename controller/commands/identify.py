@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from controller.commands.common import check_output_dir, config_from_args
+from controller.commands.common import check_output_dir, config_from_args, delay_ticks
 from controller.outputs import staged_directory
 from rig.errors import UserError
 
@@ -20,19 +20,6 @@ def add_arguments(parser) -> None:
                              "default: the log's, checked against the data, or inferred when the log states none")
     parser.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing its identification.json, "
                         "report.html and figures together (without it a non-empty --out is refused)")
-
-
-def delay_ticks(text: str) -> int:
-    """argparse type of --command-delay-ticks: a whole number of ticks, 0..10."""
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of ticks (0 or 1 for every loop we know), got {text!r}") from None
-    if not 0 <= value <= 10:
-        raise argparse.ArgumentTypeError(f"must be 0..10 ticks, got {value}")
-    return value
 
 
 def parse_cylinders(text: str | None) -> tuple[int, ...] | None:

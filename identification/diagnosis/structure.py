@@ -41,19 +41,10 @@ def undecided(timing: Timing | None) -> bool:
 def coupled_timing(timing: Timing, logs: list[LogArrays], nominal, coupling: Coupling) -> Timing:
     """Decide the convention with the coupled model when the uncoupled fits cannot (the refit of both, the better)."""
     from identification.diagnosis.engine import nominal_refit_rms
-    from identification.timing import CLEARLY_BETTER, CONTRADICTED, INFERRED, STATED
+    from identification.timing import decide
 
     rms = {d: nominal_refit_rms(with_timing(logs, replace(timing, command_delay_ticks=d)), nominal, coupling) for d in (0, 1)}
-    best = min(rms, key=rms.get)
-    claimed = timing.stated
-    if timing.insisted:
-        delay, source = claimed, CONTRADICTED if rms[1 - claimed] < CLEARLY_BETTER * rms[claimed] else STATED
-    elif claimed is None:
-        delay, source = best, INFERRED
-    elif rms[1 - claimed] < CLEARLY_BETTER * rms[claimed]:
-        delay, source = 1 - claimed, CONTRADICTED
-    else:
-        delay, source = claimed, STATED
+    delay, source = decide(rms, min(rms, key=rms.get), timing.stated, timing.insisted)
     by_delay = {"0": rms[0], "1": rms[1]}  # the coupled model's refit RMS replaces the uncoupled fits
     return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0)
 

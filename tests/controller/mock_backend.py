@@ -65,3 +65,16 @@ class MockBackend(Backend):
             b = np.where(expanding, 2 * ZETA_E * WN_E, 2 * ZETA_R * WN_R)
             self.v += h * (a * self.u - b * self.v)
             self.x += h * self.v
+
+
+class Inject(MockBackend):
+    """MockBackend that calls hook(tick, self) before each exchange."""
+
+    def __init__(self, cfg, hook=None, **kw):
+        super().__init__(cfg, **kw)
+        self.hook = hook
+
+    def exchange(self, cmd):
+        if self.hook:
+            self.hook(self.tick, self)
+        return super().exchange(cmd)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from mock_backend import MockBackend  # noqa: E402
+from mock_backend import Inject  # noqa: E402
 
 from controller.tick import COL, ControlCore  # noqa: E402
 from controller.loop import run_ticks  # noqa: E402
@@ -19,19 +19,6 @@ from rig.config import parse_config  # noqa: E402
 from runlog.reader import read_log  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-class Inject(MockBackend):
-    """MockBackend that calls hook(tick, self) before each exchange."""
-
-    def __init__(self, cfg, hook=None, **kw):
-        super().__init__(cfg, **kw)
-        self.hook = hook
-
-    def exchange(self, cmd):
-        if self.hook:
-            self.hook(self.tick, self)
-        return super().exchange(cmd)
 
 
 def limit_on(board: int, from_tick: int, until_tick: int = 10**9):

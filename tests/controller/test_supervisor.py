@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from mock_backend import MockBackend  # noqa: E402
+from mock_backend import Inject, MockBackend  # noqa: E402
 
 from controller.tick import ControlCore  # noqa: E402
 from controller.loop import run_ticks  # noqa: E402
@@ -16,19 +16,6 @@ from controller.safety import FaultFlag, State  # noqa: E402
 from controller.trajectory import TrajectoryError, configured_reference, preflight  # noqa: E402
 from hal.backend import DioIn, LinkError  # noqa: E402
 from rig.config import parse_config  # noqa: E402
-
-
-class Inject(MockBackend):
-    """MockBackend that calls hook(tick, self) before each exchange."""
-
-    def __init__(self, cfg, hook=None, **kw):
-        super().__init__(cfg, **kw)
-        self.hook = hook
-
-    def exchange(self, cmd):
-        if self.hook:
-            self.hook(self.tick, self)
-        return super().exchange(cmd)
 
 
 def run(cfg_text="", hook=None, law=None, ticks=2000, **kw):
