@@ -1,7 +1,6 @@
 """Safety supervisor: states, plausibility and link checks on every tick, command clamps, latched faults."""
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,31 +8,10 @@ import structlog
 
 from hal.backend import BoardStatus, DioIn, Feedback, LinkError
 from rig.config import RigConfig
+from runlog.codes import FaultFlag, State  # the log's state and fault codes, defined beside the log format
 
 
 log = structlog.get_logger("controller.supervisor")
-
-
-class State(enum.IntEnum):
-    INIT = 0
-    READY = 1
-    RUNNING = 2
-    STOPPING = 3
-    SAFE = 4
-    FAULT = 5
-
-
-class FaultFlag(enum.IntFlag):
-    ESTOP = 1
-    COMMS = 2
-    BOARD_FAULT = 4
-    LVDT_RAIL = 8
-    LVDT_JUMP = 16
-    LVDT_FROZEN = 32
-    VALVE_POWER = 64
-    SOFT_LIMIT = 128  # informational: a command was cut at a soft stroke limit
-    VELOCITY_LIMIT = 256  # informational: a command was cut at the velocity limit
-    LIMIT_SWITCH = 512  # an end-of-stroke switch reported by a board (dio_in bit 1)
 
 
 _OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)

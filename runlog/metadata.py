@@ -1,4 +1,4 @@
-"""Run-log metadata: what every log carries (config, versions, start time, units, timing) and its JSON encoding."""
+"""Run-log metadata: what every log carries (config, versions, start time, units, value tables, timing) and its JSON."""
 from __future__ import annotations
 
 import json
@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import UserError
+from runlog.codes import value_tables
 from runlog.schema import TICK_COLUMNS, UNITS
 
 FORMAT = "platformd-runlog/1"
@@ -34,7 +35,8 @@ def from_config(cfg, **extra) -> dict:
 
 
 def complete(meta: dict) -> dict:
-    """The caller's metadata plus what the writer knows (format, versions, start time, units, columns, delay)."""
+    """The caller's metadata plus what the writer knows (format, versions, start time, units, columns, delay, and
+    the value tables of the coded columns: state, segment, fault flags, link, dio_in, status)."""
     full = {
         "format": FORMAT,
         "software_version": software_version(),
@@ -45,6 +47,7 @@ def complete(meta: dict) -> dict:
         "command_delay_ticks": COMMAND_DELAY_TICKS,
         "columns": list(TICK_COLUMNS),
         "units": dict(UNITS),
+        "value_tables": value_tables(),
     }
     full.update(meta)
     _check(full)
