@@ -31,6 +31,7 @@ class FaultFlag(enum.IntFlag):
     SOFT_LIMIT = 128  # informational: a command was cut at a soft stroke limit
     VELOCITY_LIMIT = 256  # informational: a command was cut at the velocity limit
     LIMIT_SWITCH = 512  # an end-of-stroke switch reported by a board (dio_in bit 1)
+    OPERATOR_STOP = 1024  # the operator's "stop now" (valves to zero at once, no move home; controller/safety.py)
 
 
 def _table(kind: str, columns: list[str], values: dict[int, str]) -> dict:
