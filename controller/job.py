@@ -12,7 +12,7 @@ import numpy as np
 import structlog
 
 from controller.backends import make_backend, tick_clock
-from controller.loop import LoopStats, StatusLine, run_ticks
+from controller.loop import LoopStats, StatusLine, run_ticks, short_stats
 from controller.realtime import FrozenGc, enter_realtime, leave_realtime
 from controller.safety import State
 from controller.tick import ControlCore
@@ -22,23 +22,53 @@ from rig.config import RigConfig
 log = structlog.get_logger("controller.job")
 
 
+LOG_FORMATS = ("console", "json")
+_log_format = "console"  # as configure_logging set it last
+
+
 class _CurrentStderr:
-    """Writes to whatever sys.stderr is at the time (test capture, redirection), not the one at setup."""
+    """Writes to whatever sys.stderr is at the time (test capture, redirection), not the one at setup.
+
+    A live status line on the terminal is erased first, so a log event starts on a line of its own.
+    """
 
     def write(self, text: str) -> int:
+        StatusLine.clear_for_log()
         return sys.stderr.write(text)
 
     def flush(self) -> None:
         sys.stderr.flush()
 
 
-def configure_logging(level: str = "info") -> None:
+def _short_loop_stats(logger, method, event_dict: dict) -> dict:
+    """Console format: loop.stats as one short line (the whole dict only in JSON)."""
+    if event_dict.get("event") != "loop.stats":
+        return event_dict
+    keep = {k: event_dict[k] for k in ("timestamp", "level") if k in event_dict}
+    return {**keep, "event": "loop.stats " + short_stats(event_dict)}
+
+
+def configure_logging(level: str = "info", log_format: str = "console") -> None:
+    """structlog to stderr: 'console' (one readable line per event) or 'json' (one JSON object per line)."""
+    global _log_format
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log format {log_format!r}: one of {', '.join(LOG_FORMATS)}")
+    _log_format = log_format
+    processors = [structlog.processors.add_log_level, structlog.processors.TimeStamper(fmt="iso")]
+    if log_format == "json":
+        processors.append(structlog.processors.JSONRenderer())
+    else:
+        processors += [_short_loop_stats, structlog.dev.ConsoleRenderer(colors=False)]
     structlog.configure(
         wrapper_class=structlog.make_filtering_bound_logger(getattr(logging, level.upper())),
         logger_factory=structlog.PrintLoggerFactory(_CurrentStderr()),
-        processors=[structlog.processors.add_log_level, structlog.processors.TimeStamper(fmt="iso"),
-                    structlog.dev.ConsoleRenderer(colors=False)],
+        processors=processors,
     )
+
+
+def _status_line_fits() -> bool:
+    """The human status line: always on a terminal; off one, not in the middle of JSON lines."""
+    return _log_format == "console" or sys.stderr.isatty()
 
 
 @dataclass
@@ -80,8 +110,13 @@ class StopFlag:
 
 def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, realtime: bool = True,
             duration_s: float | None = None, summary_path: str | None = None, metadata: dict | None = None,
-            status: bool = True, write_log: bool = True, backend_options: dict | None = None) -> RunResult:
-    """Pre-flight check, then run `reference` through the normal loop on the configured backend."""
+            status: bool = True, write_log: bool = True, backend_options: dict | None = None,
+            publish: bool = False) -> RunResult:
+    """Pre-flight check, then run `reference` through the normal loop on the configured backend.
+
+    publish: open the console endpoint (controller.telemetry) for the config file: rows and status out,
+    stop / stop_now commands in. The main job publishes; offline runs (identify, replay, tests) do not.
+    """
     preflight(cfg, reference)
     law_name = law or cfg.controller.law
     core = ControlCore(cfg, reference, law_name)
@@ -103,9 +138,11 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
     achieved = {}
     stats = LoopStats(1)
     clock = None
+    endpoint = None
     try:
         boards = backend.open()
         log.info("backend.open", transport=cfg.boards.transport, boards=boards)
+        endpoint = _open_endpoint(cfg, boards) if publish else None
         with StopFlag() as stop:
             if realtime and cfg.controller.realtime:
                 achieved = enter_realtime(cfg.controller.cpu)
@@ -113,19 +150,32 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
                 with FrozenGc():  # the clock starts after the collection, so tick 0 is on time
                     clock = tick_clock(backend, cfg.period_s, realtime)
                     stats = run_ticks(backend, core, writer, clock, max_ticks, _stop_condition(stop, core, stop_tick),
-                                      StatusLine(status))
+                                      StatusLine(status and _status_line_fits()), endpoint=endpoint)
             finally:
                 if realtime and cfg.controller.realtime:
                     leave_realtime()
             if core.state not in (State.SAFE, State.FAULT):
                 log.warning("run.tick_limit_reached", ticks=max_ticks, state=core.state.name)
     finally:
+        if endpoint is not None:
+            endpoint.close()
         backend.close()
         log_path = str(writer.close()) if writer is not None else None
     summary = build_summary(core, stats, clock, backend, log_path, achieved)
     if summary_path:
         write_summary(summary, summary_path)
     return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)
+
+
+def _open_endpoint(cfg: RigConfig, boards: list):
+    """The console endpoint of the config file (None for a config without a file, or when it cannot be had)."""
+    from pathlib import Path
+
+    from controller.telemetry import JobEndpoint
+
+    if cfg.source == "<defaults>" or not Path(cfg.source).is_file():
+        return None
+    return JobEndpoint.open(cfg.source, cfg.period_s, boards)
 
 
 def write_summary(summary: dict, path: str) -> None:
@@ -162,6 +212,8 @@ def build_summary(core: ControlCore, stats: LoopStats, clock, backend, log_path,
         "overruns": int(getattr(clock, "skipped", 0)),
         "jitter_us": stats.percentiles("lateness_us"),
         "tick_compute_us": stats.percentiles("compute_us"),
+        "exchange_us": stats.percentiles("exchange_us"),
+        "control_us": stats.percentiles("control_us"),
         "tracking_error_mm": core.tracking_error_mm(),
         "final_state": core.state.name,
         "faults": [f.as_dict() for f in sup.faults],
@@ -180,8 +232,10 @@ def print_summary_table(summary: dict, stream=None) -> None:
     w("\n== run summary ==\n")
     w(f"final state        {summary['final_state']}   law {summary['law']}   ticks {summary['ticks']}   duration {summary['duration_s']} s\n")
     w(f"overruns           {summary['overruns']}   stroke violations {summary['stroke_violations']}\n")
-    for key in ("jitter_us", "tick_compute_us"):
-        v = summary[key]
+    for key in ("jitter_us", "tick_compute_us", "exchange_us", "control_us"):
+        v = summary.get(key)
+        if v is None:
+            continue
         w(f"{key:<18} p50 {v['p50']:>8.1f}   p99 {v['p99']:>8.1f}   max {v['max']:>8.1f}\n")
     err = summary["tracking_error_mm"]
     w("tracking error mm  " + "  ".join(f"c{i + 1}" .rjust(7) for i in range(6)) + "\n")
@@ -196,11 +250,12 @@ def print_summary_table(summary: dict, stream=None) -> None:
     stream.flush()
 
 
-def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: str | None = None) -> int:
-    """`platformd --config FILE`: the configured trajectory on the configured backend, in real time."""
-    configure_logging(cfg.logging.level)
+def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: str | None = None,
+                 log_format: str = "console") -> int:
+    """`platformd --config FILE`: the configured trajectory on the configured backend, in real time, published to the console."""
+    configure_logging(cfg.logging.level, log_format)
     reference = configured_reference(cfg)
-    result = execute(cfg, reference, duration_s=duration_s, summary_path=summary_path)
+    result = execute(cfg, reference, duration_s=duration_s, summary_path=summary_path, publish=True)
     print_summary_table(result.summary)
     return result.exit_code
 

@@ -19,7 +19,7 @@ _ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(B
 _LIMIT = int(DioIn.LIMIT_SWITCH)
 _ESTOP_LATCHED = int(BoardStatus.ESTOP_LATCHED)
 LATCHING = (FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP
-            | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER | FaultFlag.LIMIT_SWITCH)
+            | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER | FaultFlag.LIMIT_SWITCH | FaultFlag.OPERATOR_STOP)
 
 
 def _status_text(status: int) -> str:
@@ -90,6 +90,13 @@ class Supervisor:
         self.transitions.append((tick, self.state, State.FAULT, cause))
         log.error("supervisor.fault", tick=tick, src=self.state.name, fault=flag.name, cause=cause)
         self.state = State.FAULT
+
+    def stop_now(self, tick: int, cause: str) -> bool:
+        """The operator's stop now: a latched FAULT (valves to zero in this tick, like any fault); False if already terminal."""
+        if self.state in (State.SAFE, State.FAULT):
+            return False
+        self.fault(tick, FaultFlag.OPERATOR_STOP, cause)
+        return True
 
     def reset(self, tick: int, fb: Feedback) -> bool:
         """Explicit recovery: leave FAULT for READY only on fresh feedback from every board showing no fault condition."""

@@ -86,6 +86,13 @@ class ControlCore:
         elif state in (State.INIT, State.READY):
             self.supervisor.to(State.SAFE, tick, cause)
 
+    def stop_now(self, tick: int, cause: str) -> bool:
+        """Valves to zero at once, through the supervisor: a latched FAULT with this cause, no move home.
+
+        The caller (the loop) closes the valves in the same tick with backend.stop_now(), as for any fault.
+        """
+        return self.supervisor.stop_now(tick, cause)
+
     def reset_fault(self, tick: int, fb: Feedback) -> bool:
         """Explicit recovery after the cause is gone: READY, restart bumpless from the measured positions."""
         if not self.supervisor.reset(tick, fb):

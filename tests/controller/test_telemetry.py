@@ -1,0 +1,220 @@
+"""The loop <-> console channel: endpoint directory and job.json, row and status datagrams, stop / stop_now commands."""
+import hashlib
+import json
+import os
+import shutil
+import socket
+import stat
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from mock_backend import Inject  # noqa: E402
+
+from controller import telemetry as tm  # noqa: E402
+from controller.job import execute  # noqa: E402
+from controller.loop import run_ticks  # noqa: E402
+from controller.realtime import FreeRunClock  # noqa: E402
+from controller.safety import FaultFlag, State  # noqa: E402
+from controller.tick import COL, SPAN, ControlCore  # noqa: E402
+from controller.trajectory import configured_reference  # noqa: E402
+from rig.config import load_config, parse_config  # noqa: E402
+from runlog.schema import TICK_COLUMNS  # noqa: E402
+
+
+@pytest.fixture
+def runtime(monkeypatch):
+    """A short private $XDG_RUNTIME_DIR (unix socket paths are limited to 107 bytes)."""
+    root = tempfile.mkdtemp(prefix="pdt", dir="/tmp")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", root)
+    yield Path(root)
+    shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture
+def config_file(runtime):
+    path = runtime / "rig.toml"
+    path.write_text('name = "t"\n[boards]\ntransport = "sim"\n[trajectory]\nduration_s = 2.0\n[logging]\nlevel = "warning"\n')
+    return path
+
+
+def test_endpoint_directory_is_keyed_by_the_config_path_and_private(runtime, config_file):
+    key = hashlib.sha1(str(config_file.resolve()).encode()).hexdigest()[:12]
+    assert tm.endpoint_dir(config_file) == runtime / f"platformd-{os.getuid()}" / key
+    directory = tm.ensure_endpoint_dir(config_file)
+    for path in (directory, directory.parent):
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o700
+
+
+def test_job_json_is_written_at_open_and_removed_at_close(runtime, config_file):
+    endpoint = tm.JobEndpoint.open(config_file, 0.01, [{"board": 1}])
+    link = tm.ConsoleLink(config_file)
+    job = link.job()
+    assert job["pid"] == os.getpid() and job["config"] == str(config_file.resolve()) and job["dt_s"] == 0.01
+    assert job["columns"] == TICK_COLUMNS and job["boards"] == [{"board": 1}]
+    assert job["value_tables"]["state"]["4"] == "SAFE" and job["value_tables"]["fault_flags"]["1024"] == "OPERATOR_STOP"
+    assert job["value_tables"]["segment"]["3"] == "home" and job["started_utc"].endswith("Z")
+    endpoint.close()
+    assert link.job() is None
+    assert not (endpoint.directory / tm.JOB_FILE).exists() and not (endpoint.directory / tm.COMMAND_SOCK).exists()
+
+
+def test_a_stale_job_json_means_no_job_and_a_live_one_keeps_a_second_job_off(runtime, config_file):
+    directory = tm.ensure_endpoint_dir(config_file)
+    (directory / tm.JOB_FILE).write_text(json.dumps({"pid": 2**22 + 12345}))  # above pid_max: never alive
+    assert tm.ConsoleLink(config_file).job() is None
+    (directory / tm.JOB_FILE).write_text(json.dumps({"pid": os.getppid()}))  # alive, not us
+    assert tm.JobEndpoint.open(config_file, 0.01, []) is None
+
+
+def test_rows_arrive_bit_exact_and_undelivered_rows_are_counted(runtime, config_file):
+    endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
+    row = np.arange(len(TICK_COLUMNS), dtype=float) * 0.1
+    endpoint.tap.send_row(row)  # nobody bound console.sock yet
+    assert endpoint.tap.dropped_rows == 1 and endpoint.tap.sent_rows == 0
+    link = tm.ConsoleLink(config_file)
+    link.bind()
+    try:
+        for k in range(5):
+            row[0] = k
+            endpoint.tap.send_row(row)
+        endpoint.tap.send_status({"tick": 4, "state": "RUNNING"})
+        rows, statuses = link.receive()
+        assert len(rows) == 5 and np.array_equal(rows[-1], row) and [r[0] for r in rows] == [0, 1, 2, 3, 4]
+        assert statuses == [{"tick": 4, "state": "RUNNING"}]
+        assert link.receive() == ([], [])  # never blocks
+    finally:
+        link.close()
+        endpoint.close()
+
+
+def test_commands_reach_the_inbox_and_unknown_datagrams_are_counted(runtime, config_file):
+    endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
+    link = tm.ConsoleLink(config_file)
+    try:
+        assert endpoint.inbox.poll() is None
+        assert link.send_command("stop")
+        assert endpoint.inbox.poll() == "stop" and endpoint.cause("stop") == "operator: stop (console)"
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as raw:
+            raw.sendto(b"not json", str(endpoint.inbox.path))
+            raw.sendto(b'{"command": "launch"}', str(endpoint.inbox.path))
+        link.send_command("stop")
+        link.send_command("stop_now")
+        assert endpoint.inbox.poll() == "stop_now"  # the most urgent of what waited
+        assert endpoint.inbox.unknown == 2
+        assert endpoint.cause("stop_now") == "operator: stop now (console)"
+        with pytest.raises(ValueError):
+            link.send_command("start")
+    finally:
+        endpoint.close()
+    assert not link.send_command("stop")  # no job any more
+
+
+def _mock_run(config_file, command_at=None, command="stop"):
+    """The normal loop on the mock backend with an endpoint; a console sends `command` at tick command_at."""
+    cfg = parse_config("[trajectory]\nduration_s = 3.0\n")
+    endpoint = tm.JobEndpoint.open(config_file, cfg.period_s, [])
+    link = tm.ConsoleLink(config_file)
+    link.bind()
+    rows_u, rows, statuses = {}, [], []
+
+    def hook(tick, backend):  # the console reads as it goes (the kernel queues only max_dgram_qlen datagrams)
+        got = link.receive()
+        rows.extend(got[0])
+        statuses.extend(got[1])
+        if tick == command_at:
+            link.send_command(command)
+
+    core = ControlCore(cfg, configured_reference(cfg))
+    backend = Inject(cfg, hook)
+    original = endpoint.tap.send_row
+
+    def keep(row):
+        rows_u[int(row[COL["tick"]])] = row[SPAN["u"]].copy()
+        original(row)
+
+    endpoint.tap.send_row = keep
+    try:
+        run_ticks(backend, core, None, FreeRunClock(), 2000, endpoint=endpoint)
+        got = link.receive()
+        rows.extend(got[0])
+        statuses.extend(got[1])
+    finally:
+        link.close()
+        endpoint.close()
+    return core, backend, rows, statuses, rows_u
+
+
+def test_a_stop_datagram_ends_safe_through_the_move_home(runtime, config_file):
+    core, backend, rows, statuses, _ = _mock_run(config_file, command_at=100, command="stop")
+    stops = [(t, a.name, b.name, c) for t, a, b, c in core.supervisor.transitions if b == State.STOPPING]
+    assert stops == [(100, "RUNNING", "STOPPING", "operator: stop (console)")]
+    assert core.state == State.SAFE and backend.stopped_now == 0
+    sent = [t for s in statuses for t in s["transitions"]]
+    assert [t["to"] for t in sent] == ["READY", "RUNNING", "STOPPING", "SAFE"]  # each one, out of band
+    assert statuses[-1]["state"] == "SAFE" and statuses[-1]["dropped_rows"] == 0
+    assert len(rows) == statuses[-1]["sent_rows"] == int(rows[-1][COL["tick"]]) + 1
+
+
+def test_stop_now_zeroes_the_valves_in_the_same_tick_through_the_supervisor(runtime, config_file):
+    core, backend, rows, statuses, rows_u = _mock_run(config_file, command_at=100, command="stop_now")
+    assert core.state == State.FAULT and backend.stopped_now == 1
+    fault = core.supervisor.faults[0]
+    assert (fault.tick, fault.flag, fault.cause) == (100, FaultFlag.OPERATOR_STOP, "operator: stop now (console)")
+    assert np.any(rows_u[99] != 0) and np.all(rows_u[100] == 0)  # moving until then, zero in that tick
+    assert int(rows[-1][COL["tick"]]) == 100 and rows[-1][COL["state"]] == State.FAULT
+    assert statuses[-1]["faults"] == [fault.as_dict()]
+
+
+def _sim_job(config_file, command):
+    """A free-running sim job published for config_file; a console thread sends `command` once RUNNING."""
+    link = tm.ConsoleLink(config_file)
+    link.bind()
+    seen = {"states": set()}
+
+    def console():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            rows, _ = link.receive()
+            seen["states"].update(int(r[COL["state"]]) for r in rows)
+            if rows and rows[-1][COL["tick"]] > 50 and link.job() is not None:
+                link.send_command(command)
+                return
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=console, daemon=True)
+    thread.start()
+    cfg = load_config(config_file)
+    try:
+        result = execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=False, publish=True)
+    finally:
+        thread.join(5)
+        link.close()
+    return result
+
+
+def test_sim_job_stop_datagram_ends_safe(runtime, config_file):
+    result = _sim_job(config_file, "stop")
+    s = result.summary
+    assert s["final_state"] == "SAFE" and result.exit_code == 0
+    assert any(t["to"] == "STOPPING" and t["cause"] == "operator: stop (console)" for t in s["transitions"])
+    assert not (tm.endpoint_dir(config_file) / tm.JOB_FILE).exists()
+
+
+def test_sim_job_stop_now_ends_in_fault_with_the_operator_cause(runtime, config_file):
+    result = _sim_job(config_file, "stop_now")
+    s = result.summary
+    assert s["final_state"] == "FAULT" and result.exit_code == 1
+    assert s["faults"][0]["fault"] == "OPERATOR_STOP" and s["faults"][0]["cause"] == "operator: stop now (console)"
+
+
+def test_offline_runs_do_not_publish(runtime, config_file):
+    cfg = load_config(config_file)
+    execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=False, duration_s=0.2)
+    assert not tm.endpoint_dir(config_file).exists()
