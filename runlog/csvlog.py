@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runlog.codes import tables_of
 from runlog.metadata import CONTROLLERS
 from runlog.run_log import LogError, RunLog
 
@@ -18,6 +19,9 @@ RATE_TOLERANCE = 0.01  # a time step may differ from 1/rate_hz by 1 %
 INT_KEYS = ("command_delay_ticks", "scm_period_samples", "scm_lead_in_samples")
 FLOAT_KEYS = ("rate_hz", "kp_v_per_m")
 PASSED_ON_KEYS = ("signal", "scm_period_samples", "scm_lead_in_samples")
+CODED = ("state", "fault_flags", "segment")  # read only from files with a '# units:' line (ours): foreign ones may differ
+CSV_UNITS = {"t": "s", "ref": "m", "pos": "m", "u": "V", "state": "enum", "fault_flags": "bits", "segment": "enum"}
+TABLE_KEY = {"enum": "values_", "bits": "bits_"}  # '# values_state: 0=INIT 1=READY ...', '# bits_fault_flags: 1=ESTOP ...'
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -31,6 +35,9 @@ def read_csv(path: str | Path) -> RunLog:
         raise LogError(path, "no header row after the metadata lines", line=header_index + 1)
     names = _header(path, lines[header_index], header_index + 1)
     wanted = _wanted_columns(path, names, header_index + 1)
+    if "units" in metadata:
+        metadata["units"] = _units_line(path, metadata["units"], names, wanted, key_lines["units"])
+        wanted += [name for name in CODED if name in names]
     values, row_lines = _numeric_rows(path, lines, header_index + 1, names, wanted)
     data = {name: values[:, j] for j, name in enumerate(wanted)}
     _check_time(path, data["t"], row_lines, metadata, key_lines)
@@ -60,6 +67,9 @@ def _read_metadata(path: Path, lines: list[str]) -> tuple[dict, dict, int]:
         key, value = key.strip(), value.strip()
         if not sep or not key:
             raise LogError(path, f"metadata lines must read '# key: value', got {text!r}", line=number)
+        if key.startswith(tuple(TABLE_KEY.values())):
+            _add_value_table(path, metadata, key, value, number)
+            continue
         metadata[key] = _typed_value(path, key, value, number)
         key_lines[key] = number
     _check_metadata(path, metadata, key_lines, index + 1)
@@ -79,6 +89,34 @@ def _typed_value(path: Path, key: str, value: str, line: int):
         kind = "a whole number" if key in INT_KEYS else "a positive number"
         raise LogError(path, f"metadata {key} must be {kind}, got {value!r}", line=line) from None
     return value
+
+
+def _add_value_table(path: Path, metadata: dict, key: str, value: str, line: int) -> None:
+    """'# values_state: 0=INIT 1=READY' -> metadata value_tables["state"] (kind enum; bits_ for bit fields)."""
+    kind = next(k for k, prefix in TABLE_KEY.items() if key.startswith(prefix))
+    column = key[len(TABLE_KEY[kind]):]
+    values = {}
+    for item in value.split():
+        number, sep, name = item.partition("=")
+        if not sep or not name or not number.isdigit():
+            raise LogError(path, f"{key} entries must read NUMBER=NAME, got {item!r}", line=line)
+        values[number] = name
+    metadata.setdefault("value_tables", {})[column] = {"kind": kind, "columns": [column], "values": values}
+
+
+def _units_line(path: Path, text: str, names: list[str], wanted: list[str], line: int) -> dict:
+    """'# units: s,m,m,V' (one per header column) -> column -> unit; t, ref, pos, u must be in s, m, V."""
+    units = [unit.strip() for unit in text.split(",")]
+    if len(units) != len(names):
+        raise LogError(path, f"the units line has {len(units)} entries for the {len(names)} columns of the header",
+                       line=line)
+    by_column = dict(zip(names, units))
+    for name in wanted:
+        expected = CSV_UNITS[name.rsplit("_", 1)[0] if name != "t" else "t"]
+        if by_column[name] != expected:
+            raise LogError(path, f"unit {by_column[name]!r}: this format takes {name} in {expected}; convert the column",
+                           line=line, column=name)
+    return by_column
 
 
 def _check_metadata(path: Path, metadata: dict, key_lines: dict, header_line: int) -> None:
@@ -223,9 +261,10 @@ def _check_units(path: Path, data: dict, row_lines: list[int]) -> None:
 # --- writing -------------------------------------------------------------------------------------
 
 def write_csv(log: RunLog, out_path: str | Path) -> Path:
-    """Write t, ref_i, pos_i, u_i of every cylinder with the interchange metadata; floats as repr (exact round trip)."""
+    """Write t, ref_i, pos_i, u_i of every cylinder, then state, fault_flags, segment where the log has them, with the
+    interchange metadata, the units line and the value tables of the coded columns; floats as repr (exact round trip)."""
     out_path = Path(out_path)
-    names = ["t"] + [f"{p}_{c}" for p in PREFIXES for c in log.cylinders]
+    names = csv_columns(log)
     columns = np.column_stack([log.column(name) for name in names])
     if log.n_ticks > 100_000:
         print(f"export: writing {log.n_ticks} ticks to {out_path}", file=sys.stderr)
@@ -233,12 +272,35 @@ def write_csv(log: RunLog, out_path: str | Path) -> Path:
         with open(out_path, "w", encoding="utf-8", newline="\n") as out:
             for key, value in csv_metadata(log).items():
                 out.write(f"# {key}: {value}\n")
+            for key, value in csv_value_tables(log, names).items():
+                out.write(f"# {key}: {value}\n")
+            out.write("# units: " + ",".join(csv_unit(name) for name in names) + "\n")
             out.write(",".join(names) + "\n")
             for row in columns.tolist():
                 out.write(",".join(map(repr, row)) + "\n")
     except OSError as exc:
         raise LogError(out_path, f"cannot write it ({exc.strerror})") from None
     return out_path
+
+
+def csv_columns(log: RunLog) -> list[str]:
+    return ["t"] + [f"{p}_{c}" for p in PREFIXES for c in log.cylinders] + [name for name in CODED if log.has(name)]
+
+
+def csv_unit(name: str) -> str:
+    return CSV_UNITS[name if name in CSV_UNITS else name.rsplit("_", 1)[0]]
+
+
+def csv_value_tables(log: RunLog, names: list[str]) -> dict:
+    """'values_state' -> '0=INIT 1=READY ...' for each coded column written (the log's own tables)."""
+    tables = tables_of(log.metadata)
+    lines = {}
+    for name in names:
+        table = next((t for t in tables.values() if name in t.get("columns", ())), None)
+        if name in CODED and table is not None:
+            entries = sorted(table["values"].items(), key=lambda item: int(item[0]))
+            lines[TABLE_KEY[table["kind"]] + name] = " ".join(f"{number}={label}" for number, label in entries)
+    return lines
 
 
 def csv_metadata(log: RunLog) -> dict:
