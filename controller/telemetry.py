@@ -260,64 +260,88 @@ def job_description(config_path, dt_s: float, boards: list) -> dict:
 class ConsoleLink:
     """The console's end: find a config's job, read job.json, receive rows and status, send commands.
 
-        link = ConsoleLink(config_path); link.bind()
-        job = link.job()                 # job.json of the live job, or None (NO_JOB)
-        rows, statuses = link.receive()  # non-blocking; rows as float64 arrays in job["columns"] order
-        link.send_command("stop")        # or "stop_now"; False when no job listens
+        link = ConsoleLink.attach(config_path)  # None without a live job (NO_JOB); else bound to console.sock
+        link.job                                 # job.json of the attached job (columns, value tables, dt_s, ...)
+        for kind, payload in link.receive():     # non-blocking: ("R", float64 row in job["columns"] order) or ("S", dict)
+            ...
+        link.alive()                             # False once the job has exited (its job.json is gone or its pid dead)
+        link.send("stop")                        # or "stop_now"; False when no job listens
+
+    Read often: the kernel queues at most net.unix.max_dgram_qlen datagrams (10 by default) for
+    console.sock, so at 100 Hz a reader that sleeps longer than ~50 ms loses rows (the job counts them).
+    fileno() is there for select/poll.
     """
 
-    def __init__(self, config_path, rcvbuf_bytes: int = 4 << 20):
+    def __init__(self, config_path):
         self.directory = endpoint_dir(config_path)
         self.path = self.directory / CONSOLE_SOCK
-        self.rcvbuf_bytes = rcvbuf_bytes
         self.sock: socket.socket | None = None
+        self.job: dict | None = None
         self.malformed = 0
 
-    def job(self) -> dict | None:
+    @classmethod
+    def attach(cls, config_path) -> "ConsoleLink | None":
+        """A link bound to the live job of config_path, or None when there is none."""
+        link = cls(config_path)
+        link.job = link.read_job()
+        if link.job is None:
+            return None
+        link.bind()
+        return link
+
+    def read_job(self) -> dict | None:
+        """job.json of the config's live job now, or None."""
         return read_job(self.directory)
+
+    def alive(self) -> bool:
+        """The attached job (or, before attach, any job of this config) is still running."""
+        now = self.read_job()
+        if now is None:
+            return False
+        return self.job is None or now.get("pid") == self.job.get("pid")
 
     def bind(self) -> None:
         """Bind console.sock (creating the private directory, removing a stale socket)."""
         make_private(self.directory)
         self.path.unlink(missing_ok=True)
         self.sock = _dgram_socket()
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf_bytes)
-        except OSError:
-            pass
         self.sock.bind(str(self.path))
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def receive(self, limit: int = 10000) -> tuple[list[np.ndarray], list[dict]]:
-        """Everything waiting, at most `limit` datagrams: (rows, statuses); never blocks."""
-        rows, statuses = [], []
+    def receive(self, limit: int = 10000) -> list[tuple[str, object]]:
+        """Everything waiting, in arrival order, at most `limit` datagrams: ("R", row array) or ("S", status dict)."""
+        items = []
         for _ in range(limit):
             try:
                 data = self.sock.recv(1 << 16, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 break
-            self._sort(data, rows, statuses)
-        return rows, statuses
+            item = self._decode(data)
+            if item is not None:
+                items.append(item)
+        return items
 
-    def _sort(self, data: bytes, rows: list, statuses: list) -> None:
+    def _decode(self, data: bytes):
         tag = data[:1]
         if tag == ROW_TAG and (len(data) - 1) % 8 == 0:
-            rows.append(np.frombuffer(data, dtype="<f8", offset=1).copy())
-        elif tag == STATUS_TAG:
+            return "R", np.frombuffer(data, dtype="<f8", offset=1).copy()
+        if tag == STATUS_TAG:
             try:
-                statuses.append(json.loads(data[1:]))
+                status = json.loads(data[1:])
             except ValueError:
-                self.malformed += 1
-        else:
-            self.malformed += 1
+                status = None
+            if isinstance(status, dict):
+                return "S", status
+        self.malformed += 1
+        return None
 
     def send_command(self, command: str, source: str = "console") -> bool:
         """Send "stop" or "stop_now" to the live job; False when no job is listening."""
         if command not in COMMANDS:
             raise ValueError(f"unknown command {command!r}; one of {', '.join(COMMANDS)}")
-        if self.job() is None:
+        if self.read_job() is None:
             return False
         message = json.dumps({"command": command, "source": source}).encode()
         with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
@@ -326,6 +350,8 @@ class ConsoleLink:
             except OSError:
                 return False
         return True
+
+    send = send_command
 
     def close(self) -> None:
         if self.sock is not None:

@@ -54,21 +54,24 @@ def test_endpoint_directory_is_keyed_by_the_config_path_and_private(runtime, con
 
 def test_job_json_is_written_at_open_and_removed_at_close(runtime, config_file):
     endpoint = tm.JobEndpoint.open(config_file, 0.01, [{"board": 1}])
-    link = tm.ConsoleLink(config_file)
-    job = link.job()
+    link = tm.ConsoleLink.attach(config_file)
+    job = link.job
+    assert link.alive() and link.read_job() == job
     assert job["pid"] == os.getpid() and job["config"] == str(config_file.resolve()) and job["dt_s"] == 0.01
     assert job["columns"] == TICK_COLUMNS and job["boards"] == [{"board": 1}]
     assert job["value_tables"]["state"]["4"] == "SAFE" and job["value_tables"]["fault_flags"]["1024"] == "OPERATOR_STOP"
     assert job["value_tables"]["segment"]["3"] == "home" and job["started_utc"].endswith("Z")
     endpoint.close()
-    assert link.job() is None
+    assert link.read_job() is None and not link.alive()
+    link.close()
+    assert tm.ConsoleLink.attach(config_file) is None
     assert not (endpoint.directory / tm.JOB_FILE).exists() and not (endpoint.directory / tm.COMMAND_SOCK).exists()
 
 
 def test_a_stale_job_json_means_no_job_and_a_live_one_keeps_a_second_job_off(runtime, config_file):
     directory = tm.ensure_endpoint_dir(config_file)
     (directory / tm.JOB_FILE).write_text(json.dumps({"pid": 2**22 + 12345}))  # above pid_max: never alive
-    assert tm.ConsoleLink(config_file).job() is None
+    assert tm.ConsoleLink(config_file).read_job() is None and tm.ConsoleLink.attach(config_file) is None
     (directory / tm.JOB_FILE).write_text(json.dumps({"pid": os.getppid()}))  # alive, not us
     assert tm.JobEndpoint.open(config_file, 0.01, []) is None
 
@@ -85,10 +88,12 @@ def test_rows_arrive_bit_exact_and_undelivered_rows_are_counted(runtime, config_
             row[0] = k
             endpoint.tap.send_row(row)
         endpoint.tap.send_status({"tick": 4, "state": "RUNNING"})
-        rows, statuses = link.receive()
-        assert len(rows) == 5 and np.array_equal(rows[-1], row) and [r[0] for r in rows] == [0, 1, 2, 3, 4]
-        assert statuses == [{"tick": 4, "state": "RUNNING"}]
-        assert link.receive() == ([], [])  # never blocks
+        items = link.receive()
+        assert [kind for kind, _ in items] == ["R"] * 5 + ["S"]  # in the order sent
+        rows = [payload for kind, payload in items if kind == "R"]
+        assert np.array_equal(rows[-1], row) and [r[0] for r in rows] == [0, 1, 2, 3, 4]
+        assert items[-1][1] == {"tick": 4, "state": "RUNNING"}
+        assert link.receive() == []  # never blocks
     finally:
         link.close()
         endpoint.close()
@@ -113,7 +118,12 @@ def test_commands_reach_the_inbox_and_unknown_datagrams_are_counted(runtime, con
             link.send_command("start")
     finally:
         endpoint.close()
-    assert not link.send_command("stop")  # no job any more
+    assert not link.send("stop")  # no job any more
+
+
+def _sort(items, rows, statuses):
+    for kind, payload in items:
+        (rows if kind == "R" else statuses).append(payload)
 
 
 def _mock_run(config_file, command_at=None, command="stop"):
@@ -125,9 +135,7 @@ def _mock_run(config_file, command_at=None, command="stop"):
     rows_u, rows, statuses = {}, [], []
 
     def hook(tick, backend):  # the console reads as it goes (the kernel queues only max_dgram_qlen datagrams)
-        got = link.receive()
-        rows.extend(got[0])
-        statuses.extend(got[1])
+        _sort(link.receive(), rows, statuses)
         if tick == command_at:
             link.send_command(command)
 
@@ -142,9 +150,7 @@ def _mock_run(config_file, command_at=None, command="stop"):
     endpoint.tap.send_row = keep
     try:
         run_ticks(backend, core, None, FreeRunClock(), 2000, endpoint=endpoint)
-        got = link.receive()
-        rows.extend(got[0])
-        statuses.extend(got[1])
+        _sort(link.receive(), rows, statuses)
     finally:
         link.close()
         endpoint.close()
@@ -181,9 +187,9 @@ def _sim_job(config_file, command):
     def console():
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
-            rows, _ = link.receive()
+            rows = [payload for kind, payload in link.receive() if kind == "R"]
             seen["states"].update(int(r[COL["state"]]) for r in rows)
-            if rows and rows[-1][COL["tick"]] > 50 and link.job() is not None:
+            if rows and rows[-1][COL["tick"]] > 50 and link.read_job() is not None:
                 link.send_command(command)
                 return
             time.sleep(0.002)
