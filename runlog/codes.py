@@ -53,9 +53,9 @@ def value_tables() -> dict:
 
 
 def tables_of(metadata: dict) -> dict:
-    """The value tables a log carries; a log written before they were recorded gets today's tables."""
+    """The value tables a log carries, over today's for any it lacks (a log written before they were recorded)."""
     tables = metadata.get("value_tables")
-    return tables if isinstance(tables, dict) and tables else value_tables()
+    return {**value_tables(), **(tables if isinstance(tables, dict) else {})}
 
 
 def enum_name(table: dict, value: float) -> str:
