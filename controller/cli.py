@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("controller.commands.plot", "plot references, positions and tracking errors of a log"),
     "sim-boards": ("controller.commands.sim_boards", "run the three emulated boards (pty or CAN) for HIL tests"),
     "board-check": ("controller.commands.board_check", "check one board's firmware against docs/protocol.md (pass/fail per clause)"),
+    "console": ("controller.commands.console", "serve the live console page of a config's job (browser, 127.0.0.1:8600)"),
 }
 MAIN_MODULE = "controller.commands.run"
 
