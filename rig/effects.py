@@ -3,14 +3,14 @@
 A descriptor holds the data of an effect that every layer shares: its [sim.effects.<name>] schema, the
 plant parameter rows its config fields fill, the diagnosis candidate (parameters, bounds, start grid,
 equation), how a fitted candidate maps back onto the schema (the patch) and the scenario sampler of
-the stand-in rig. The physics attaches by name in the layers that own it: the sim force law in
-sim_backend/effects/<name>.py, the candidate's 1-DOF form in identification/diagnosis/model.py, the
-patch conversions in identification/diagnosis/patch.py. docs/sim.md, "Adding an effect", has the steps.
+the stand-in rig, and its point of action (`hook`). The physics attaches by name in the layers that own
+it: the sim pieces of its hook in sim_backend/effects/<name>.py, the candidate's 1-DOF form in
+identification/diagnosis/forms/<name>.py, the patch conversions in identification/diagnosis/patch.py. docs/sim.md, "Adding an effect", has the steps.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Callable, Union
 
 import numpy as np
@@ -157,6 +157,19 @@ class PatchKey:
     conversion: str = "as_is"
 
 
+# The points of action an effect can plug into (sim_backend/effects/hooks.py has their signatures). Within a
+# hook the effects act in registry order. A new name here is new state or a new place in the kernel: a kernel change.
+HOOKS: tuple[str, ...] = (
+    "spool_dynamics",  # the spool's own state between the valve input and the opening (at most one effect)
+    "spool_opening",  # the spool opening the flow equation sees, chained x -> x_eff
+    "input_delay",  # the DAC-to-valve input history (at most one effect)
+    "chamber",  # the chamber pressure states and the hydraulic force (at most one effect)
+    "leg_force",  # an extra force on the rod, summed
+    "stick_slip",  # friction with the stuck/slipping state (at most one effect)
+    "sensor",  # what the LVDT reads of the rod's stroke, chained
+)
+
+
 @dataclass(frozen=True)
 class EffectSpec:
     """One effect of the sim-to-real vocabulary, as every layer sees it (see the module docstring)."""
@@ -170,6 +183,13 @@ class EffectSpec:
     patch: tuple[PatchKey, ...]
     sample: Callable[[np.random.Generator], dict]  # realistic sim-schema parameters for a stand-in rig
     all_cylinders_share: float = 0.0  # how often the stand-in rig puts the effect on all six legs
+    # the point of action (one of HOOKS): which fixed-signature pieces the sim file implements and where the
+    # kernel calls them, and where the diagnosis form changes the 1-DOF model
+    hook: str = field(kw_only=True)
+
+    def __post_init__(self):
+        if self.hook not in HOOKS:
+            raise ValueError(f"effect {self.name!r}: hook {self.hook!r} is not one of {list(HOOKS)}")
 
     @property
     def rows(self) -> tuple[str, ...]:
@@ -202,27 +222,31 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
                       ((0.1, 0.3, 0.8, 2.0, 5.0), (1.0, 1.5)),
                       "l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc (viscous part refit in b)"),
         (PatchKey("coulomb_n", 0, "times_mass"), PatchKey("static_n", 1, "times:coulomb_n")),
-        _friction_sample),
+        _friction_sample,
+        hook="stick_slip"),
     EffectSpec(
         "deadband", DeadbandEffect, {"positive_v": "DB_POS", "negative_v": "DB_NEG"}, "DB_ON", (),
         CandidateSpec(("width_expansion_v", "width_retraction_v"), (0.0, 0.0), (3.0, 3.0),
                       ((0.02, 0.06, 0.12, 0.2, 0.3), (0.02, 0.06, 0.12, 0.2, 0.3)),
                       "u_eff = u - w_e for u > w_e, u + w_r for u < -w_r, else 0"),
         (PatchKey("positive_v", 0), PatchKey("negative_v", 1)),
-        _uniform(positive_v=(0.06, 0.3), negative_v=(0.06, 0.3))),
+        _uniform(positive_v=(0.06, 0.3), negative_v=(0.06, 0.3)),
+        hook="spool_opening"),
     EffectSpec(
         "valve_dynamics", ValveDynamicsEffect, {"natural_frequency_rad_s": "VD_WN", "damping_ratio": "VD_Z"}, "VD_ON", (),
         CandidateSpec(("natural_frequency_rad_s", "damping_ratio"), (30.0, 0.3), (3000.0, 2.0),
                       ((60.0, 120.0, 300.0), (0.6, 1.2)),
                       "u_eff'' + 2 zeta wn u_eff' + wn^2 u_eff = wn^2 u (second-order spool)"),
         (PatchKey("natural_frequency_rad_s", 0), PatchKey("damping_ratio", 1)),
-        lambda rng: {"natural_frequency_rad_s": 2 * np.pi * rng.uniform(6, 15), "damping_ratio": rng.uniform(0.5, 0.9)}),
+        lambda rng: {"natural_frequency_rad_s": 2 * np.pi * rng.uniform(6, 15), "damping_ratio": rng.uniform(0.5, 0.9)},
+        hook="spool_dynamics"),
     EffectSpec(
         "delay", DelayEffect, {"delay_s": "DL_S"}, None, (),
         CandidateSpec(("delay_s",), (0.0,), (0.1,), ((0.004, 0.01, 0.02),),
                       "u_eff(t) = u(t - T), fractional ticks by interpolation"),
         (PatchKey("delay_s", 0),),
-        _uniform(delay_s=(0.004, 0.02)), all_cylinders_share=0.5),
+        _uniform(delay_s=(0.004, 0.02)), all_cylinders_share=0.5,
+        hook="input_delay"),
     EffectSpec(
         "compressibility", CompressibilityEffect, {"bulk_modulus_pa": "CP_BETA", "dead_volume_m3": "CP_V01"}, "CP_ON",
         ("CP_V02",),
@@ -230,25 +254,29 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
                       ((0.003, 0.008, 0.02), (0.6, 1.0)),
                       "tau w' + w = a u - s b l', l'' = w - (1 - s) b l' (oil lags the valve force and orifice damping, not the rod's seals)"),
         (PatchKey("bulk_modulus_pa", 0, "bulk_modulus"), PatchKey("dead_volume_m3", 0, "dead_volume")),
-        _uniform(bulk_modulus_pa=(2e7, 5e7), dead_volume_m3=(2e-4, 4e-4))),
+        _uniform(bulk_modulus_pa=(2e7, 5e7), dead_volume_m3=(2e-4, 4e-4)),
+        hook="chamber"),
     EffectSpec(
         "saturation", SaturationEffect, {"expansion_v": "SAT_E", "retraction_v": "SAT_R"}, "SAT_ON", (),
         CandidateSpec(("limit_expansion_v", "limit_retraction_v"), (0.05, 0.05), (10.0, 10.0),
                       ((0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0), (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 10.0)),
                       "u_eff = clip(u, -s_r, s_e)", one_sided=True),
         (PatchKey("expansion_v", 0), PatchKey("retraction_v", 1)),
-        _one_side_sample),
+        _one_side_sample,
+        hook="spool_opening"),
     EffectSpec(
         "backlash", BacklashEffect, {"width_m": "BL_W"}, "BL_ON", (),
         CandidateSpec(("width_m",), (0.0,), (0.01,), ((0.0002, 0.0006, 0.0015),),
                       "measured position follows l with play of total width w"),
         (PatchKey("width_m", 0),),
-        _uniform(width_m=(0.0004, 0.0012))),
+        _uniform(width_m=(0.0004, 0.0012)),
+        hook="sensor"),
     EffectSpec(
         "load_bias", LoadBiasEffect, {"force_n": "LB_F"}, None, (),
         CandidateSpec(("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, -0.3, 0.3, 1.0),),
                       "l'' = a u - b l' + g (constant load force / moving mass)"),
         (PatchKey("force_n", 0, "times_mass"),),
-        lambda rng: {"force_n": float(rng.choice([-1, 1]) * rng.uniform(60, 200))}),
+        lambda rng: {"force_n": float(rng.choice([-1, 1]) * rng.uniform(60, 200))},
+        hook="leg_force"),
 )}
 NAMES: tuple[str, ...] = tuple(EFFECTS)

@@ -2,9 +2,12 @@
 
 State vector y (36,): pose q (6, from home), body velocity nu = (v_o, omega) in the base frame (6), spool
 position and rate in volt equivalents (6 + 6), chamber pressure deviations P1, P2 (6 + 6). Discrete
-state per leg: motion direction (+1 expanding / -1 retracting), friction slip sign, stuck flag, sensor
-(backlash) position. Parameters: `cp` (NPARAM, 6) per cylinder, `gp` (NGLOBAL,) global; the row names
+state per leg: motion direction (+1 expanding / -1 retracting), slip sign and stuck flag (stick_slip hook), sensor
+reading (sensor hook). Parameters: `cp` (NPARAM, 6) per cylinder, `gp` (NGLOBAL,) global; the row names
 are the constants below. The equations are documented in docs/sim.md.
+
+The effects act through the hooks of sim_backend.effects.hooks (H.*), composed over the registry; the
+functions that call them are built by `keyed` factories so that numba caches one build per composition.
 """
 from __future__ import annotations
 
@@ -13,8 +16,8 @@ import math
 import numpy as np
 
 from rig import rigid_body
-from sim_backend.effects import backlash, compressibility, deadband, delay, friction, load_bias, saturation, valve_dynamics
-from sim_backend.jit import njit
+from sim_backend.effects import hooks as H
+from sim_backend.jit import keyed, njit
 from sim_backend.params import (CYLINDER_ROWS, G_A1, G_A2, G_COM, G_CSTOP, G_GRAV, G_H, G_HOME, G_HYD_ON, G_HYST,  # noqa: F401
                                 G_IX, G_IY, G_IZ, G_K1E, G_K1R, G_K2E, G_K2R, G_KI, G_KSTOP, G_KSV, G_LMAX, G_LMIN,
                                 G_MASS, G_MOTION_RULE, G_R0, NGLOBAL, NPARAM, NSTATE, ROW)
@@ -169,10 +172,14 @@ def wrench_matrix(n, r):
     return A
 
 
-@njit
-def effective_spool(xs, cp, i):
-    """The spool opening the flow equation sees: after the dead-band, then the saturation."""
-    return saturation.effective(deadband.effective(xs, cp, i), cp, i)
+@keyed(H.KEY)
+def effective_spool(hooks_key):
+    @njit
+    def effective_spool(xs, cp, i):
+        """The spool opening the flow equation sees: through the spool_opening hook's effects, in registry order."""
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        return H.spool_opening(xs, cp, i)
+    return effective_spool
 
 
 def workspace():
@@ -185,95 +192,92 @@ def workspace():
 workspace_jit = njit(workspace)
 
 
-@njit
-def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws):
-    """dy = f(y) with the discrete state frozen; lam receives the holding force of each stuck leg.
+@keyed(H.KEY)
+def derivative(hooks_key):
+    @njit
+    def derivative(y, u, direction, slip_sign, stuck, cp, gp, base, top, dy, lam, ws):
+        """dy = f(y) with the discrete state frozen; lam receives the holding force of each stuck leg.
 
-    Leaves the leg lengths and speeds at y in ws[3] and ws[4].
-    """
-    R, n, r, length, speed, bias, M, h, wrench, A, force, rhs, S, t, idx = ws
-    q = y[0:6]
-    nu = y[6:12]
-    legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
-    hyd_on = gp[G_HYD_ON] > 0.0
-    for i in range(6):
-        force[i] = 0.0
-        # the effects' pieces take and return scalars: writing the state arrays through a call costs ~30 % of a step
-        if cp[valve_dynamics.VD_ON, i] > 0.0:
-            xs = y[12 + i]
-            dy[12 + i] = y[18 + i]
-            dy[18 + i] = valve_dynamics.spool_acceleration(y[12 + i], y[18 + i], u[i], cp[valve_dynamics.VD_WN, i], cp[valve_dynamics.VD_Z, i])
-        else:
-            xs = u[i]
-            dy[12 + i] = 0.0
-            dy[18 + i] = 0.0
-        dy[24 + i] = 0.0
-        dy[30 + i] = 0.0
-        if not hyd_on:
-            continue
-        xe = effective_spool(xs, cp, i)
-        v = speed[i]
-        expanding = direction[i] > 0
-        if compressibility.is_on(cp, i):
-            fh, dy[24 + i], dy[30 + i] = compressibility.chamber_force(y[24 + i], y[30 + i], xe, v, length[i], expanding, cp, gp, i)
-        else:
-            fh = valve_force(xe, v, expanding, cp, i)
-        f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + load_bias.force(cp, i)
-        force[i] = end_stop_force(f, v, length[i], gp) - friction.leg_force(v, slip_sign[i], stuck[i], cp, i)
-    body_into(R, nu, gp, M, h, wrench)
-    for i in range(6):
-        A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
-        A[i, 3], A[i, 4], A[i, 5] = _cross(r[i, 0], r[i, 1], r[i, 2], n[i, 0], n[i, 1], n[i, 2])
-    ns = 0
-    for i in range(6):
-        lam[i] = 0.0
-        if stuck[i] != 0:
-            idx[ns] = i
-            ns += 1
-    # rhs (as `t`, free scratch) and M + A^T M_A A
-    for a in range(6):
-        s = wrench[a] - h[a]
+        Leaves the leg lengths and speeds at y in ws[3] and ws[4].
+        """
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        R, n, r, length, speed, bias, M, h, wrench, A, force, rhs, S, t, idx = ws
+        q = y[0:6]
+        nu = y[6:12]
+        legs_into(q, nu, gp, base, top, R, n, r, length, speed, bias)
+        hyd_on = gp[G_HYD_ON] > 0.0
         for i in range(6):
-            s += A[i, a] * (force[i] - cp[M_A, i] * bias[i])
-        t[a] = s
-        for b in range(a, 6):
-            t_ab = 0.0
+            force[i] = 0.0
+            # the hooks take and return scalars: writing the state arrays through a call costs ~30 % of a step
+            xs, dy[12 + i], dy[18 + i] = H.spool_rates(y[12 + i], y[18 + i], u[i], cp, i)
+            dy[24 + i] = 0.0
+            dy[30 + i] = 0.0
+            if not hyd_on:
+                continue
+            xe = effective_spool(xs, cp, i)
+            v = speed[i]
+            expanding = direction[i] > 0
+            if H.chamber_on(cp, i):
+                fh, dy[24 + i], dy[30 + i] = H.chamber_force(y[24 + i], y[30 + i], xe, v, length[i], expanding, cp, gp, i)
+            else:
+                fh = valve_force(xe, v, expanding, cp, i)
+            f = fh - (cp[CA_E, i] if expanding else cp[CA_R, i]) * v + H.leg_force(v, cp, i)
+            force[i] = end_stop_force(f, v, length[i], gp) - H.friction_force(v, slip_sign[i], stuck[i], cp, i)
+        body_into(R, nu, gp, M, h, wrench)
+        for i in range(6):
+            A[i, 0], A[i, 1], A[i, 2] = n[i, 0], n[i, 1], n[i, 2]
+            A[i, 3], A[i, 4], A[i, 5] = _cross(r[i, 0], r[i, 1], r[i, 2], n[i, 0], n[i, 1], n[i, 2])
+        ns = 0
+        for i in range(6):
+            lam[i] = 0.0
+            if stuck[i] != 0:
+                idx[ns] = i
+                ns += 1
+        # rhs (as `t`, free scratch) and M + A^T M_A A
+        for a in range(6):
+            s = wrench[a] - h[a]
             for i in range(6):
-                t_ab += A[i, a] * cp[M_A, i] * A[i, b]
-            M[a, b] += t_ab
-            if b != a:
-                M[b, a] += t_ab
-    if ns == 6:
-        _all_stuck(M, A, t, bias, S, force, h, lam)
+                s += A[i, a] * (force[i] - cp[M_A, i] * bias[i])
+            t[a] = s
+            for b in range(a, 6):
+                t_ab = 0.0
+                for i in range(6):
+                    t_ab += A[i, a] * cp[M_A, i] * A[i, b]
+                M[a, b] += t_ab
+                if b != a:
+                    M[b, a] += t_ab
+        if ns == 6:
+            _all_stuck(M, A, t, bias, S, force, h, lam)
+            for a in range(6):
+                dy[6 + a] = h[a]
+            _pose_rates(q, nu, dy)
+            return
+        cholesky_factor(M)
+        cholesky_solve(M, t, h)  # h = nu'_0 (unconstrained)
+        if ns > 0:
+            # Y rows = M^-1 A_i of the stuck legs; holding forces lam_S from A_S (nu'_0 + Y^T lam_S) + bias_S = 0
+            for p in range(ns):
+                cholesky_solve(M, A[idx[p]], rhs[p])
+            for p in range(ns):
+                i = idx[p]
+                acc0 = 0.0
+                for a in range(6):
+                    acc0 += A[i, a] * h[a]
+                force[p] = -bias[i] - acc0
+                for k in range(ns):
+                    s = 0.0
+                    for a in range(6):
+                        s += A[i, a] * rhs[k, a]
+                    S[p, k] = s
+            solve_leading(S, force, ns)
+            for p in range(ns):
+                lam[idx[p]] = force[p]
+                for a in range(6):
+                    h[a] += rhs[p, a] * force[p]
         for a in range(6):
             dy[6 + a] = h[a]
         _pose_rates(q, nu, dy)
-        return
-    cholesky_factor(M)
-    cholesky_solve(M, t, h)  # h = nu'_0 (unconstrained)
-    if ns > 0:
-        # Y rows = M^-1 A_i of the stuck legs; holding forces lam_S from A_S (nu'_0 + Y^T lam_S) + bias_S = 0
-        for p in range(ns):
-            cholesky_solve(M, A[idx[p]], rhs[p])
-        for p in range(ns):
-            i = idx[p]
-            acc0 = 0.0
-            for a in range(6):
-                acc0 += A[i, a] * h[a]
-            force[p] = -bias[i] - acc0
-            for k in range(ns):
-                s = 0.0
-                for a in range(6):
-                    s += A[i, a] * rhs[k, a]
-                S[p, k] = s
-        solve_leading(S, force, ns)
-        for p in range(ns):
-            lam[idx[p]] = force[p]
-            for a in range(6):
-                h[a] += rhs[p, a] * force[p]
-    for a in range(6):
-        dy[6 + a] = h[a]
-    _pose_rates(q, nu, dy)
+    return derivative
 
 
 @njit
@@ -375,90 +379,102 @@ def project_stuck(y, stuck, cp, gp, base, top, ws):
             y[6 + a] += Y[p, a] * force[p]
 
 
-@njit
-def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
-    """Start-of-step events: slips that ended stick, stuck legs whose holding force exceeds F_s break
-    away, and each cylinder's coefficient set follows its spool sign (speed decides at exact null).
-    Returns (changed, project): the discrete state changed / newly stuck legs need their speed removed."""
-    changed = False
-    project = False
-    for i in range(6):
-        stuck[i], slip_sign[i], event = friction.stick_or_slip(speed[i], lam[i], slip_sign[i], stuck[i], cp, i)
-        changed = changed or event > 0
-        project = project or event == 2
-        xe = effective_spool(valve_dynamics.spool_position(y, u, cp, i), cp, i)
-        new_dir = direction[i]
-        moving = abs(speed[i]) > gp[G_HYST]
-        if gp[G_MOTION_RULE] > 0.0 and moving:
-            new_dir = 1.0 if speed[i] > 0 else -1.0
-        elif xe > 0.0:
-            new_dir = 1.0
-        elif xe < 0.0:
-            new_dir = -1.0
-        elif moving:
-            new_dir = 1.0 if speed[i] > 0 else -1.0
-        if new_dir != direction[i]:
-            direction[i] = new_dir
-            changed = True
-    return changed, project
-
-
-@njit
-def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, delay_steps, cp, gp, base, top):
-    """Integrate n_steps RK4 steps of h with the valve input u (6,) held at the DAC.
-
-    hist (m, 6) / head (1,) is the ring buffer of past DAC inputs per step for the transport delay of
-    delay_steps (6,) steps (fractional allowed); delay_steps all 0 skips it.
-    """
-    k1 = np.empty(NSTATE)
-    k2 = np.empty(NSTATE)
-    k3 = np.empty(NSTATE)
-    k4 = np.empty(NSTATE)
-    tmp = np.empty(NSTATE)
-    lam = np.zeros(6)
-    lam_tmp = np.zeros(6)
-    ws = workspace_jit()
-    length, speed = ws[3], ws[4]
-    gp[G_H] = h
-    uv = u.copy()
-    use_delay = False
-    for i in range(6):
-        if delay_steps[i] > 0.0:
-            use_delay = True
-    for _ in range(n_steps):
-        if use_delay:
-            delay.push_and_read(hist, head, u, delay_steps, uv)
-        derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
-        changed, project = discrete_events(y, uv, direction, slip_sign, stuck, speed, lam, cp, gp)
-        if changed:
-            if project:
-                project_stuck(y, stuck, cp, gp, base, top, ws)
-            derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
-        _move_sensor(sensor, length, cp, gp)
-        for j in range(NSTATE):
-            tmp[j] = y[j] + 0.5 * h * k1[j]
-        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k2, lam_tmp, ws)
-        for j in range(NSTATE):
-            tmp[j] = y[j] + 0.5 * h * k2[j]
-        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k3, lam_tmp, ws)
-        for j in range(NSTATE):
-            tmp[j] = y[j] + h * k3[j]
-        derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k4, lam_tmp, ws)
-        for j in range(NSTATE):
-            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+@keyed(H.KEY)
+def discrete_events(hooks_key):
+    @njit
+    def discrete_events(y, u, direction, slip_sign, stuck, speed, lam, cp, gp):
+        """Start-of-step events: slips that ended stick, stuck legs whose holding force exceeds F_s break
+        away, and each cylinder's coefficient set follows its spool sign (speed decides at exact null).
+        Returns (changed, project): the discrete state changed / newly stuck legs need their speed removed."""
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        changed = False
+        project = False
         for i in range(6):
-            if compressibility.is_on(cp, i):
-                y[24 + i], y[30 + i] = compressibility.clamped(y[24 + i], y[30 + i], cp, i)
-    R, n, r, _, _, bias = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
-    legs_into(y[0:6], y[6:12], gp, base, top, R, n, r, length, speed, bias)
-    _move_sensor(sensor, length, cp, gp)
+            stuck[i], slip_sign[i], event = H.stick_or_slip(speed[i], lam[i], slip_sign[i], stuck[i], cp, i)
+            changed = changed or event > 0
+            project = project or event == 2
+            xe = effective_spool(H.spool_position(y, u, cp, i), cp, i)
+            new_dir = direction[i]
+            moving = abs(speed[i]) > gp[G_HYST]
+            if gp[G_MOTION_RULE] > 0.0 and moving:
+                new_dir = 1.0 if speed[i] > 0 else -1.0
+            elif xe > 0.0:
+                new_dir = 1.0
+            elif xe < 0.0:
+                new_dir = -1.0
+            elif moving:
+                new_dir = 1.0 if speed[i] > 0 else -1.0
+            if new_dir != direction[i]:
+                direction[i] = new_dir
+                changed = True
+        return changed, project
+    return discrete_events
 
 
-@njit
-def _move_sensor(sensor, length, cp, gp):
-    """LVDT core positions (stroke, m) after the rods moved to `length` (backlash: play operator)."""
-    for i in range(6):
-        sensor[i] = backlash.sensor_position(sensor[i], length[i] - gp[G_LMIN], cp, i)
+@keyed(H.KEY)
+def advance(hooks_key):
+    @njit
+    def advance(y, direction, slip_sign, stuck, sensor, u, n_steps, h, hist, head, delay_steps, cp, gp, base, top):
+        """Integrate n_steps RK4 steps of h with the valve input u (6,) held at the DAC.
+
+        hist (m, 6) / head (1,) is the ring buffer of past DAC inputs per step for the transport delay of
+        delay_steps (6,) steps (fractional allowed); delay_steps all 0 skips it.
+        """
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        k1 = np.empty(NSTATE)
+        k2 = np.empty(NSTATE)
+        k3 = np.empty(NSTATE)
+        k4 = np.empty(NSTATE)
+        tmp = np.empty(NSTATE)
+        lam = np.zeros(6)
+        lam_tmp = np.zeros(6)
+        ws = workspace_jit()
+        length, speed = ws[3], ws[4]
+        gp[G_H] = h
+        uv = u.copy()
+        use_delay = False
+        for i in range(6):
+            if delay_steps[i] > 0.0:
+                use_delay = True
+        for _ in range(n_steps):
+            if use_delay:
+                H.delayed_input(hist, head, u, delay_steps, uv)
+            derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
+            changed, project = discrete_events(y, uv, direction, slip_sign, stuck, speed, lam, cp, gp)
+            if changed:
+                if project:
+                    project_stuck(y, stuck, cp, gp, base, top, ws)
+                derivative(y, uv, direction, slip_sign, stuck, cp, gp, base, top, k1, lam, ws)
+            _move_sensor(sensor, length, cp, gp)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + 0.5 * h * k1[j]
+            derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k2, lam_tmp, ws)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + 0.5 * h * k2[j]
+            derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k3, lam_tmp, ws)
+            for j in range(NSTATE):
+                tmp[j] = y[j] + h * k3[j]
+            derivative(tmp, uv, direction, slip_sign, stuck, cp, gp, base, top, k4, lam_tmp, ws)
+            for j in range(NSTATE):
+                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            for i in range(6):
+                if H.chamber_on(cp, i):
+                    y[24 + i], y[30 + i] = H.chamber_clamped(y[24 + i], y[30 + i], cp, i)
+        R, n, r, _, _, bias = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
+        legs_into(y[0:6], y[6:12], gp, base, top, R, n, r, length, speed, bias)
+        _move_sensor(sensor, length, cp, gp)
+    return advance
+
+
+@keyed(H.KEY)
+def _move_sensor(hooks_key):
+    @njit
+    def _move_sensor(sensor, length, cp, gp):
+        """LVDT readings (stroke, m) after the rods moved to `length`, through the sensor hook's effects."""
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        for i in range(6):
+            sensor[i] = H.sensor_position(sensor[i], length[i] - gp[G_LMIN], cp, i)
+    return _move_sensor
 
 
 @njit

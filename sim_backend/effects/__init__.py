@@ -1,7 +1,8 @@
 """Unmodelled effects: one module per effect of the registry (rig.effects), named after it (see docs/sim.md).
 
-Each module holds the effect's sim physics: compiled pieces the kernel calls, and optionally
-complete_rows(cp), which fills the effect's derived parameter rows once its config rows are written.
+Each module holds the effect's sim physics: the compiled pieces of its hook (the point of action named in
+its descriptor; sim_backend/effects/hooks.py lists each hook's pieces and composes them for the kernel),
+and optionally complete_rows(cp), which fills the effect's derived parameter rows once its config rows are written.
 """
 from __future__ import annotations
 

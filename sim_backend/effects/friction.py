@@ -29,7 +29,7 @@ def complete_rows(cp) -> None:
 
 
 @njit
-def leg_force(v, slip_sign, stuck, cp, i):
+def friction_force(v, slip_sign, stuck, cp, i):
     """Friction on the slipping leg i, N (0 when off or stuck: a stuck leg's holding force is a constraint)."""
     if cp[FR_ON, i] > 0.0 and stuck == 0:
         return slip_force(v, slip_sign, cp[FR_FC, i], cp[FR_FS, i], cp[FR_VS, i], cp[FR_CV, i])

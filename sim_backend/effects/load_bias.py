@@ -8,6 +8,6 @@ LB_F = ROW["LB_F"]
 
 
 @njit
-def force(cp, i):
-    """The constant force on rod i, N (0 where the effect is off)."""
+def force(v, cp, i):
+    """The constant force on rod i at rod speed v, N (0 where the effect is off)."""
     return cp[LB_F, i]

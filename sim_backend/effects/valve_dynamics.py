@@ -13,6 +13,14 @@ def spool_acceleration(x: float, x_dot: float, u: float, wn: float, zeta: float)
 
 
 @njit
+def spool_rates(x, x_dot, u, cp, i):
+    """(spool the flow sees, x', x'') of cylinder i from its spool state: the valve input itself and no rates when off."""
+    if cp[VD_ON, i] > 0.0:
+        return x, x_dot, spool_acceleration(x, x_dot, u, cp[VD_WN, i], cp[VD_Z, i])
+    return u, 0.0, 0.0
+
+
+@njit
 def spool_position(y, u, cp, i):
     """The spool of cylinder i: its state with valve dynamics, else the valve input itself."""
     return y[Y_SPOOL + i] if cp[VD_ON, i] > 0.0 else u[i]

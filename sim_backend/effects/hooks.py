@@ -1,0 +1,186 @@
+"""The effects' points of action in the kernel: each hook's fixed-signature pieces, composed over the registry.
+
+An effect names its hook in its descriptor (rig.effects.EffectSpec.hook) and its sim file
+(sim_backend/effects/<name>.py) implements that hook's pieces under the names of PIECES. The kernel
+calls the composed pieces below and names no effect:
+
+- chained hooks (spool_opening, sensor): each effect's output is the next one's input, in registry order;
+- summed hooks (leg_force): the forces add, in registry order;
+- hooks with a state of their own (spool_dynamics, input_delay, chamber, stick_slip): at most one effect,
+  whose pieces the kernel calls directly; a second one is a kernel change (where does its state go?).
+
+A hook no effect plugs into gets the piece that does nothing (the valve input itself, no force, ...).
+The kernel's functions that call these close over KEY, a hash of the composition, the effects' sim
+sources and the row layout: numba keeps one cached build per KEY, so a changed registry or effect file
+compiles afresh instead of loading stale machine code (sim_backend.jit.keyed).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from rig.effects import EFFECTS, HOOKS
+from sim_backend import effects
+from sim_backend.jit import njit
+from sim_backend.params import ROW
+
+
+@njit
+def _valve_input_rates(x, x_dot, u, cp, i):
+    return u, 0.0, 0.0
+
+
+@njit
+def _valve_input(y, u, cp, i):
+    return u[i]
+
+
+@njit
+def _same_opening(x, cp, i):
+    return x
+
+
+@njit
+def _undelayed(hist, head, u, delay_steps, out):
+    for i in range(6):
+        out[i] = u[i]
+
+
+@njit
+def _no_chamber(cp, i):
+    return False
+
+
+@njit
+def _no_chamber_force(p1, p2, xe, v, length, expanding, cp, gp, i):
+    return 0.0, 0.0, 0.0
+
+
+@njit
+def _unclamped(p1, p2, cp, i):
+    return p1, p2
+
+
+@njit
+def _no_force(v, cp, i):
+    return 0.0
+
+
+@njit
+def _no_friction(v, slip_sign, stuck, cp, i):
+    return 0.0
+
+
+@njit
+def _never_sticks(speed, lam, slip_sign, stuck, cp, i):
+    return stuck, slip_sign, 0
+
+
+@njit
+def _rod_itself(prev, stroke, cp, i):
+    return stroke
+
+
+def _chain_opening(first, then):
+    @njit(cache=False)  # a closure over dispatchers never hits numba's cache; it compiles only with the kernel
+    def opening(x, cp, i):
+        return then(first(x, cp, i), cp, i)
+    return opening
+
+
+def _chain_sensor(first, then):
+    @njit(cache=False)
+    def reading(prev, stroke, cp, i):
+        return then(prev, first(prev, stroke, cp, i), cp, i)
+    return reading
+
+
+def _sum_forces(first, then):
+    @njit(cache=False)
+    def force(v, cp, i):
+        return first(v, cp, i) + then(v, cp, i)
+    return force
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One function of a hook: its name in the effect's sim file, its signature, how several effects combine
+    ((first, then) -> a function of the same signature; None: at most one effect), the piece without any."""
+
+    hook: str
+    function: str
+    signature: str
+    combine: Callable | None
+    default: Callable
+
+
+# kernel name -> piece; the effects of a hook implement every piece of it, under `function`
+PIECES: dict[str, Piece] = {
+    "spool_rates": Piece("spool_dynamics", "spool_rates", "(x, x_dot, u, cp, i) -> (spool, x', x'')", None,
+                         _valve_input_rates),
+    "spool_position": Piece("spool_dynamics", "spool_position", "(y, u, cp, i) -> spool", None, _valve_input),
+    "spool_opening": Piece("spool_opening", "effective", "(x, cp, i) -> x_eff", _chain_opening, _same_opening),
+    "delayed_input": Piece("input_delay", "push_and_read", "(hist, head, u, delay_steps, out) -> None", None, _undelayed),
+    "chamber_on": Piece("chamber", "is_on", "(cp, i) -> bool", None, _no_chamber),
+    "chamber_force": Piece("chamber", "chamber_force",
+                           "(p1, p2, x_eff, v, length, expanding, cp, gp, i) -> (F_hyd, P1', P2')", None, _no_chamber_force),
+    "chamber_clamped": Piece("chamber", "clamped", "(p1, p2, cp, i) -> (p1, p2)", None, _unclamped),
+    "leg_force": Piece("leg_force", "force", "(v, cp, i) -> N", _sum_forces, _no_force),
+    "friction_force": Piece("stick_slip", "friction_force", "(v, slip_sign, stuck, cp, i) -> N", None, _no_friction),
+    "stick_or_slip": Piece("stick_slip", "stick_or_slip", "(speed, lam, slip_sign, stuck, cp, i) -> (stuck, slip_sign, event)",
+                           None, _never_sticks),
+    "sensor_position": Piece("sensor", "sensor_position", "(prev, stroke, cp, i) -> reading", _chain_sensor, _rod_itself),
+}
+
+
+def plugged(registry=None) -> dict[str, tuple[str, ...]]:
+    """{hook: the effects plugged into it, in registry order} for every hook of rig.effects.HOOKS."""
+    registry = EFFECTS if registry is None else registry
+    return {hook: tuple(name for name, spec in registry.items() if spec.hook == hook) for hook in HOOKS}
+
+
+def pieces_of(hook: str) -> tuple[str, ...]:
+    """The function names an effect of `hook` implements in its sim file."""
+    return tuple(piece.function for piece in PIECES.values() if piece.hook == hook)
+
+
+def compose(kernel_name: str, names: tuple[str, ...]):
+    """The kernel's piece `kernel_name` over the effects `names` (registry order) of its hook."""
+    piece = PIECES[kernel_name]
+    if len(names) > 1 and piece.combine is None:
+        raise ValueError(f"hook {piece.hook!r} holds one effect (its own state), not {list(names)}: a second one "
+                         "is a kernel change (docs/sim.md, 'Adding an effect')")
+    functions = []
+    for name in names:
+        function = getattr(effects.module(name), piece.function, None)
+        if function is None:
+            raise ValueError(f"sim_backend/effects/{name}.py: hook {piece.hook!r} needs {piece.function}{piece.signature}")
+        functions.append(function)
+    return functools.reduce(piece.combine, functions) if functions else piece.default
+
+
+def composition_key(plug: dict[str, tuple[str, ...]]) -> int:
+    """A hash of the composition, the sim sources of the effects and of this file, and the row layout."""
+    digest = hashlib.sha256(repr((sorted(plug.items()), sorted(ROW.items()))).encode())
+    for path in [Path(__file__)] + [Path(effects.module(name).__file__) for name in EFFECTS]:
+        digest.update(path.read_bytes())
+    return int(digest.hexdigest()[:15], 16)
+
+
+PLUGGED = plugged()
+KEY = composition_key(PLUGGED)
+# what the kernel calls (see PIECES for the signatures)
+spool_rates = compose("spool_rates", PLUGGED["spool_dynamics"])
+spool_position = compose("spool_position", PLUGGED["spool_dynamics"])
+spool_opening = compose("spool_opening", PLUGGED["spool_opening"])
+delayed_input = compose("delayed_input", PLUGGED["input_delay"])
+chamber_on = compose("chamber_on", PLUGGED["chamber"])
+chamber_force = compose("chamber_force", PLUGGED["chamber"])
+chamber_clamped = compose("chamber_clamped", PLUGGED["chamber"])
+leg_force = compose("leg_force", PLUGGED["leg_force"])
+friction_force = compose("friction_force", PLUGGED["stick_slip"])
+stick_or_slip = compose("stick_or_slip", PLUGGED["stick_slip"])
+sensor_position = compose("sensor_position", PLUGGED["sensor"])
