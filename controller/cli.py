@@ -6,6 +6,7 @@ import importlib
 import importlib.util
 import sys
 
+from controller.commands.common import add_log_format_argument
 from rig.errors import RuntimeFault, UserError
 
 # name -> (module implementing add_arguments(parser) and run(args) -> int, one-line help)
@@ -38,7 +39,15 @@ def build_parser(commands: dict[str, tuple[str, str]]) -> argparse.ArgumentParse
         epilog=f"subcommands (platformd SUBCOMMAND --help):\n{listing}\n\nexit codes: 0 ok, 1 runtime fault, 2 bad usage / config / input",
     )
     importlib.import_module(MAIN_MODULE).add_arguments(parser)
+    add_log_format_argument(parser)
     return parser
+
+
+def _configure_logging(args) -> None:
+    """structlog on stderr in the chosen format, before the verb runs (the main job then sets the config's level)."""
+    from controller.job import configure_logging
+
+    configure_logging("info", args.log_format)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,9 +62,12 @@ def main(argv: list[str] | None = None) -> int:
             module = importlib.import_module(commands[name][0])
             parser = argparse.ArgumentParser(prog=f"platformd {name}", description=commands[name][1])
             module.add_arguments(parser)
+            add_log_format_argument(parser)
             args = parser.parse_args(argv[1:])
+            _configure_logging(args)
             return int(module.run(args) or 0)
         args = build_parser(commands).parse_args(argv)
+        _configure_logging(args)
         return int(importlib.import_module(MAIN_MODULE).run(args) or 0)
     except UserError as exc:
         print(f"platformd: error: {exc}", file=sys.stderr)

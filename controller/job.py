@@ -22,7 +22,7 @@ from rig.config import RigConfig
 log = structlog.get_logger("controller.job")
 
 
-LOG_FORMATS = ("console", "json")
+LOG_FORMATS = ("console", "json")  # the --log-format choices (controller/commands/common.py)
 _log_format = "console"  # as configure_logging set it last
 
 
@@ -48,9 +48,13 @@ def _short_loop_stats(logger, method, event_dict: dict) -> dict:
     return {**keep, "event": "loop.stats " + short_stats(event_dict)}
 
 
-def configure_logging(level: str = "info", log_format: str = "console") -> None:
-    """structlog to stderr: 'console' (one readable line per event) or 'json' (one JSON object per line)."""
+def configure_logging(level: str = "info", log_format: str | None = None) -> None:
+    """structlog to stderr: 'console' (one readable line per event) or 'json' (one JSON object per line).
+
+    log_format None keeps the format set last (the CLI sets it from --log-format before a verb runs).
+    """
     global _log_format
+    log_format = log_format or _log_format
     if log_format not in LOG_FORMATS:
         raise ValueError(f"log format {log_format!r}: one of {', '.join(LOG_FORMATS)}")
     _log_format = log_format
@@ -251,7 +255,7 @@ def print_summary_table(summary: dict, stream=None) -> None:
 
 
 def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: str | None = None,
-                 log_format: str = "console") -> int:
+                 log_format: str | None = None) -> int:
     """`platformd --config FILE`: the configured trajectory on the configured backend, in real time, published to the console."""
     configure_logging(cfg.logging.level, log_format)
     reference = configured_reference(cfg)

@@ -10,8 +10,11 @@ Physics and parameters: docs/sim.md. The integrator is sim_backend.kernel (numba
 from __future__ import annotations
 
 import math
+import time
+from pathlib import Path
 
 import numpy as np
+import structlog
 
 from hal.backend import N_BOARDS, DioIn
 from rig.calibration import Calibration
@@ -24,6 +27,7 @@ from sim_backend.effects import complete_rows
 from sim_backend.effects.delay import make_history
 from sim_backend.params import fill_effect_rows
 
+log = structlog.get_logger("sim_backend.plant")
 STEP_STABILITY = 1.0  # largest omega * h of the RK4 sub-step (well inside RK4's oscillatory limit 2.8)
 
 
@@ -192,11 +196,21 @@ class Plant:
         self.stuck[:] = 0
 
     def warm_up(self) -> None:
-        """Load the compiled kernels now (the first call costs tens of ms), leaving the state unchanged."""
+        """Load the compiled kernels now (tens of ms from numba's cache), leaving the state unchanged.
+
+        Without a cache (the first run, or after kernel.py changed) numba compiles for some seconds: said before and after.
+        """
+        compiling = not kernel_cached()
+        if compiling:
+            log.info("compiling the sim kernel (first run only, cached afterwards) ...")
+        start = time.perf_counter()
         K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, 0, self.h,
                   self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
         self.io.warm_up()
         self.true_stroke_m()
+        if compiling:
+            seconds = time.perf_counter() - start
+            log.info(f"compiled in {seconds:.1f} s", seconds=round(seconds, 2))
 
     # ---- inputs and sensors ----------------------------------------------------------------
     def set_dac_counts(self, counts) -> None:
@@ -235,6 +249,25 @@ class Plant:
     def dio_in(self) -> np.ndarray:
         stroke = self.true_stroke_m()
         return board_inputs((stroke <= 0.0) | (stroke >= self.geom.stroke_m), self.board_cylinders, self.estop)
+
+
+def kernel_index_path() -> Path | None:
+    """numba's cache index for the sim kernel's entry point (sim_backend/__pycache__/kernel.advance-*.nbi)."""
+    try:
+        return Path(K.advance._cache._cache_file._index_path)  # where numba itself will look
+    except AttributeError:  # another numba version's internals: the in-tree cache's usual place
+        found = sorted((Path(K.__file__).parent / "__pycache__").glob("kernel.*advance-*.nbi"))
+        return found[0] if found else None
+
+
+def kernel_cached(index: Path | None = None, source: Path | None = None) -> bool:
+    """True when numba's cache index for the kernel exists and is not older than kernel.py (else the first call compiles)."""
+    index = index if index is not None else kernel_index_path()
+    source = source if source is not None else Path(K.__file__)
+    try:
+        return index is not None and index.stat().st_mtime >= source.stat().st_mtime
+    except OSError:
+        return False
 
 
 def board_inputs(at_end: np.ndarray, board_cylinders, estop: bool) -> np.ndarray:
