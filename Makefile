@@ -16,6 +16,7 @@ run: $(STAMP)
 	$(BIN)/platformd --config config/sim.toml
 
 test: $(STAMP)
+	sh scripts/ensure_chromium.sh
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

@@ -160,6 +160,8 @@ function renderStatus(s) {
     if (runner && runner.log_path && !$("log-path").value) $("log-path").value = runner.log_path;
   } else if (!running) {
     $("job-exit").textContent = runner && runner.running ? "job starting…" : "";
+  } else {
+    $("job-exit").textContent = "";
   }
   if (!ui.logMode) setBadge(shown, sub);
   $("job-line").textContent = running && s.job ? `job pid ${s.job.pid} · started ${s.job.started_utc || "?"} · rows ${s.rows_received}` +
@@ -167,8 +169,9 @@ function renderStatus(s) {
   $("btn-start").hidden = running || (runner && runner.running);
   $("btn-stop").disabled = !running; $("btn-stop-now").disabled = !running;
   renderTransitions(s.transitions || [], s.faults || []);
-  renderLinks(s.link || {});
-  renderTiming(s);
+  const facts = running || !last ? s : last; // after a job: its last link and timing figures
+  renderLinks(facts.link || {});
+  renderTiming(facts);
 }
 
 function setBadge(state, sub) {
@@ -229,8 +232,10 @@ function windowS() { return Number($("window-s").value); }
 function viewRange() {
   const s = ui.store;
   const [t0, t1] = s.tRange();
+  const w = windowS();
+  if (!ui.frozen && t1 - t0 < w) return [t0, t0 + w, t0, t1]; // a young run fills the window from the left
   const end = ui.frozen && ui.cursorT !== null ? ui.cursorT : t1;
-  return [end - windowS(), end, t0, t1];
+  return [end - w, end, t0, t1];
 }
 
 // series: [{col, scale, color, dash}] drawn over [from, to]; returns the values at the window's end
@@ -285,7 +290,7 @@ function grid(g, lo, hi, from, to, x, y, L, R, T, B) {
   const dt = niceStep((to - from) / 5);
   for (let t = Math.ceil(from / dt) * dt; t <= to; t += dt) {
     g.beginPath(); g.moveTo(x(t), T); g.lineTo(x(t), B); g.stroke();
-    g.fillText(t.toFixed(dt < 1 ? 1 : 0) + "s", x(t) - 10, B + 12);
+    if (x(t) < R - 24) g.fillText(t.toFixed(dt < 1 ? 1 : 0) + "s", x(t) - 10, B + 12);
   }
 }
 function niceStep(raw) {
@@ -307,7 +312,7 @@ function renderPlots() {
     const err = pos - ref;
     if (Number.isFinite(err)) maxErr = Math.max(maxErr, Math.abs(err));
     const ro = $(`ro-cyl-${i}`);
-    ro.innerHTML = `c${i} pos <b>${num(pos, 2)}</b> ref ${num(ref, 2)} err <b>${num(err, 2)}</b> mm`;
+    ro.innerHTML = `<span class="cn">c${i}</span> pos <b>${num(pos, 2)}</b> ref ${num(ref, 2)} err <b class="${Math.abs(err) > 2 ? "bad" : ""}">${num(err, 2)}</b>`;
     ro.dataset.pos = Number.isFinite(pos) ? pos.toFixed(4) : "";
   }
   drawErrors(from, to);
