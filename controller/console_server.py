@@ -311,6 +311,8 @@ def log_payload(run_log, drawing: PlatformDrawing) -> dict:
     """A finished run log for the page's scrubber: its columns as rows (at most MAX_LOG_ROWS, evenly picked)."""
     import numpy as np
 
+    from runlog.codes import value_tables  # a log older than its value tables has this software's codes
+
     columns = run_log.columns
     n = run_log.n_ticks
     stride = max(1, -(-n // MAX_LOG_ROWS))
@@ -319,5 +321,5 @@ def log_payload(run_log, drawing: PlatformDrawing) -> dict:
     poses = [drawing.of_row(row, index) for row in table[:: max(1, len(table) // 400)]] if len(table) else []
     return clean({"path": str(run_log.path), "columns": columns, "rows": rows_json(table), "stride": stride,
                   "n_ticks": n, "truncated": run_log.truncated, "rate_hz": run_log.metadata.get("rate_hz"),
-                  "value_tables": run_log.metadata.get("value_tables", {}), "drawings": poses,
+                  "value_tables": run_log.metadata.get("value_tables") or value_tables(), "drawings": poses,
                   "drawing_stride": stride * max(1, len(table) // 400) if len(table) else 1})

@@ -168,6 +168,7 @@ function renderStatus(s) {
     (s.dropped_rows ? ` · dropped ${s.dropped_rows}` : "") : (running ? "" : "NO_JOB: start one here, or run platformd --config … beside");
   $("btn-start").hidden = running || (runner && runner.running);
   $("btn-stop").disabled = !running; $("btn-stop-now").disabled = !running;
+  if (ui.logMode) return; // the right-hand panels describe the open log
   renderTransitions(s.transitions || [], s.faults || []);
   const facts = running || !last ? s : last; // after a job: its last link and timing figures
   renderLinks(facts.link || {});
@@ -229,13 +230,15 @@ function fmt(v) {
 
 function windowS() { return Number($("window-s").value); }
 
+// [from, to] drawn, the cursor (readouts, drawing: the newest row, or the frozen/scrubbed time), the data's [t0, t1]
 function viewRange() {
   const s = ui.store;
   const [t0, t1] = s.tRange();
   const w = windowS();
-  if (!ui.frozen && t1 - t0 < w) return [t0, t0 + w, t0, t1]; // a young run fills the window from the left
-  const end = ui.frozen && ui.cursorT !== null ? ui.cursorT : t1;
-  return [end - w, end, t0, t1];
+  const cursor = ui.frozen && ui.cursorT !== null ? Math.min(Math.max(ui.cursorT, t0), t1) : t1;
+  if (t1 - t0 < w) return [t0, t0 + w, cursor, t0, t1]; // a short record fills the window from the left
+  const end = Math.max(cursor, t0 + w);
+  return [end - w, end, cursor, t0, t1];
 }
 
 // series: [{col, scale, color, dash}] drawn over [from, to]; returns the values at the window's end
@@ -244,7 +247,7 @@ function drawPlot(canvas, series, from, to, opts) {
   const g = canvas.getContext("2d"), W = canvas.width, H = canvas.height, s = ui.store;
   g.clearRect(0, 0, W, H);
   if (!s || !s.size) { noData(g, W, H); return []; }
-  const i0 = Math.max(s.first(), s.indexAt(from)), i1 = s.indexAt(to);
+  const i0 = Math.max(s.first(), s.indexAt(from)), i1 = s.indexAt(to), ic = s.indexAt(ui.cursor);
   const step = Math.max(1, Math.floor((i1 - i0) / W));
   let lo = Infinity, hi = -Infinity;
   for (const ser of series) for (let i = i0; i <= i1; i += step) {
@@ -267,9 +270,10 @@ function drawPlot(canvas, series, from, to, opts) {
     g.stroke();
   }
   g.setLineDash([]);
-  const values = series.map((ser) => s.at(ser.col, i1) * ser.scale);
+  if (ui.frozen) { g.strokeStyle = "#f0f6fc"; g.lineWidth = 1; g.beginPath(); g.moveTo(x(ui.cursor), T); g.lineTo(x(ui.cursor), B); g.stroke(); }
+  const values = series.map((ser) => s.at(ser.col, ic) * ser.scale);
   canvas.dataset.last = JSON.stringify(values.map((v) => (Number.isFinite(v) ? +v.toFixed(4) : null)));
-  canvas.dataset.t = String(s.at("t", i1));
+  canvas.dataset.t = String(s.at("t", ic));
   return values;
 }
 
@@ -303,7 +307,8 @@ const perCyl = (prefix, scale, extra) => [1, 2, 3, 4, 5, 6].map((i) => ({ col: `
 function renderPlots() {
   const s = ui.store;
   if (!s) return;
-  const [from, to, t0, t1] = viewRange();
+  const [from, to, cursor, t0, t1] = viewRange();
+  ui.cursor = cursor;
   let maxErr = 0;
   for (let i = 1; i <= 6; i++) {
     const [pos, ref] = drawPlot($(`plot-stroke-${i}`), [
@@ -320,16 +325,16 @@ function renderPlots() {
   drawPlot($("plot-s"), perCyl("s", 1000), from, to, { minSpan: 0.5 });
   drawPlot($("plot-lateness"), [{ col: "wake_lateness_us", scale: 1, color: "#e3b341" }, { col: "compute_us", scale: 1, color: "#58a6ff" }], from, to, { minSpan: 10 });
   drawPlot($("plot-scope"), [...ui.scopeSignals].map((c, k) => ({ col: c, scale: 1, color: COLORS[k % 6] })), from, to, {});
-  const i1 = s.indexAt(to);
+  const i1 = s.indexAt(cursor);
   $("ro-tick").textContent = fmt(s.at("tick", i1));
   $("ro-time").textContent = num(s.at("t", i1), 2) + " s";
   $("ro-segment").textContent = segmentName(s.at("segment", i1));
   $("ro-maxerr").textContent = num(maxErr, 2) + " mm";
   $("ro-maxerr").dataset.value = maxErr.toFixed(4);
   const range = t1 - t0;
-  $("cursor-time").textContent = ui.frozen ? `t = ${to.toFixed(2)} s (${ui.logMode ? "log" : "frozen"})` : "live";
+  $("cursor-time").textContent = ui.frozen ? `t = ${cursor.toFixed(2)} s (${ui.logMode ? "log" : "frozen"})` : "live";
   if (!ui.frozen) $("scroll").value = 1000;
-  else if (range > 0) $("scroll").value = Math.round((to - t0) / range * 1000);
+  else if (range > 0) $("scroll").value = Math.round((cursor - t0) / range * 1000);
   if (ui.logMode) setBadge(stateName(s.at("state", i1)), `log · tick ${fmt(s.at("tick", i1))}`);
 }
 
@@ -376,7 +381,7 @@ function renderPlatform() {
 function currentDrawing() {
   if (!ui.logMode) return ui.drawing;
   const s = ui.store, lm = ui.logMode;
-  const i = s.indexAt(viewRange()[1]);
+  const i = s.indexAt(ui.cursor);
   const k = Math.min(lm.drawings.length - 1, Math.floor(i * lm.stride / lm.drawing_stride));
   return k >= 0 ? lm.drawings[k] : null;
 }
@@ -454,10 +459,39 @@ async function openLog(path) {
   $("btn-live").hidden = false;
   $("config-line").textContent = `log ${payload.path} · ${payload.n_ticks} ticks${payload.truncated ? " (cut short)" : ""}`;
   setFrozen(true, s.tRange()[0] + Math.min(windowS(), s.tRange()[1] - s.tRange()[0]));
+  renderLogEvents(s);
+}
+
+// a log's transitions and raised fault bits, read from its state and fault_flags columns; a click moves the cursor there
+function renderLogEvents(s) {
+  const events = [];
+  const bits = tableValues(ui.tables.fault_flags);
+  let state = null, flags = 0;
+  for (let i = s.first(); i < s.n; i++) {
+    const code = s.at("state", i), f = s.at("fault_flags", i) || 0, t = s.at("t", i), tick = s.at("tick", i);
+    if (code !== state) { if (state !== null) events.push({ t, tick, text: `${stateName(state)} → <span class="to">${esc(stateName(code))}</span>` }); state = code; }
+    const raised = f & ~flags;
+    if (raised) {
+      const names = Object.keys(bits).filter((b) => raised & Number(b)).map((b) => bits[b]);
+      events.push({ t, tick, text: `<b class="${raised & ~INFO_FAULTS ? "badtext" : ""}">${esc(names.join(", ") || "fault bits " + raised)}</b> raised` });
+    }
+    flags = f;
+  }
+  $("transitions").innerHTML = events.map((e, k) => `<li data-k="${k}" class="jump">tick ${fmt(e.tick)} · ${e.t.toFixed(2)} s: ${e.text}</li>`).join("")
+    || '<li class="dim">no transitions in this log</li>';
+  $("transitions").dataset.html = "";
+  $("transitions").onclick = (ev) => {
+    const li = ev.target.closest("li.jump");
+    if (li) setFrozen(true, events[Number(li.dataset.k)].t);
+  };
+  $("faults").innerHTML = "";
+  $("links").innerHTML = '<tr><td class="dim">a run log keeps each tick\'s link code (link_1..3 in the scope); the per-board counters are in the run\'s summary</td></tr>';
+  $("timing").innerHTML = '<tr><td class="dim">per-tick wake lateness and compute time: the plot below</td></tr>';
 }
 
 function backToLive() {
   ui.logMode = null; ui.store = null; $("btn-live").hidden = true;
+  $("transitions").onclick = null; $("transitions").dataset.html = "";
   history.replaceState(null, "", "/?token=" + encodeURIComponent(TOKEN));
   if (ui.meta) takeMeta(ui.meta);
   setFrozen(false);

@@ -89,6 +89,18 @@ def test_console_page_drives_a_sim_job(tmp_path):
         time.sleep(0.5)  # one more frame so the screenshot shows the final state
         driver.save_screenshot(str(SCREENSHOT))
         print(f"screenshot: {SCREENSHOT}")
+
+        assert _attr(driver, "log-path", "value") == status["runner"]["log_path"]  # the finished run, offered to open
+        driver.find_element("id", "btn-open-log").click()
+        wait_for(lambda: _text(driver, "mode-tag") == "LOG", 10, "the run log open in the page")
+        scrubbed = []
+        for position in (150, 500, 850):  # scrub through the log: the cursor's readouts follow
+            driver.execute_script("const s = document.getElementById('scroll'); s.value = arguments[0];"
+                                  "s.dispatchEvent(new Event('input'));", position)
+            time.sleep(0.3)
+            scrubbed.append((_attr(driver, "ro-cyl-1", "data-pos"), _text(driver, "ro-tick")))
+        assert len(set(scrubbed)) == 3, scrubbed
+        assert "SAFE" in _text(driver, "transitions")  # the log's own transitions, from its state column
         errors = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
         assert not errors, json.dumps(errors, indent=1)
     finally:
