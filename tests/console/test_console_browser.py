@@ -108,3 +108,32 @@ def test_console_page_drives_a_sim_job(tmp_path):
         console.terminate()
         console.wait(timeout=10)
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
+    profile = tempfile.mkdtemp(prefix="c16-chromium-")
+    driver = _browser_or_skip(profile)
+    config = sim_config(tmp_path, trajectory_s=40.0)
+    console, base = start_console_process(config)
+    try:
+        driver.set_page_load_timeout(20)
+        driver.get(f"{base}/?token={TOKEN}")
+        wait_for(lambda: _text(driver, "state-name") == "NO JOB", 10, "the page to say NO JOB")
+        bearer = {"Authorization": f"Bearer {TOKEN}"}
+        assert http(base + "/api/start", "POST", bearer, {"confirm": "start"})[0] == 202  # as a script would
+        wait_for(lambda: _text(driver, "state-name") == "RUNNING", 30, "RUNNING on the page", 0.2)
+        driver.find_element("id", "trig-fault").click()  # arm: the scope freezes on the fault
+        time.sleep(1.0)
+        driver.find_element("id", "btn-stop-now").click()
+        wait_for(lambda: _text(driver, "mode-tag") == "FROZEN", 10, "the fault trigger to freeze the plots", 0.1)
+        wait_for(lambda: _text(driver, "state-name") == "FAULT" and _attr(driver, "job-exit", "data-exit") == "1",
+                 20, "FAULT and exit 1 after Stop now", 0.2)
+        assert "operator: stop now (console)" in _text(driver, "faults")
+        status = http(base + "/api/status")[1]
+        assert [f["fault"] for f in status["faults"]] == ["OPERATOR_STOP"]
+        driver.save_screenshot(str(SCREENSHOT.with_name("console-stop-now.png")))
+    finally:
+        driver.quit()
+        console.terminate()
+        console.wait(timeout=10)
+        shutil.rmtree(profile, ignore_errors=True)
