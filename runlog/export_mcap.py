@@ -110,59 +110,97 @@ def log_times_ns(log: RunLog) -> np.ndarray:
 def messages(log: RunLog):
     """(topic, log_time_ns, message) in time order: every tick's strokes, commands, pose, state; faults and log lines
     where something changed."""
-    times = log_times_ns(log)
+    times = log_times_ns(log).tolist()
     columns = _plain_columns(log)
-    poses = _poses(log, columns)
+    cyl = {prefix: _rows(_stacked(log, prefix)) for prefix in ("ref", "pos", "ref_vel", "s", "u", "dac", "dir")}
+    cyl["error"] = _rows(_stacked(log, "ref") - _stacked(log, "pos"))
+    poses = _poses(log)
     coded = _Coded(log, columns)
-    for k in range(log.n_ticks):
-        base = {"t_s": columns["t"][k], "tick": int(columns["tick"][k]) if "tick" in columns else k}
-        yield "/strokes", int(times[k]), _strokes(columns, k, base)
-        yield "/commands", int(times[k]), _commands(columns, k, base)
+    ticks = columns["tick"] if "tick" in columns else range(log.n_ticks)
+    for k, (t, tick, log_time) in enumerate(zip(columns["t"], ticks, times)):
+        base = {"t_s": t, "tick": int(tick)}
+        yield "/strokes", log_time, {**base, "ref_m": cyl["ref"][k], "pos_m": cyl["pos"][k], "error_m": cyl["error"][k],
+                                     "ref_vel_m_per_s": cyl["ref_vel"][k], "s_m_per_s": cyl["s"][k]}
+        yield "/commands", log_time, {**base, "u_v": cyl["u"][k], "dac_counts": cyl["dac"][k], "gain_set": cyl["dir"][k]}
         if poses is not None:
-            for topic, message in _pose_messages(poses, k, base, int(times[k])):
-                yield topic, int(times[k]), message
+            for topic, message in poses.messages(k, base, log_time):
+                yield topic, log_time, message
         if coded.has_state:
-            yield "/state", int(times[k]), coded.state(k, base)
-        for topic, message in coded.changes(k, base, int(times[k])):
-            yield topic, int(times[k]), message
+            yield "/state", log_time, coded.state(k, base)
+        for topic, message in coded.changes(k, base, log_time):
+            yield topic, log_time, message
+
+
+def _rows(matrix: np.ndarray) -> list:
+    """An array as Python lists (a (n, m) one as n lists), NaN/inf as None (JSON has no NaN)."""
+    rows = matrix.tolist()
+    for index in zip(*np.nonzero(~np.isfinite(matrix))):
+        if len(index) == 1:
+            rows[index[0]] = None
+        else:
+            rows[index[0]][index[1]] = None
+    return rows
 
 
 def _plain_columns(log: RunLog) -> dict[str, list]:
-    """Columns as Python lists with NaN/inf as None (JSON has no NaN)."""
-    out = {}
-    for name in log.columns:
-        values = log.column(name)
-        finite = np.isfinite(values)
-        out[name] = values.tolist() if finite.all() else [v if ok else None for v, ok in zip(values.tolist(), finite)]
-    return out
+    return {name: _rows(log.column(name)) for name in log.columns}
 
 
-def _per_cylinder(columns: dict, prefix: str, k: int) -> list:
-    return [columns[f"{prefix}_{c}"][k] if f"{prefix}_{c}" in columns else None for c in range(1, N + 1)]
+def _stacked(log: RunLog, prefix: str) -> np.ndarray:
+    """Columns prefix_1..6 as (n, 6), NaN for a cylinder the log does not have."""
+    nan = np.full(log.n_ticks, np.nan)
+    return np.column_stack([log.column(f"{prefix}_{c}") if log.has(f"{prefix}_{c}") else nan for c in range(1, N + 1)])
 
 
-def _strokes(columns: dict, k: int, base: dict) -> dict:
-    ref, pos = _per_cylinder(columns, "ref", k), _per_cylinder(columns, "pos", k)
-    error = [r - p if r is not None and p is not None else None for r, p in zip(ref, pos)]
-    return {**base, "ref_m": ref, "pos_m": pos, "error_m": error, "ref_vel_m_per_s": _per_cylinder(columns, "ref_vel", k),
-            "s_m_per_s": _per_cylinder(columns, "s", k)}
+POSE_KEYS = ("u_m", "v_m", "w_m", "alpha_rad", "beta_rad", "gamma_rad")
 
 
-def _commands(columns: dict, k: int, base: dict) -> dict:
-    return {**base, "u_v": _per_cylinder(columns, "u", k), "dac_counts": _per_cylinder(columns, "dac", k),
-            "gain_set": _per_cylinder(columns, "dir", k)}
+class _Poses:
+    """The desired and measured poses of every tick as /pose fields and foxglove.PoseInFrame messages."""
+
+    def __init__(self, desired: np.ndarray, measured: np.ndarray):
+        self.fields = {which: [dict(zip(POSE_KEYS, row)) for row in _rows(pose)]
+                       for which, pose in (("desired", desired), ("measured", measured))}
+        self.frames = {which: _frames(pose) for which, pose in (("desired", desired), ("measured", measured))}
+
+    def messages(self, k: int, base: dict, log_time: int):
+        yield "/pose", {**base, "desired": self.fields["desired"][k], "measured": self.fields["measured"][k]}
+        for which, frames in self.frames.items():
+            if frames[k] is not None:
+                position, orientation = frames[k]
+                yield f"/pose/{which}", {"timestamp": _stamp(log_time), "frame_id": "home",
+                                         "pose": {"position": position, "orientation": orientation}}
 
 
-def _poses(log: RunLog, columns: dict) -> dict | None:
-    """Desired pose columns and the measured pose (forward kinematics) as (n, 6) arrays, or None without either."""
+def _poses(log: RunLog) -> _Poses | None:
+    """Desired pose columns and the measured pose (forward kinematics), or None without either."""
     names = [f"pose_d_{d}" for d in ("u", "v", "w", "alpha", "beta", "gamma")]
     desired = np.column_stack([log.column(n) for n in names]) if all(log.has(n) for n in names) else None
     measured = _measured_pose(log)
     if desired is None and measured is None:
         return None
-    n = log.n_ticks
-    return {"desired": desired if desired is not None else np.full((n, 6), np.nan),
-            "measured": measured if measured is not None else np.full((n, 6), np.nan)}
+    nan = np.full((log.n_ticks, 6), np.nan)
+    return _Poses(nan if desired is None else desired, nan if measured is None else measured)
+
+
+def _frames(pose: np.ndarray) -> list:
+    """Per row (position dict, orientation dict) of the top plate from home, None where the pose is not known;
+    R = Rx(alpha) Ry(beta) Rz(gamma) as the quaternion qx(alpha) qy(beta) qz(gamma)."""
+    half = 0.5 * pose[:, 3:]
+    c, s = np.cos(half), np.sin(half)
+    (ca, cb, cg), (sa, sb, sg) = c.T, s.T
+    w = ca * cb * cg - sa * sb * sg  # qx * qy = (ca cb, sa cb, ca sb, sa sb); then * qz
+    x = sa * cb * cg + ca * sb * sg
+    y = ca * sb * cg - sa * cb * sg
+    z = ca * cb * sg + sa * sb * cg
+    known = np.isfinite(pose).all(axis=1).tolist()
+    positions, quaternions = pose[:, :3].tolist(), np.column_stack([x, y, z, w]).tolist()
+    return [({"x": p[0], "y": p[1], "z": p[2]}, {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}) if ok else None
+            for p, q, ok in zip(positions, quaternions, known)]
+
+
+def _stamp(log_time: int) -> dict:
+    return {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000}
 
 
 def _measured_pose(log: RunLog) -> np.ndarray | None:
@@ -170,7 +208,7 @@ def _measured_pose(log: RunLog) -> np.ndarray | None:
     NaN at ticks where it does not converge."""
     from rig.config import config_from_dict
     from rig.errors import UserError
-    from rig.kinematics import Geometry, forward
+    from rig.kinematics import Geometry
 
     raw = log.metadata.get("config")
     if not isinstance(raw, dict) or len(log.cylinders) != N:
@@ -179,52 +217,30 @@ def _measured_pose(log: RunLog) -> np.ndarray | None:
         geom = Geometry.from_config(config_from_dict(raw, str(log.path)))
     except UserError:
         return None
-    strokes = np.column_stack([log.pos(c) for c in range(1, N + 1)]) + geom.retracted_length_m
-    out = np.full((log.n_ticks, 6), np.nan)
-    guess = None
-    for k, lengths in enumerate(strokes):
+    lengths = np.column_stack([log.pos(c) for c in range(1, N + 1)]) + geom.retracted_length_m
+    return batch_forward(geom, lengths)
+
+
+def batch_forward(geom, lengths: np.ndarray, tol_m: float = 1e-9, max_iter: int = 30) -> np.ndarray:
+    """Newton-Raphson forward kinematics of every row of `lengths` (n, 6) at once, from home; NaN rows where a row
+    does not converge (rig.kinematics.forward does one pose; this is its batch form for whole logs)."""
+    from rig.kinematics import inverse, jacobian
+
+    q = np.zeros_like(lengths)
+    for _ in range(max_iter):
+        residual = inverse(geom, q) - lengths
+        if not (np.abs(residual) >= tol_m).any():
+            break
+        J = jacobian(geom, q)
         try:
-            guess = forward(geom, lengths, guess, tol_m=1e-9).pose
-        except UserError:
-            guess = None
-            continue
-        out[k] = guess
-    return out
-
-
-def _pose_fields(row: np.ndarray) -> dict:
-    keys = ("u_m", "v_m", "w_m", "alpha_rad", "beta_rad", "gamma_rad")
-    return {key: (float(v) if np.isfinite(v) else None) for key, v in zip(keys, row)}
-
-
-def _pose_messages(poses: dict, k: int, base: dict, log_time: int):
-    yield "/pose", {**base, "desired": _pose_fields(poses["desired"][k]), "measured": _pose_fields(poses["measured"][k])}
-    for which in ("desired", "measured"):
-        row = poses[which][k]
-        if np.isfinite(row).all():
-            yield f"/pose/{which}", _pose_in_frame(row, log_time)
-
-
-def _pose_in_frame(row: np.ndarray, log_time: int) -> dict:
-    """foxglove.PoseInFrame of the top plate: translation from home, R = Rx(alpha) Ry(beta) Rz(gamma) as a quaternion."""
-    x, y, z = (_axis_quaternion(axis, angle) for axis, angle in zip("xyz", row[3:]))
-    w, qx, qy, qz = _product(_product(x, y), z)
-    return {"timestamp": {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000}, "frame_id": "home",
-            "pose": {"position": {"x": float(row[0]), "y": float(row[1]), "z": float(row[2])},
-                     "orientation": {"x": qx, "y": qy, "z": qz, "w": w}}}
-
-
-def _axis_quaternion(axis: str, angle: float) -> tuple[float, float, float, float]:
-    half = 0.5 * float(angle)
-    c, s = float(np.cos(half)), float(np.sin(half))
-    return (c, s, 0.0, 0.0) if axis == "x" else (c, 0.0, s, 0.0) if axis == "y" else (c, 0.0, 0.0, s)
-
-
-def _product(a, b) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+            step = np.linalg.solve(J, residual[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular row somewhere: least squares for all rows in this step
+            step = np.einsum("nij,nj->ni", np.linalg.pinv(J), residual)
+        q = np.where(np.abs(q) < 10.0, q - step, np.nan)  # a row running away stays NaN from then on
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(inverse(geom, q) - lengths) < tol_m).all(axis=1)
+    q[bad] = np.nan
+    return q
 
 
 class _Coded:
@@ -247,7 +263,7 @@ class _Coded:
                 "segment_name": enum_name(self.tables["segment"], segment)}
 
     def changes(self, k: int, base: dict, log_time: int):
-        stamp = {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000}
+        stamp = _stamp(log_time)
         if self.has_state:
             state = self._value("state", k)
             if state != self.previous_state:

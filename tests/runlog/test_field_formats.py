@@ -182,9 +182,18 @@ def test_mcap_of_a_log_without_tables_measures_the_pose(tmp_path):
     assert moving, "the demo moves the platform in heave"
     for pose in moving:  # the measured pose follows the desired one within the tracking error
         assert abs(pose["measured"]["w_m"] - pose["desired"]["w_m"]) < 0.005
-    frames = [d for _, d in on(messages, "/pose/measured")]
-    q = frames[len(frames) // 2]["pose"]["orientation"]
-    assert sum(v * v for v in q.values()) == pytest.approx(1.0)
+    frames = [d for _, d in on(messages, "/pose/desired")]
+    assert len(frames) == int(np.isfinite(log.column("pose_d_alpha")).sum())
+    turned = max(frames, key=lambda f: abs(f["pose"]["orientation"]["x"]))
+    k = int(np.flatnonzero(np.isfinite(log.column("pose_d_alpha")))[frames.index(turned)])
+    angles = [log.column(f"pose_d_{a}")[k] for a in ("alpha", "beta", "gamma")]
+    q = turned["pose"]["orientation"]
+    assert abs(angles[0]) > 0.01 and sum(v * v for v in q.values()) == pytest.approx(1.0)
+    from scipy.spatial.transform import Rotation
+
+    from rig.kinematics import rotation
+    as_matrix = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()  # the quaternion Foxglove draws
+    assert np.allclose(as_matrix, rotation(*angles), atol=1e-12)
 
 
 # --- MATLAB: scipy.io.loadmat ---------------------------------------------------------------------
@@ -270,3 +279,19 @@ def test_export_refuses_wrong_suffix_and_existing_output_before_writing(faulted,
     assert main(["export", str(faulted[0]), "--mcap", str(mcap)]) == 2
     assert "--force" in capsys.readouterr().err and mcap.read_text() == "keep"
     assert main(["export", str(faulted[0]), "--mcap", str(mcap), "--force"]) == 0 and mcap.read_bytes()[:8] != b"keep"
+
+
+def test_batch_forward_kinematics_matches_the_one_pose_solver():
+    from rig.kinematics import Geometry, forward, inverse
+    from runlog.export_mcap import batch_forward
+
+    geom = Geometry.from_config(load_config(ROOT / "config" / "sim.toml"))
+    rng = np.random.default_rng(3)
+    poses = rng.uniform(-1, 1, (50, 6)) * [0.05, 0.05, 0.05, 0.05, 0.05, 0.05]
+    lengths = inverse(geom, poses)
+    lengths[7] = 100.0  # unreachable: no pose
+    solved = batch_forward(geom, lengths)
+    assert np.isnan(solved[7]).all() and np.isfinite(np.delete(solved, 7, axis=0)).all()
+    for k in (0, 13, 49):
+        assert np.allclose(solved[k], forward(geom, lengths[k]).pose, atol=1e-8)
+        assert np.allclose(solved[k], poses[k], atol=1e-8)
