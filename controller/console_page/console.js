@@ -190,20 +190,30 @@ function renderTransitions(transitions, faults) {
   $("faults").innerHTML = faults.map((f) => `<div class="fault"><b>${esc(f.fault || "FAULT")}</b> at tick ${f.tick}: ${esc(f.cause || "")}</div>`).join("");
 }
 
+// one column per board, one row per counter (nested figures such as rtt_us {p50, p99} become "rtt_us p50")
 function renderLinks(link) {
   const boards = Object.keys(link);
   if (!boards.length) { $("links").innerHTML = '<tr><td class="dim">no link data yet</td></tr>'; return; }
-  const keys = [...new Set(boards.flatMap((b) => Object.keys(link[b] || {})))];
-  const short = (k) => k.replace("frames_", "").replace("_errors", " err").replace("late_replies", "late").replace("rtt_us_", "rtt ");
-  let html = "<tr><th>board</th>" + keys.map((k) => `<th>${esc(short(k))}</th>`).join("") + "</tr>";
-  for (const b of boards) {
-    html += `<tr><th>${esc(b)}</th>` + keys.map((k) => {
-      const v = (link[b] || {})[k];
-      const cls = /miss|crc|late|error/.test(k) && v > 0 ? (v > 10 ? "bad" : "warn") : "";
+  const flat = Object.fromEntries(boards.map((b) => [b, flatten(link[b] || {})]));
+  const keys = [...new Set(boards.flatMap((b) => Object.keys(flat[b])))].filter((k) => !k.endsWith(" samples"));
+  let html = "<tr><th></th>" + boards.map((b) => `<th>${esc(b.replace("board", "board "))}</th>`).join("") + "</tr>";
+  for (const k of keys) {
+    html += `<tr><th>${esc(k.replace(/_/g, " "))}</th>` + boards.map((b) => {
+      const v = flat[b][k];
+      const cls = /miss|crc|late|error|stale|fault|disconnect|garbage|foreign/.test(k) && v > 0 ? (v > 10 ? "bad" : "warn") : "";
       return `<td class="${cls}">${fmt(v)}</td>`;
     }).join("") + "</tr>";
   }
   $("links").innerHTML = html;
+}
+
+function flatten(stats) {
+  const out = {};
+  for (const [k, v] of Object.entries(stats)) {
+    if (v && typeof v === "object") for (const [sub, w] of Object.entries(v)) out[`${k} ${sub}`] = w;
+    else out[k] = v;
+  }
+  return out;
 }
 
 function renderTiming(s) {

@@ -1,6 +1,7 @@
 """The console in headless Chromium: start a sim job from the page, watch it move, Stop, see SAFE; commands refused without token or from another origin."""
 import json
 import shutil
+import socket
 import sys
 import tempfile
 import time
@@ -110,11 +111,25 @@ def test_console_page_drives_a_sim_job(tmp_path):
         shutil.rmtree(profile, ignore_errors=True)
 
 
+def _plotjuggler_messages(receiver: socket.socket) -> list[dict]:
+    """Every datagram waiting on the PlotJuggler receiver, parsed."""
+    messages = []
+    receiver.setblocking(False)
+    while True:
+        try:
+            messages.append(json.loads(receiver.recv(65536)))
+        except BlockingIOError:
+            return messages
+
+
 def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
     profile = tempfile.mkdtemp(prefix="c16-chromium-")
     driver = _browser_or_skip(profile)
     config = sim_config(tmp_path, trajectory_s=40.0)
-    console, base = start_console_process(config)
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # stands in for PlotJuggler's UDP server
+    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    receiver.bind(("127.0.0.1", 0))
+    console, base = start_console_process(config, "--plotjuggler", f"127.0.0.1:{receiver.getsockname()[1]}")
     try:
         driver.set_page_load_timeout(20)
         driver.get(f"{base}/?token={TOKEN}")
@@ -124,6 +139,10 @@ def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
         wait_for(lambda: _text(driver, "state-name") == "RUNNING", 30, "RUNNING on the page", 0.2)
         driver.find_element("id", "trig-fault").click()  # arm: the scope freezes on the fault
         time.sleep(1.0)
+        streamed = [m for m in _plotjuggler_messages(receiver) if m.get("state_name") == "RUNNING"]
+        assert len(streamed) > 20, f"{len(streamed)} PlotJuggler rows while RUNNING"
+        ticks = [m["tick"] for m in streamed]
+        assert ticks == sorted(ticks) and len({round(m["pos_1"], 5) for m in streamed}) > 5  # the platform moves
         driver.find_element("id", "btn-stop-now").click()
         wait_for(lambda: _text(driver, "mode-tag") == "FROZEN", 10, "the fault trigger to freeze the plots", 0.1)
         wait_for(lambda: _text(driver, "state-name") == "FAULT" and _attr(driver, "job-exit", "data-exit") == "1",
@@ -133,6 +152,7 @@ def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
         assert [f["fault"] for f in status["faults"]] == ["OPERATOR_STOP"]
         driver.save_screenshot(str(SCREENSHOT.with_name("console-stop-now.png")))
     finally:
+        receiver.close()
         driver.quit()
         console.terminate()
         console.wait(timeout=10)
