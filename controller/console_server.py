@@ -167,9 +167,12 @@ class ConsoleHandler(BaseHTTPRequestHandler):
         self._send_json({"error": "cross-origin requests are not served"}, HTTPStatus.FORBIDDEN)
 
     def _body(self) -> dict | None:
-        length = int(self.headers.get("Content-Length") or 0)
-        if length > MAX_BODY_BYTES:
-            self._send_json({"error": "request body too large"}, HTTPStatus.REQUEST_ENTITY_TOO_LARGE)
+        try:
+            length = int(self.headers.get("Content-Length") or 0)
+        except ValueError:
+            length = -1
+        if not 0 <= length <= MAX_BODY_BYTES:
+            self._send_json({"error": f"Content-Length must be 0..{MAX_BODY_BYTES}"}, HTTPStatus.REQUEST_ENTITY_TOO_LARGE)
             return None
         raw = self.rfile.read(length) if length else b""
         try:
@@ -275,7 +278,11 @@ class ConsoleHandler(BaseHTTPRequestHandler):
         if view is not None or self.server.runner.running():
             self._send_json({"error": "a job of this config is already running"}, HTTPStatus.CONFLICT)
             return
-        pid = self.server.runner.start()
+        try:
+            pid = self.server.runner.start()
+        except (OSError, RuntimeError) as exc:
+            self._send_json({"error": f"could not start the job: {exc}"}, HTTPStatus.INTERNAL_SERVER_ERROR)
+            return
         self._send_json({"started": True, "pid": pid}, HTTPStatus.ACCEPTED)
 
 

@@ -149,19 +149,25 @@ function renderStatus(s) {
   const running = s.state !== "NO_JOB";
   const last = s.last_job;
   const runner = s.runner;
+  const runnerEnded = runner && runner.exit_code !== null && runner.exit_code !== undefined;
+  const runnerWasLast = runner && last && last.job && runner.pid === last.job.pid;
   let shown = s.state, sub = running ? `tick ${s.tick ?? "–"}` : "no job running";
-  if (!running && last) {
+  if (!running && runnerEnded && !runnerWasLast) { // started here, ended before it published any telemetry
+    const tail = (runner.output_tail || "").trim().split("\n").slice(-1)[0] || "";
+    $("job-exit").textContent = `the job started here (pid ${runner.pid}) exited ${runner.exit_code} before it ran: ${tail}`;
+    $("job-exit").dataset.exit = String(runner.exit_code);
+    sub = `start failed · exit ${runner.exit_code}`;
+  } else if (!running && last) {
     shown = last.final_state;
-    const exit = runner && last.job && runner.pid === last.job.pid && runner.exit_code !== null ? runner.exit_code : null;
-    sub = `job ended · ${exit === null ? "exit code not known (started elsewhere)" : "exit " + exit}`;
+    const exit = runnerWasLast && runnerEnded ? runner.exit_code : null;
+    const unknown = runnerWasLast ? "exiting…" : "exit code not known (started elsewhere)";
+    sub = `job ended · ${exit === null ? unknown : "exit " + exit}`;
     $("job-exit").textContent = `last job pid ${last.job ? last.job.pid : "?"} ended ${last.final_state}` +
-      (exit === null ? "" : `, exit ${exit}`) + (runner && runner.log_path ? ` · log ${runner.log_path}` : "");
+      (exit === null ? "" : `, exit ${exit}`) + (runnerWasLast && runner.log_path ? ` · log ${runner.log_path}` : "");
     $("job-exit").dataset.exit = exit === null ? "" : String(exit);
-    if (runner && runner.log_path && !$("log-path").value) $("log-path").value = runner.log_path;
-  } else if (!running) {
-    $("job-exit").textContent = runner && runner.running ? "job starting…" : "";
+    if (runnerWasLast && runner.log_path && !$("log-path").value) $("log-path").value = runner.log_path;
   } else {
-    $("job-exit").textContent = "";
+    $("job-exit").textContent = !running && runner && runner.running ? "job starting…" : "";
   }
   if (!ui.logMode) setBadge(shown, sub);
   $("job-line").textContent = running && s.job ? `job pid ${s.job.pid} · started ${s.job.started_utc || "?"} · rows ${s.rows_received}` +

@@ -173,3 +173,16 @@ def test_rows_are_json_safe():
     from controller.console_view import rows_json
 
     assert rows_json(np.array([[1.0, np.nan, np.inf, 0.123456789]])) == [[1.0, None, None, 0.1234568]]
+
+
+def test_job_runner_reports_a_job_that_fails_to_start(config):
+    from controller.console_job import JobRunner
+
+    runner = JobRunner(str(config), extra_args=("--duration", "not-a-number"))
+    try:
+        pid = runner.start()
+        described = wait_for(lambda: (d := runner.describe())["exit_code"] is not None and d, 30, "the job to exit")
+        assert described["pid"] == pid and described["exit_code"] == 2 and not described["running"]
+        assert "--duration" in described["output_tail"]
+    finally:
+        runner.close()
