@@ -17,7 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "gains": ("controller.commands.gains", "check SMC switching gains against an identification result (Eq. 25)"),
     "diagnose": ("controller.commands.diagnose", "locate and explain the sim-to-real gap from recorded logs"),
     "replay": ("controller.commands.replay", "re-run the controller on a recorded log and compare its commands"),
-    "export": ("controller.commands.export", "export a run log to the CSV interchange format"),
+    "export": ("controller.commands.export", "export a run log to CSV, Parquet, MCAP (Foxglove) or MATLAB"),
     "plot": ("controller.commands.plot", "plot references, positions and tracking errors of a log"),
     "sim-boards": ("controller.commands.sim_boards", "run the three emulated boards (pty or CAN) for HIL tests"),
     "board-check": ("controller.commands.board_check", "check one board's firmware against docs/protocol.md (pass/fail per clause)"),
