@@ -4,6 +4,7 @@ from __future__ import annotations
 import hmac
 import ipaddress
 import json
+import socket
 import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -43,6 +44,8 @@ class ConsoleServer(ThreadingHTTPServer):
     daemon_threads = True
 
     def __init__(self, address: tuple[str, int], *, token: str, feed, runner, geometry, config_path: str, log_dir: Path):
+        if ":" in address[0]:
+            self.address_family = socket.AF_INET6
         super().__init__(address, ConsoleHandler)
         self.token = token
         self.feed, self.runner, self.geometry = feed, runner, geometry

@@ -18,7 +18,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port", type=_port, default=8600, metavar="N", help="TCP port (default 8600; 0 = any free port)")
     parser.add_argument("--token", metavar="T", help="the access token (default: a new random one, printed in the URL)")
     parser.add_argument("--plotjuggler", metavar="HOST:PORT",
-                        help="also stream every row as JSON over UDP to PlotJuggler's UDP server (default off)")
+                        help="also stream every row as one JSON object per UDP datagram to HOST:PORT (default off); "
+                             "in PlotJuggler: Streaming > UDP Server, that port, message protocol JSON, timestamp field 't'")
 
 
 def _port(text: str) -> int:

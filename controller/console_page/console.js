@@ -56,7 +56,12 @@ function segmentName(code) {
 
 function api(path) { return path + (path.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(TOKEN); }
 
-function connect() {
+async function connect() {
+  const probe = await fetch(api("/api/status")).catch(() => null);
+  if (probe && probe.status === 401) { // off loopback every read needs the token: say so instead of retrying forever
+    setBadge("NO_JOB", "wrong or missing token: open the URL the console printed");
+    return;
+  }
   const source = new EventSource(api("/api/stream"));
   source.addEventListener("meta", (e) => takeMeta(JSON.parse(e.data)));
   source.addEventListener("rows", (e) => takeRows(JSON.parse(e.data)));
