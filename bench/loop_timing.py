@@ -1,10 +1,12 @@
-"""Benchmark: tick compute time (core step + IK + frame encode/decode) and wake-up jitter of the live loop with the log writer on."""
+"""Benchmark: tick compute time (core step + IK + frame encode/decode) and wake-up jitter of the live loop with the log writer on,
+without and with the console's telemetry attached (a receiver in another process reading every row)."""
 import gc
 import json
-import statistics
+import multiprocessing
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -15,7 +17,7 @@ from hal import protocol
 from hal.backend import Feedback
 from rig.calibration import Calibration
 from rig import kinematics as kin
-from rig.config import parse_config
+from rig.config import load_config, parse_config
 
 
 def tick_compute(samples: int = 20000) -> dict:
@@ -54,13 +56,81 @@ def tick_compute(samples: int = 20000) -> dict:
     return {"p50": round(float(p50), 1), "p99": round(float(p99), 1), "max": round(float(times.max()), 1)}
 
 
+def _summary_figures(s: dict) -> dict:
+    return {"ticks": s["ticks"], "overruns": s["overruns"], "jitter_us": s["jitter_us"], "tick_compute_us": s["tick_compute_us"],
+            "exchange_us": s["exchange_us"], "control_us": s["control_us"], "final_state": s["final_state"]}
+
+
+def _config_text(rate_hz: float, seconds: float, log_dir: str) -> str:
+    return f"[controller]\nrate_hz = {rate_hz}\n[trajectory]\nduration_s = {seconds}\n[logging]\ndir = '{log_dir}'\nlevel = 'warning'\n"
+
+
 def live_run(rate_hz: float, seconds: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = parse_config(f"[controller]\nrate_hz = {rate_hz}\n[trajectory]\nduration_s = {seconds}\n[logging]\ndir = '{tmp}'\nlevel = 'warning'\n")
+        cfg = parse_config(_config_text(rate_hz, seconds, tmp))
         result = execute(cfg, configured_reference(cfg), realtime=True, status=False)
-    s = result.summary
-    return {"ticks": s["ticks"], "overruns": s["overruns"], "jitter_us": s["jitter_us"], "tick_compute_us": s["tick_compute_us"],
-            "final_state": s["final_state"]}
+    return _summary_figures(result.summary)
+
+
+def _receiver(config_path: str, ready, done, out) -> None:
+    """The console's side in its own process: bind console.sock before the job starts, then drain it every 5 ms
+    (as the console's pump does; a reader asleep in select() would make every send wake it)."""
+    from controller.telemetry import ConsoleLink
+
+    link = ConsoleLink(config_path)
+    link.bind()
+    ready.set()
+    rows = statuses = 0
+    last_tick = -1.0
+    while not done.is_set():
+        time.sleep(0.005)
+        for kind, payload in link.receive():
+            if kind == "R":
+                rows += 1
+                last_tick = float(payload[1])
+            else:
+                statuses += 1
+    link.close()
+    out.put({"rows": rows, "statuses": statuses, "last_tick": last_tick})
+
+
+def attached_run(rate_hz: float, seconds: float) -> dict:
+    """The same live run published through controller.telemetry, with a receiver process reading the rows."""
+    with tempfile.TemporaryDirectory(prefix="lt", dir="/tmp") as tmp:
+        path = Path(tmp) / "rig.toml"
+        path.write_text(_config_text(rate_hz, seconds, tmp))
+        ctx = multiprocessing.get_context("spawn")
+        ready, done, out = ctx.Event(), ctx.Event(), ctx.Queue()
+        receiver = ctx.Process(target=_receiver, args=(str(path), ready, done, out), daemon=True)
+        receiver.start()
+        if not ready.wait(60):
+            raise RuntimeError("the telemetry receiver did not start")
+        cfg = load_config(path)
+        try:
+            result = execute(cfg, configured_reference(cfg), realtime=True, status=False, publish=True)
+        finally:
+            time.sleep(0.2)  # the last datagrams in flight
+            done.set()
+            received = out.get(timeout=30)
+            receiver.join(10)
+    figures = _summary_figures(result.summary)
+    tele = result.summary.get("telemetry", {})
+    figures.update(sent_rows=tele.get("sent_rows"), dropped_rows=tele.get("dropped_rows"), received_rows=received["rows"],
+                   received_status=received["statuses"])
+    return figures
+
+
+def _row(name: str, detached, attached) -> str:
+    return f"{name:<44}{detached!s:>14}{attached!s:>14}"
+
+
+def print_console_comparison(detached: dict, attached: dict) -> None:
+    print(f"{'100 Hz sim job, console':<44}{'detached':>14}{'attached':>14}  goal")
+    for key, label in (("control_us", "control_us"), ("exchange_us", "exchange_us"), ("jitter_us", "wake lateness us")):
+        for p in ("p50", "p99"):
+            print(_row(f"{label} {p}", detached[key][p], attached[key][p]) + ("  p99 <= 300" if (key, p) == ("control_us", "p99") else ""))
+    print(_row("overruns / ticks", f"{detached['overruns']}/{detached['ticks']}", f"{attached['overruns']}/{attached['ticks']}"))
+    print(_row("rows sent / dropped / received", "-", f"{attached['sent_rows']}/{attached['dropped_rows']}/{attached['received_rows']}"))
 
 
 def main() -> None:
@@ -70,6 +140,8 @@ def main() -> None:
     compute = tick_compute()
     print(f"live 100 Hz sim run, {seconds:.0f} s, log writer on ...", file=sys.stderr)
     live100 = live_run(100, seconds)
+    print(f"live 100 Hz sim run, {seconds:.0f} s, console telemetry attached (receiver process) ...", file=sys.stderr)
+    attached = attached_run(100, seconds)
     print("live 1 kHz sim run, 5 s ...", file=sys.stderr)
     live1k = live_run(1000, 5.0)
     print(f"{'figure':<44}{'p50':>9}{'p99':>9}{'max':>9}  goal")
@@ -77,10 +149,16 @@ def main() -> None:
     print(f"{'100 Hz wake lateness, us':<44}{live100['jitter_us']['p50']:>9}{live100['jitter_us']['p99']:>9}{live100['jitter_us']['max']:>9}  p99 <= 1000")
     print(f"{'100 Hz tick incl. sim plant step, us':<44}{live100['tick_compute_us']['p50']:>9}{live100['tick_compute_us']['p99']:>9}{live100['tick_compute_us']['max']:>9}")
     print(f"100 Hz overruns {live100['overruns']} of {live100['ticks']} ticks; 1 kHz overruns {live1k['overruns']} of {live1k['ticks']} ticks")
+    print()
+    print_console_comparison(live100, attached)
+    console = {"detached": {k: live100[k] for k in ("control_us", "exchange_us", "jitter_us", "overruns", "ticks")},
+               "attached": {k: attached[k] for k in ("control_us", "exchange_us", "jitter_us", "overruns", "ticks", "sent_rows",
+                                                     "dropped_rows", "received_rows")}}
     print(json.dumps({"tick_compute_us": compute, "jitter_100hz_us": live100["jitter_us"], "overruns_100hz": live100["overruns"],
                       "ticks_100hz": live100["ticks"], "overruns_1khz": live1k["overruns"], "ticks_1khz": live1k["ticks"],
                       "jitter_1khz_us": live1k["jitter_us"], "compute_goal_met": compute["p99"] <= 300,
-                      "jitter_goal_met": live100["jitter_us"]["p99"] <= 1000}))
+                      "jitter_goal_met": live100["jitter_us"]["p99"] <= 1000, "console": console,
+                      "console_control_goal_met": attached["control_us"]["p99"] <= 300}))
 
 
 if __name__ == "__main__":

@@ -166,6 +166,8 @@ def execute(cfg: RigConfig, reference: Reference, *, law: str | None = None, rea
         backend.close()
         log_path = str(writer.close()) if writer is not None else None
     summary = build_summary(core, stats, clock, backend, log_path, achieved)
+    if endpoint is not None:
+        summary["telemetry"] = endpoint.counters()
     if summary_path:
         write_summary(summary, summary_path)
     return RunResult(summary, log_path, 1 if core.state == State.FAULT else 0)
@@ -265,11 +267,12 @@ def run_main_job(cfg: RigConfig, duration_s: float | None = None, summary_path: 
 
 def run_offline(cfg: RigConfig, stroke_reference: np.ndarray | None = None, law: str | None = None, *,
                 log_dir: str | None = None, metadata: dict | None = None, realtime: bool = False,
-                status: bool = False, duration_s: float | None = None, backend_options: dict | None = None) -> RunResult:
+                status: bool = False, duration_s: float | None = None, backend_options: dict | None = None,
+                publish: bool = False) -> RunResult:
     """Run the configured trajectory, or a per-cylinder stroke reference (N, 6) in m at the control rate.
 
     Returns RunResult(summary, log_path, exit_code). With log_dir the run log goes there instead of
-    the config's logging.dir.
+    the config's logging.dir. It does not publish to the console unless publish=True.
     """
     if log_dir is not None:
         from rig.config import config_from_dict, merge_tables
@@ -281,7 +284,7 @@ def run_offline(cfg: RigConfig, stroke_reference: np.ndarray | None = None, law:
     else:
         reference = reference_from_strokes(cfg, stroke_reference)
     return execute(cfg, reference, law=law, realtime=realtime, metadata=metadata, status=status,
-                   duration_s=duration_s, backend_options=backend_options)
+                   duration_s=duration_s, backend_options=backend_options, publish=publish)
 
 
 def _with_raw(original: RigConfig, new: RigConfig) -> RigConfig:

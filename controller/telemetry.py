@@ -1,9 +1,11 @@
 """The loop <-> console channel: a live job's endpoint directory, per-tick row datagrams, status datagrams and the command socket."""
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import select
 import socket
 import stat
 import time
@@ -22,6 +24,7 @@ JOB_FILE, CONSOLE_SOCK, COMMAND_SOCK = "job.json", "console.sock", "command.sock
 ROW_TAG, STATUS_TAG = b"R", b"S"
 COMMANDS = ("stop", "stop_now")
 MAX_COMMANDS_PER_TICK = 4
+RETRY_TICKS = 25  # without a console, look for one every 25 rows (0.25 s at 100 Hz)
 COMMAND_BYTES = 512  # a command datagram is a small JSON object; a longer one is not a command
 STOP_NOW_CAUSE = "operator: stop now ({source})"
 STOP_CAUSE = "operator: stop ({source})"
@@ -106,7 +109,12 @@ def _dgram_socket() -> socket.socket:
 # --- job side ------------------------------------------------------------------------------------
 
 class TelemetryTap:
-    """Sends rows (b"R" + float64 LE) and status (b"S" + JSON) to console.sock; never waits, counts what it drops."""
+    """Sends rows (b"R" + float64 LE) and status (b"S" + JSON) to console.sock; never waits, counts what it drops.
+
+    The socket is connected to console.sock while a console is bound there, so a tick costs one send();
+    without a console a row is counted as dropped without a system call, and the connect is retried
+    every RETRY_TICKS rows (a raised ENOENT costs tens of microseconds with cold caches).
+    """
 
     def __init__(self, directory: Path, n_columns: int = len(TICK_COLUMNS)):
         self.target = str(directory / CONSOLE_SOCK)
@@ -114,25 +122,54 @@ class TelemetryTap:
         self.buffer = bytearray(1 + 8 * n_columns)  # one preallocated datagram: the tag, then the row
         self.buffer[0:1] = ROW_TAG
         self.row_view = np.frombuffer(self.buffer, dtype="<f8", offset=1, count=n_columns)
+        self.connected = False
+        self.until_retry = 1
         self.sent_rows = 0
         self.dropped_rows = 0
         self.dropped_status = 0
 
     def send_row(self, row: np.ndarray) -> None:
         """One tick's row: copied into the preallocated datagram and sent without blocking."""
+        if not self.connected and not self._retry():
+            self.dropped_rows += 1
+            return
         self.row_view[:] = row
         try:
-            self.sock.sendto(self.buffer, socket.MSG_DONTWAIT, self.target)
+            self.sock.send(self.buffer, socket.MSG_DONTWAIT)
             self.sent_rows += 1
-        except OSError:  # no console (ENOENT, ECONNREFUSED) or a full queue (EAGAIN, ENOBUFS)
+        except OSError as exc:  # a full queue (EAGAIN, ENOBUFS), or the console went away (ECONNREFUSED)
             self.dropped_rows += 1
+            self._lost(exc)
+
+    def _retry(self) -> bool:
+        self.until_retry -= 1
+        if self.until_retry > 0:
+            return False
+        self.until_retry = RETRY_TICKS
+        return self.connect()
+
+    def connect(self) -> bool:
+        try:
+            self.sock.connect(self.target)
+            self.connected = True
+        except OSError:
+            self.connected = False
+        return self.connected
+
+    def _lost(self, exc: OSError) -> None:
+        if exc.errno not in (errno.EAGAIN, errno.ENOBUFS):
+            self.connected = False
 
     def send_status(self, payload: dict) -> bool:
-        try:
-            self.sock.sendto(STATUS_TAG + json.dumps(payload).encode(), socket.MSG_DONTWAIT, self.target)
-            return True
-        except OSError:
+        if not self.connected and not self.connect():
             self.dropped_status += 1
+            return False
+        try:
+            self.sock.send(STATUS_TAG + json.dumps(payload).encode(), socket.MSG_DONTWAIT)
+            return True
+        except OSError as exc:
+            self.dropped_status += 1
+            self._lost(exc)
             return False
 
     def close(self) -> None:
@@ -147,12 +184,16 @@ class CommandInbox:
         self.path.unlink(missing_ok=True)  # a previous job's (its job.json said it is dead, or it had none)
         self.sock = _dgram_socket()
         self.sock.bind(str(self.path))
+        self.poller = select.poll()  # an empty queue answers without raising (cheaper than EAGAIN, once per tick)
+        self.poller.register(self.sock.fileno(), select.POLLIN)
         self.buffer = bytearray(COMMAND_BYTES)
         self.unknown = 0
         self.received: list[dict] = []
 
     def poll(self) -> str | None:
         """The most urgent command waiting ("stop_now" over "stop"), or None; reads at most a few datagrams."""
+        if not self.poller.poll(0):
+            return None
         found = None
         for _ in range(MAX_COMMANDS_PER_TICK):
             try:
@@ -199,7 +240,7 @@ class JobEndpoint:
         self.tap = tap
         self.inbox = inbox
         self.transitions_sent = 0
-        self.faults_sent = 0
+        self.last_fields: dict = {}
 
     @classmethod
     def open(cls, config_path, dt_s: float, boards: list) -> JobEndpoint | None:
@@ -234,9 +275,21 @@ class JobEndpoint:
                 "faults": [f.as_dict() for f in sup.faults]}
 
     def publish_status(self, core, fields: dict) -> dict:
+        """An S datagram with fresh stats fields (once a second, and at the end of the run)."""
+        self.last_fields = fields
         payload = self.status(core, fields)
         self.tap.send_status(payload)
         return payload
+
+    def publish_transition(self, core, tick: int) -> None:
+        """An S datagram at a state transition, at once: the last second's stats (no percentiles in this tick)."""
+        self.tap.send_status(self.status(core, {**self.last_fields, "tick": tick, "state": core.state.name}))
+
+    def counters(self) -> dict:
+        """For the run summary: rows sent and dropped, status datagrams dropped, commands taken and unknown."""
+        return {"sent_rows": self.tap.sent_rows, "dropped_rows": self.tap.dropped_rows,
+                "dropped_status": self.tap.dropped_status, "commands": [m.get("command") for m in self.inbox.received],
+                "unknown_commands": self.inbox.unknown, "directory": str(self.directory)}
 
     def cause(self, command: str) -> str:
         """The supervisor's cause text for a command just polled."""

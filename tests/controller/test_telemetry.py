@@ -78,22 +78,38 @@ def test_a_stale_job_json_means_no_job_and_a_live_one_keeps_a_second_job_off(run
 
 def test_rows_arrive_bit_exact_and_undelivered_rows_are_counted(runtime, config_file):
     endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
+    tap = endpoint.tap
     row = np.arange(len(TICK_COLUMNS), dtype=float) * 0.1
-    endpoint.tap.send_row(row)  # nobody bound console.sock yet
-    assert endpoint.tap.dropped_rows == 1 and endpoint.tap.sent_rows == 0
+    tap.send_row(row)  # nobody bound console.sock yet
+    assert tap.dropped_rows == 1 and tap.sent_rows == 0 and not tap.connected
     link = tm.ConsoleLink(config_file)
     link.bind()
     try:
+        for _ in range(tm.RETRY_TICKS):  # the tap looks for a console again within RETRY_TICKS rows
+            tap.send_row(row)
+        assert tap.connected and tap.sent_rows == 1 and tap.dropped_rows == tm.RETRY_TICKS
+        link.receive()
         for k in range(5):
             row[0] = k
-            endpoint.tap.send_row(row)
-        endpoint.tap.send_status({"tick": 4, "state": "RUNNING"})
+            tap.send_row(row)
+        tap.send_status({"tick": 4, "state": "RUNNING"})
         items = link.receive()
         assert [kind for kind, _ in items] == ["R"] * 5 + ["S"]  # in the order sent
         rows = [payload for kind, payload in items if kind == "R"]
         assert np.array_equal(rows[-1], row) and [r[0] for r in rows] == [0, 1, 2, 3, 4]
         assert items[-1][1] == {"tick": 4, "state": "RUNNING"}
         assert link.receive() == []  # never blocks
+        for _ in range(20):  # nobody reads: the kernel's queue fills, the rest are dropped, none waited for
+            tap.send_row(row)
+        assert tap.dropped_rows > tm.RETRY_TICKS and tap.connected
+        link.close()  # the console goes away, another one comes
+        tap.send_row(row)
+        assert not tap.connected
+        link = tm.ConsoleLink(config_file)
+        link.bind()
+        for _ in range(tm.RETRY_TICKS):
+            tap.send_row(row)
+        assert tap.connected and [kind for kind, _ in link.receive()] == ["R"]
     finally:
         link.close()
         endpoint.close()
