@@ -153,3 +153,18 @@ def start_console_process(config_path: Path, *extra: str) -> tuple[subprocess.Po
         process.kill()
         raise AssertionError(f"first line {first!r}; stderr: {process.stderr.read()}")
     return process, match.group(1)
+
+
+def stop_console_process(process: subprocess.Popen, base: str) -> None:
+    """End the console and, should a test have failed mid-run, the job it started (its own session: not ended with it)."""
+    try:
+        runner = http(base + "/api/status")[1].get("runner") or {}
+    except OSError:
+        runner = {}
+    process.terminate()
+    process.wait(timeout=10)
+    if runner.get("running"):
+        try:
+            os.kill(runner["pid"], 9)
+        except ProcessLookupError:
+            pass

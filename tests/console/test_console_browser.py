@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from console_helpers import REPO, TOKEN, http, sim_config, start_console_process, wait_for  # noqa: E402
+from console_helpers import REPO, TOKEN, http, sim_config, start_console_process, stop_console_process, wait_for  # noqa: E402
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 SCREENSHOT = REPO / "test-output" / "console.png"
@@ -57,7 +57,7 @@ def test_console_page_drives_a_sim_job(tmp_path):
         assert "Confirm" in _text(driver, "btn-start") and console.poll() is None
         assert http(base + "/api/status")[1]["runner"] is None  # nothing started by the first click
         driver.find_element("id", "btn-start").click()
-        wait_for(lambda: _text(driver, "state-name") == "RUNNING", 30, "RUNNING on the page (a sim job starting)", 0.2)
+        wait_for(lambda: _text(driver, "state-name") == "RUNNING", 120, "RUNNING on the page (a sim job starting; the first on a machine compiles the sim kernel)", 0.2)
 
         def strokes():
             return [_attr(driver, f"ro-cyl-{i}", "data-pos") for i in range(1, 7)]
@@ -106,8 +106,7 @@ def test_console_page_drives_a_sim_job(tmp_path):
         assert not errors, json.dumps(errors, indent=1)
     finally:
         driver.quit()
-        console.terminate()
-        console.wait(timeout=10)
+        stop_console_process(console, base)
         shutil.rmtree(profile, ignore_errors=True)
 
 
@@ -136,7 +135,7 @@ def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
         wait_for(lambda: _text(driver, "state-name") == "NO JOB", 10, "the page to say NO JOB")
         bearer = {"Authorization": f"Bearer {TOKEN}"}
         assert http(base + "/api/start", "POST", bearer, {"confirm": "start"})[0] == 202  # as a script would
-        wait_for(lambda: _text(driver, "state-name") == "RUNNING", 30, "RUNNING on the page", 0.2)
+        wait_for(lambda: _text(driver, "state-name") == "RUNNING", 120, "RUNNING on the page", 0.2)
         driver.find_element("id", "trig-fault").click()  # arm: the scope freezes on the fault
         time.sleep(1.0)
         streamed = [m for m in _plotjuggler_messages(receiver) if m.get("state_name") == "RUNNING"]
@@ -154,6 +153,5 @@ def test_stop_now_from_the_page_ends_in_fault_and_triggers_the_scope(tmp_path):
     finally:
         receiver.close()
         driver.quit()
-        console.terminate()
-        console.wait(timeout=10)
+        stop_console_process(console, base)
         shutil.rmtree(profile, ignore_errors=True)
