@@ -68,7 +68,7 @@ def bit_names(table: dict, value: float) -> list[str]:
     """The names of the bits set in a bits column's value, lowest bit first; unknown bits as 'bit N'."""
     number = int(value)
     names = []
-    for bit in range(max(number.bit_length(), 0)):
+    for bit in range(number.bit_length()):
         if number >> bit & 1:
             names.append(table["values"].get(str(1 << bit), f"bit {bit}"))
     return names
