@@ -295,3 +295,25 @@ def test_batch_forward_kinematics_matches_the_one_pose_solver():
     for k in (0, 13, 49):
         assert np.allclose(solved[k], forward(geom, lengths[k]).pose, atol=1e-8)
         assert np.allclose(solved[k], poses[k], atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["sim-demo", "hil-serial", "hil-can", "identify-tsp"])
+def test_every_committed_log_exports_to_all_four_formats(name, tmp_path, capsys):
+    """The sim, HIL serial and HIL CAN runs (and the identification run) in one export call, read back."""
+    import polars as pl
+    import scipy.io
+
+    from runlog.reader import read_log
+
+    source = ROOT / "tests" / "logs" / f"{name}.arrows"
+    log = read_log(source)
+    outs = {fmt: tmp_path / f"out.{fmt}" for fmt in ("csv", "parquet", "mcap", "mat")}
+    assert main(["export", str(source), *[a for fmt, out in outs.items() for a in (f"--{fmt}", str(out))]]) == 0
+    assert capsys.readouterr().out.splitlines() == [f"{fmt}: {out}" for fmt, out in outs.items()]
+    _, messages, _ = read_mcap(outs["mcap"])
+    states = [d["state_name"] for _, d in on(messages, "/state")]
+    assert states == [State(int(s)).name for s in log.column("state")]
+    assert [d["pos_m"][0] for _, d in on(messages, "/strokes")] == log.pos(1).tolist()
+    assert np.array_equal(scipy.io.loadmat(outs["mat"], simplify_cells=True)["commands"]["u_V"][:, 5], log.u(6))
+    assert pl.scan_parquet(outs["parquet"]).select(pl.col("u_6")).collect()["u_6"].to_list() == log.u(6).tolist()
+    assert pl.read_csv(outs["csv"], comment_prefix="#")["state"].to_list() == log.column("state").tolist()
