@@ -101,21 +101,25 @@ class PlatformDrawing:
         return (g.top_joints @ rotation_one(*pose[3:6]).T + d).tolist()
 
     def of_row(self, row: np.ndarray, index: dict) -> dict | None:
-        """The drawing of one row: poses and joints, desired and measured (None where a column is missing)."""
+        """The drawing of one row: poses and joints, desired and measured; a part whose columns are missing or
+        not finite (no reference during the move home) is None, the whole None when neither is there."""
         try:
             desired = np.array([row[index[f"pose_d_{n}"]] for n in POSE_NAMES])
             strokes = np.array([row[index[f"pos_{i}"]] for i in range(1, 7)])
         except KeyError:
             return None
-        if not (np.isfinite(desired).all() and np.isfinite(strokes).all()):
-            return None
-        out = {"pose_desired": desired.tolist(), "top_desired": self.top_joints(desired)}
+        out = {"pose_desired": None, "top_desired": None, "pose_measured": None, "top_measured": None}
+        if np.isfinite(desired).all():
+            out["pose_desired"], out["top_desired"] = desired.tolist(), self.top_joints(desired)
+        if np.isfinite(strokes).all():
+            self._measured(strokes, out)
+        return clean(out) if out["top_desired"] or out["top_measured"] else None
+
+    def _measured(self, strokes: np.ndarray, out: dict) -> None:
         try:
             result = forward(self.geometry, strokes + self.geometry.retracted_length_m, guess=self.guess, tol_m=1e-7)
-            self.guess = result.pose
-            out["pose_measured"] = result.pose.tolist()
-            out["top_measured"] = self.top_joints(result.pose)
         except KinematicsError:
             self.guess = np.zeros(6)
-            out["pose_measured"] = out["top_measured"] = None
-        return clean(out)
+            return
+        self.guess = result.pose
+        out["pose_measured"], out["top_measured"] = result.pose.tolist(), self.top_joints(result.pose)

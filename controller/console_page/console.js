@@ -421,7 +421,7 @@ function drawView(canvas, geo, d, ax, ay) {
   g.lineWidth = 2;
   poly(g, base.map(P), "#57606a", false, "#1c2128");
   if (ay === 2) { g.strokeStyle = "#30363d"; g.beginPath(); g.moveTo(0, cy); g.lineTo(W, cy); g.stroke(); }
-  if (!d) { g.fillStyle = "#8b98a5"; g.font = "12px sans-serif"; g.fillText("waiting for a job", 10, 16); return; }
+  if (!d) { g.fillStyle = "#8b98a5"; g.font = "12px sans-serif"; g.fillText(ui.logMode ? "no pose at this tick" : "waiting for a job", 10, 16); return; }
   if (d.top_desired) poly(g, d.top_desired.map(P), "#8b98a5", true);
   const top = d.top_measured || d.top_desired;
   for (let i = 0; i < 6; i++) {
@@ -550,7 +550,7 @@ function wire() {
   COLORS.forEach((c, i) => { // built as elements: the page's CSP allows no inline style attributes
     const item = document.createElement("span"), swatch = document.createElement("i");
     swatch.style.background = c;
-    item.append(swatch, `cylinder ${i + 1}`);
+    item.append(swatch, `cyl ${i + 1}`);
     $("cyl-legend").append(item);
   });
   window.onresize = () => { ui.dirty = true; };
