@@ -120,17 +120,41 @@ def attached_run(rate_hz: float, seconds: float) -> dict:
     return figures
 
 
-def _row(name: str, detached, attached) -> str:
-    return f"{name:<44}{detached!s:>14}{attached!s:>14}"
+ROUNDS = 3  # detached and attached runs alternate, so a change of the machine's load hits both cases alike
+COMPARED = (("control_us", "p50"), ("control_us", "p99"), ("exchange_us", "p50"), ("exchange_us", "p99"),
+            ("jitter_us", "p50"), ("jitter_us", "p99"))
 
 
-def print_console_comparison(detached: dict, attached: dict) -> None:
-    print(f"{'100 Hz sim job, console':<44}{'detached':>14}{'attached':>14}  goal")
-    for key, label in (("control_us", "control_us"), ("exchange_us", "exchange_us"), ("jitter_us", "wake lateness us")):
-        for p in ("p50", "p99"):
-            print(_row(f"{label} {p}", detached[key][p], attached[key][p]) + ("  p99 <= 300" if (key, p) == ("control_us", "p99") else ""))
-    print(_row("overruns / ticks", f"{detached['overruns']}/{detached['ticks']}", f"{attached['overruns']}/{attached['ticks']}"))
-    print(_row("rows sent / dropped / received", "-", f"{attached['sent_rows']}/{attached['dropped_rows']}/{attached['received_rows']}"))
+def console_comparison(seconds: float, rounds: int = ROUNDS) -> dict:
+    """The 100 Hz sim job detached and attached, alternating, `rounds` times: per figure the median over the
+    rounds and the spread (max - min) of the detached runs, the noise a difference has to stand out of."""
+    runs = {"detached": [], "attached": []}
+    for k in range(rounds):
+        print(f"console comparison, round {k + 1} of {rounds}: {seconds:.0f} s detached, {seconds:.0f} s attached ...", file=sys.stderr)
+        runs["detached"].append(live_run(100, seconds))
+        runs["attached"].append(attached_run(100, seconds))
+    out = {}
+    for case, figures in runs.items():
+        out[case] = {f"{key}_{p}": round(float(np.median([f[key][p] for f in figures])), 1) for key, p in COMPARED}
+        out[case]["overruns"] = sum(f["overruns"] for f in figures)
+        out[case]["ticks"] = sum(f["ticks"] for f in figures)
+    out["detached_spread"] = {f"{key}_{p}": round(float(np.ptp([f[key][p] for f in runs["detached"]])), 1) for key, p in COMPARED}
+    for key in ("sent_rows", "dropped_rows", "received_rows"):
+        out["attached"][key] = sum(f[key] for f in runs["attached"])
+    out["rounds"], out["seconds_per_run"] = rounds, seconds
+    return out
+
+
+def print_console_comparison(c: dict) -> None:
+    print(f"100 Hz sim job, {c['rounds']} x {c['seconds_per_run']:.0f} s each   {'detached':>10}{'attached':>10}{'noise':>10}  goal")
+    for key, p in COMPARED:
+        name = f"{key}_{p}"
+        goal = "  p99 <= 300 (attached)" if name == "control_us_p99" else ""
+        print(f"{name + ' (median of rounds)':<40}{c['detached'][name]:>10}{c['attached'][name]:>10}{c['detached_spread'][name]:>10}{goal}")
+    d, a = c["detached"], c["attached"]
+    print(f"{'overruns / ticks':<40}{d['overruns']}/{d['ticks']:<6}  {a['overruns']}/{a['ticks']}")
+    print(f"{'rows sent / dropped / received':<40}{'-':>10}  {a['sent_rows']}/{a['dropped_rows']}/{a['received_rows']}")
+    print("(noise: max - min of the detached runs; telemetry does not touch exchange_us, so its difference is noise too)")
 
 
 def main() -> None:
@@ -140,8 +164,7 @@ def main() -> None:
     compute = tick_compute()
     print(f"live 100 Hz sim run, {seconds:.0f} s, log writer on ...", file=sys.stderr)
     live100 = live_run(100, seconds)
-    print(f"live 100 Hz sim run, {seconds:.0f} s, console telemetry attached (receiver process) ...", file=sys.stderr)
-    attached = attached_run(100, seconds)
+    console = console_comparison(seconds)
     print("live 1 kHz sim run, 5 s ...", file=sys.stderr)
     live1k = live_run(1000, 5.0)
     print(f"{'figure':<44}{'p50':>9}{'p99':>9}{'max':>9}  goal")
@@ -150,15 +173,12 @@ def main() -> None:
     print(f"{'100 Hz tick incl. sim plant step, us':<44}{live100['tick_compute_us']['p50']:>9}{live100['tick_compute_us']['p99']:>9}{live100['tick_compute_us']['max']:>9}")
     print(f"100 Hz overruns {live100['overruns']} of {live100['ticks']} ticks; 1 kHz overruns {live1k['overruns']} of {live1k['ticks']} ticks")
     print()
-    print_console_comparison(live100, attached)
-    console = {"detached": {k: live100[k] for k in ("control_us", "exchange_us", "jitter_us", "overruns", "ticks")},
-               "attached": {k: attached[k] for k in ("control_us", "exchange_us", "jitter_us", "overruns", "ticks", "sent_rows",
-                                                     "dropped_rows", "received_rows")}}
+    print_console_comparison(console)
     print(json.dumps({"tick_compute_us": compute, "jitter_100hz_us": live100["jitter_us"], "overruns_100hz": live100["overruns"],
                       "ticks_100hz": live100["ticks"], "overruns_1khz": live1k["overruns"], "ticks_1khz": live1k["ticks"],
                       "jitter_1khz_us": live1k["jitter_us"], "compute_goal_met": compute["p99"] <= 300,
                       "jitter_goal_met": live100["jitter_us"]["p99"] <= 1000, "console": console,
-                      "console_control_goal_met": attached["control_us"]["p99"] <= 300}))
+                      "console_control_goal_met": console["attached"]["control_us_p99"] <= 300}))
 
 
 if __name__ == "__main__":
