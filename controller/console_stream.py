@@ -24,9 +24,11 @@ class PlotJugglerStream:
     """
 
     def __init__(self, address: tuple[str, int], max_rate_hz: float = 100.0):
-        self.address = address
+        try:  # resolved once: a name lookup per row would cost more than the row
+            family, _, _, _, self.address = socket.getaddrinfo(*address, type=socket.SOCK_DGRAM)[0]
+        except (socket.gaierror, UnicodeError) as exc:
+            raise UserError(f"--plotjuggler {address[0]}:{address[1]}: cannot resolve {address[0]!r} ({exc})") from None
         self.min_interval_s = 1.0 / max_rate_hz
-        family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         self.last_t = -math.inf

@@ -160,6 +160,11 @@ def test_cli_first_line_and_bad_token(tmp_path, runtime):
 
     config = sim_config(tmp_path)
     assert main(["console", "--config", str(config), "--token", "short"]) == 2
+    with socket.socket() as busy:  # a port another program holds: a usage error naming it, no traceback
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        assert main(["console", "--config", str(config), "--port", str(busy.getsockname()[1])]) == 2
+    assert main(["console", "--config", str(config), "--plotjuggler", "nohost"]) == 2
     process, url = start_console_process(config)
     try:
         code, status = http(url + "/api/status")
