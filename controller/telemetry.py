@@ -100,6 +100,15 @@ def read_job(directory: Path) -> dict | None:
     return job
 
 
+def _plain(value):
+    """json.dumps' fallback for what a backend's link stats may hold: numpy numbers and arrays, anything else as text."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
 def _dgram_socket() -> socket.socket:
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.setblocking(False)
@@ -165,7 +174,7 @@ class TelemetryTap:
             self.dropped_status += 1
             return False
         try:
-            self.sock.send(STATUS_TAG + json.dumps(payload).encode(), socket.MSG_DONTWAIT)
+            self.sock.send(STATUS_TAG + json.dumps(payload, default=_plain).encode(), socket.MSG_DONTWAIT)
             return True
         except OSError as exc:
             self.dropped_status += 1

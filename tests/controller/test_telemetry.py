@@ -194,7 +194,7 @@ def test_stop_now_zeroes_the_valves_in_the_same_tick_through_the_supervisor(runt
     assert statuses[-1]["faults"] == [fault.as_dict()]
 
 
-def _sim_job(config_file, command):
+def _sim_job(config_file, command, write_log=False):
     """A free-running sim job published for config_file; a console thread sends `command` once RUNNING."""
     link = tm.ConsoleLink(config_file)
     link.bind()
@@ -214,7 +214,7 @@ def _sim_job(config_file, command):
     thread.start()
     cfg = load_config(config_file)
     try:
-        result = execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=False, publish=True)
+        result = execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=write_log, publish=True)
     finally:
         thread.join(5)
         link.close()
@@ -229,14 +229,38 @@ def test_sim_job_stop_datagram_ends_safe(runtime, config_file):
     assert not (tm.endpoint_dir(config_file) / tm.JOB_FILE).exists()
 
 
-def test_sim_job_stop_now_ends_in_fault_with_the_operator_cause(runtime, config_file):
-    result = _sim_job(config_file, "stop_now")
+def test_sim_job_stop_now_ends_in_fault_with_the_operator_cause_and_zero_valves_in_that_tick(runtime, config_file):
+    from runlog.reader import read_log
+
+    config_file.write_text(config_file.read_text().replace("[logging]\n", f"[logging]\ndir = '{runtime / 'runs'}'\n"))
+    result = _sim_job(config_file, "stop_now", write_log=True)
     s = result.summary
     assert s["final_state"] == "FAULT" and result.exit_code == 1
-    assert s["faults"][0]["fault"] == "OPERATOR_STOP" and s["faults"][0]["cause"] == "operator: stop now (console)"
+    fault = s["faults"][0]
+    assert fault["fault"] == "OPERATOR_STOP" and fault["cause"] == "operator: stop now (console)"
+    assert s["telemetry"]["commands"] == ["stop_now"]
+    log = read_log(result.log_path)
+    ticks = log.column("tick")
+    u = np.stack([log.column(f"u_{i}") for i in range(1, 7)], axis=1)
+    at = int(np.flatnonzero(ticks == fault["tick"])[0])
+    assert np.any(u[at - 1] != 0) and np.all(u[at] == 0)  # driven until the command, zero in the tick it was read
+    assert ticks[-1] == fault["tick"] and log.column("state")[-1] == State.FAULT
 
 
 def test_offline_runs_do_not_publish(runtime, config_file):
     cfg = load_config(config_file)
     execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=False, duration_s=0.2)
     assert not tm.endpoint_dir(config_file).exists()
+
+
+def test_status_with_numpy_values_from_a_backend_is_still_sent(runtime, config_file):
+    endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
+    link = tm.ConsoleLink.attach(config_file)
+    try:
+        assert endpoint.tap.send_status({"link": {"board1": {"misses": np.int64(3), "rtt_us": np.array([1.5, 2.0])}},
+                                         "last_fault": object()})
+        (kind, status), = link.receive()
+        assert kind == "S" and status["link"]["board1"] == {"misses": 3, "rtt_us": [1.5, 2.0]}
+    finally:
+        link.close()
+        endpoint.close()
