@@ -8,13 +8,13 @@ logged commands, so the prediction does not depend on the controller that produc
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.signal import lfilter, lfilter_zi, ss2tf
 
-from rig.cylinder import segment
+from identification.diagnosis import forms
+from identification.diagnosis.forms.base import Form, Run, linear_step  # noqa: F401 (linear_step: callers import it here)
+from identification.diagnosis.forms.delay import delayed  # noqa: F401 (callers import it from here)
 from rig.effects import EFFECTS
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
@@ -57,9 +57,11 @@ class Candidate:
             (open_side, open_side)]
 
 
-# the registry's candidates (rig.effects), in its order; their 1-DOF forms are the functions below
+# the registry's candidates (rig.effects), in its order; their 1-DOF forms are in forms/<name>.py
 CANDIDATES: dict[str, Candidate] = {name: Candidate(name, **vars(spec.candidate)) for name, spec in EFFECTS.items()}
 EFFECT_NAMES = tuple(CANDIDATES)
+FORMS: dict[str, Form] = forms.forms()
+NOMINAL = Form()
 
 
 @dataclass
@@ -94,60 +96,14 @@ class WindowSet:
         return self.u_applied.shape[0]
 
 
+def form_of(candidate: Candidate | None) -> Form:
+    """The candidate's 1-DOF form (the nominal model for None)."""
+    return FORMS[candidate.name] if candidate is not None else NOMINAL
+
+
 def effective_input(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.ndarray:
     """Tick-averaged command that reaches the flow equation, (C, Ntot), after input-side effects."""
-    u = ws.u_applied
-    name = candidate.name if candidate else None
-    if name == "deadband":
-        we, wr = theta[:, N_NOM:N_NOM + 1], theta[:, N_NOM + 1:N_NOM + 2]
-        return np.where(u > we, u - we, np.where(u < -wr, u + wr, 0.0))
-    if name == "saturation":
-        return np.clip(u, -theta[:, N_NOM + 1:N_NOM + 2], theta[:, N_NOM:N_NOM + 1])
-    if name == "delay":
-        return delayed(u, theta[:, N_NOM] / ws.dt, ws.segment_start)
-    if name == "valve_dynamics":
-        return spool(u, theta[:, N_NOM], theta[:, N_NOM + 1], ws.dt, ws.segment_start)
-    return u
-
-
-def delayed(u: np.ndarray, delay_ticks: np.ndarray, segment_start: np.ndarray) -> np.ndarray:
-    """Tick average of u(t - T) for a zero-order-held u: interpolation between the two ticks it spans."""
-    whole = np.floor(delay_ticks).astype(int)[:, None]
-    frac = (delay_ticks - np.floor(delay_ticks))[:, None]
-    k = np.arange(u.shape[1])[None, :]
-    i0 = np.maximum(k - whole, segment_start[None, :])
-    i1 = np.maximum(k - whole - 1, segment_start[None, :])
-    return (1 - frac) * np.take_along_axis(u, i0, 1) + frac * np.take_along_axis(u, i1, 1)
-
-
-def delayed_average(u: np.ndarray, delay_ticks: np.ndarray, lo: float, hi: float, segment_start: np.ndarray) -> np.ndarray:
-    """Average of the delayed staircase u(t - T) over [k + lo, k + hi) of every tick k (fractions of a tick)."""
-    k = np.arange(u.shape[1])[None, :]
-    integral = np.concatenate([np.zeros((u.shape[0], 1)), np.cumsum(u, axis=1)], axis=1)
-
-    def at(t):
-        j = np.clip(np.floor(t).astype(int), segment_start[None, :], u.shape[1] - 1)
-        return np.take_along_axis(integral, j, 1) + np.take_along_axis(u, j, 1) * (t - j)
-
-    shift = delay_ticks[:, None]
-    return (at(k + hi - shift) - at(k + lo - shift)) / (hi - lo)
-
-
-def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
-    """Tick average of a second-order spool driven by a zero-order-held u (at rest on u[0] at each log start)."""
-    out = np.empty_like(u)
-    starts = np.flatnonzero(np.r_[True, segment_start[1:] != segment_start[:-1]])
-    ends = np.r_[starts[1:], u.shape[1]]
-    for c in range(u.shape[0]):
-        system = np.zeros((4, 4))  # states: spool, spool rate, integral of spool; input column last
-        system[0, 1], system[1, 0], system[1, 1], system[1, 3], system[2, 0] = 1.0, -wn[c] ** 2, -2 * zeta[c] * wn[c], wn[c] ** 2, 1.0
-        step = expm(system * dt)
-        b, a = ss2tf(step[:2, :2], step[:2, 3:4], step[2:3, :2] / dt, step[2:3, 3:4] / dt)
-        b, a = b[0], a
-        for lo, hi in zip(starts, ends):
-            seg = u[c, lo:hi]
-            out[c, lo:hi] = lfilter(b, a, seg, zi=lfilter_zi(b, a) * seg[0])[0]
-    return out
+    return form_of(candidate).command(ws, theta[:, N_NOM:], ws.u_applied)
 
 
 def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play_offset: bool = False) -> np.ndarray:
@@ -155,38 +111,23 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
 
     ws.direction_rule picks the parameter set: 'motion' (sign of l' beyond DIRECTION_SPEED, else of the
     spool) or 'spool' (sign of the effective command); the diagnosis keeps whichever fits the data better.
-    With play_offset (backlash only) the rod's offset from the sensor and its speed at the windows' ends instead.
+    The candidate's form (forms/<name>.py) changes the points where its effect acts: the command, the
+    command within a tick, a bias, the start state, the step, the reading. With play_offset (a sensor
+    form's burn-in) the rod's offset from the reading and its speed at the windows' ends instead.
     """
     rule = ws.direction_rule
-    u_eff = effective_input(ws, theta, candidate)[:, ws.index]  # (C, M, H)
-    if candidate is not None and candidate.name == "delay":  # the delayed staircase steps inside a tick
-        u_parts = [delayed_average(ws.u_applied, theta[:, N_NOM] / ws.dt, s / SUBSTEPS, (s + 1) / SUBSTEPS,
-                                   ws.segment_start)[:, ws.index] for s in range(SUBSTEPS)]
+    form = form_of(candidate)
+    params = theta[:, N_NOM:]
+    u_eff = form.command(ws, params, ws.u_applied)[:, ws.index]  # (C, M, H)
+    u_parts = form.substep_commands(ws, params, SUBSTEPS)
     ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
-    name = candidate.name if candidate else None
-    extra = theta[:, N_NOM][:, None] if candidate is not None else None
     null_gain = 0.5 * (ae + ar)
     null0, null_slope = null_gain * theta[:, 4][:, None], null_gain * theta[:, 5][:, None]
     pull = -theta[:, 6][:, None, None] * ws.pull[:, ws.index]
     ds = ws.dt / SUBSTEPS
-    decay_e, decay_r = np.exp(-be * ds), np.exp(-br * ds)
-    x, v = ws.x0.copy(), ws.v0.copy()
-    extra_bias = extra if name == "load_bias" else 0.0
-    coulomb = extra if name == "friction" else None
-    breakaway = extra * theta[:, N_NOM + 1][:, None] if name == "friction" else None
-    tau_p = extra if name == "compressibility" else None
-    width = extra if name == "backlash" else None
-    if width is not None:
-        # where the rod sits in the play: at the side the sensor is about to move to (the start state already
-        # looks 4 ticks ahead), else where the last clear motion left it
-        shown = x.copy()
-        offset, v = play_start(ws, theta, candidate, width, v)
-        x = x + offset
-    if tau_p is not None:
-        share = theta[:, N_NOM + 1]
-        # l'' = w - (1 - s) b l' + pull: the oil's force state read off the measured acceleration
-        w = ws.a0 - pull[:, :, 0] + (1 - share[:, None]) * np.where(ws.v0 >= 0, be, br) * ws.v0
-        coef_e, coef_r = (lag_coefficients(b[:, 0], share, tau_p[:, 0], ds) for b in (be, br))
+    run = Run(ws, theta, params, be, br, np.exp(-be * ds), np.exp(-br * ds), ds, pull, candidate, simulate)
+    extra_bias = form.bias(params)
+    x, v, state = form.start(run, ws.x0.copy(), ws.v0.copy())
     out = np.empty(ws.x0.shape + (ws.horizon,))
     for h in range(ws.horizon):
         ue = u_eff[:, :, h]
@@ -194,7 +135,7 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
         gain_other = np.where(ue >= 0, ar, ae) * ue
         bias = extra_bias + pull[:, :, h]
         for part in range(SUBSTEPS):
-            if candidate is not None and candidate.name == "delay":
+            if u_parts is not None:
                 ue = u_parts[part][:, :, h]
                 gain, gain_other = np.where(ue >= 0, ae, ar) * ue, np.where(ue >= 0, ar, ae) * ue
             if rule == "spool":
@@ -204,75 +145,8 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
                 drive = (np.where(expanding == (ue >= 0), gain, gain_other) + bias + null0
                          + null_slope * (x - MID_STROKE_M))
             b = np.where(expanding, be, br)
-            if tau_p is not None:  # the oil lags the valve's force; the platform's pull acts at once
-                phi = [np.where(expanding, ce, cr) for ce, cr in zip(coef_e, coef_r)]
-                direct = pull[:, :, h]
-                lagged = drive - direct
-                x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * lagged + phi[12] * direct,
-                           phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
-                           phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
-                continue
-            decay = np.where(expanding, decay_e, decay_r)
-            if coulomb is not None:
-                x, v = friction_step(x, v, drive, b, decay, ds, coulomb, breakaway)
-            else:
-                x, v = linear_step(x, v, drive, b, decay, ds)
-        if width is not None:
-            shown = np.clip(shown, x - 0.5 * width, x + 0.5 * width)
-            out[:, :, h] = shown
-        else:
-            out[:, :, h] = x
+            x, v = form.step(run, state, x, v, drive, b, expanding, h)
+        out[:, :, h] = form.reading(run, state, x)
     if play_offset:
-        return x - shown, v
+        return form.offset(run, state, x), v
     return out
-
-
-def play_start(ws: WindowSet, theta: np.ndarray, candidate: Candidate, width: np.ndarray,
-               v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rod minus sensor and rod speed at each window start, (C, M) each: from the burn-in where the log has it.
-
-    When the sensor is about to move (the start state already looks 4 ticks ahead) the rod sits at that side.
-    Otherwise the rod may wander inside the play (a hold): the burn-in follows it with the model from the
-    measured state BURN_IN_TICKS earlier; the play bounds its drift (without one, where the last clear motion left it).
-    """
-    ahead = ws.y[:, :, 3] - ws.x0
-    moving = np.abs(ahead) > 1e-4
-    guess = 0.5 * width * np.where(moving, np.sign(ahead), ws.last_direction[:, ws.index[:, 0]])
-    if ws.burn_index is None:
-        return guess, v
-    burn = replace(ws, index=ws.burn_index, horizon=ws.burn_index.shape[1], x0=ws.burn_x0, v0=ws.burn_v0,
-                   y=ws.burn_ahead, burn_index=None)
-    followed, rod_speed = simulate(burn, theta, candidate, play_offset=True)
-    use = ws.burn_ok[None, :] & ~moving  # a still sensor says nothing of the rod's speed either
-    return (np.where(use, np.clip(followed, -0.5 * width, 0.5 * width), guess), np.where(use, rod_speed, v))
-
-
-def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
-    """Exact step of x' = v, v' = w - (1 - s) b v + p, tau w' = drive - s b v - w (p: the platform's pull).
-
-    15 coefficients, (C, 1) each: 9 of the state transition, 3 of the drive, 3 of p.
-    """
-    out = np.empty((15, len(b)))
-    for c, (bc, sc, tc) in enumerate(zip(b, share, tau)):
-        system = np.zeros((5, 5))
-        system[0, 1], system[1, 1], system[1, 2], system[1, 4] = 1.0, -(1 - sc) * bc, 1.0, 1.0
-        system[2, 1], system[2, 2], system[2, 3] = -sc * bc / tc, -1.0 / tc, 1.0 / tc
-        step = expm(system * ds)
-        out[:9, c], out[9:12, c], out[12:, c] = step[:3, :3].ravel(), step[:3, 3], step[:3, 4]
-    return [row[:, None] for row in out]
-
-
-def linear_step(x, v, drive, b, decay, ds):
-    """Exact step of l'' = drive - b l' over ds with constant drive (decay = exp(-b ds)): rig.cylinder's segment."""
-    v_new, moved = segment(v, drive, b, decay, ds)
-    return x + moved, v_new
-
-
-def friction_step(x, v, drive, b, decay, ds, coulomb, breakaway):
-    """Coulomb friction step: stick while the drive cannot break away, stop where velocity crosses zero."""
-    moving = np.abs(v) > 1e-9
-    direction = np.where(moving, np.sign(v), np.sign(drive))
-    stuck = ~moving & (np.abs(drive) <= breakaway)
-    x_new, v_new = linear_step(x, v, drive - coulomb * direction, b, decay, ds)
-    stopped = stuck | (moving & (v_new * direction < 0) & (np.abs(drive) <= breakaway))
-    return np.where(stuck, x, x_new), np.where(stopped, 0.0, v_new)

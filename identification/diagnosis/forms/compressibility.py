@@ -1,0 +1,46 @@
+"""compressibility's candidate form: tau w' + w = a u - s b l', l'' = w - (1 - s) b l' (the oil lags the valve force)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from identification.diagnosis.forms.base import Form
+
+
+def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
+    """Exact step of x' = v, v' = w - (1 - s) b v + p, tau w' = drive - s b v - w (p: the platform's pull).
+
+    15 coefficients, (C, 1) each: 9 of the state transition, 3 of the drive, 3 of p.
+    """
+    out = np.empty((15, len(b)))
+    for c, (bc, sc, tc) in enumerate(zip(b, share, tau)):
+        system = np.zeros((5, 5))
+        system[0, 1], system[1, 1], system[1, 2], system[1, 4] = 1.0, -(1 - sc) * bc, 1.0, 1.0
+        system[2, 1], system[2, 2], system[2, 3] = -sc * bc / tc, -1.0 / tc, 1.0 / tc
+        step = expm(system * ds)
+        out[:9, c], out[9:12, c], out[12:, c] = step[:3, :3].ravel(), step[:3, 3], step[:3, 4]
+    return [row[:, None] for row in out]
+
+
+class Compressibility(Form):
+    def start(self, run, x, v):
+        """The oil's force state w read off the measured acceleration: l'' = w - (1 - s) b l' + pull."""
+        ws, tau, share = run.ws, run.params[:, 0], run.params[:, 1]
+        be, br = run.b_expansion, run.b_retraction
+        w = ws.a0 - run.pull[:, :, 0] + (1 - share[:, None]) * np.where(ws.v0 >= 0, be, br) * ws.v0
+        coef_e, coef_r = (lag_coefficients(b[:, 0], share, tau, run.ds) for b in (be, br))
+        return x, v, {"w": w, "expansion": coef_e, "retraction": coef_r}
+
+    def step(self, run, state, x, v, drive, b, expanding, h):
+        """The oil lags the valve's force; the platform's pull acts at once."""
+        phi = [np.where(expanding, ce, cr) for ce, cr in zip(state["expansion"], state["retraction"])]
+        direct = run.pull[:, :, h]
+        lagged = drive - direct
+        w = state["w"]
+        x, v, state["w"] = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * lagged + phi[12] * direct,
+                            phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
+                            phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
+        return x, v
+
+
+FORM = Compressibility()
