@@ -264,10 +264,11 @@ def derived_effect_lists() -> dict[str, tuple[str, ...]]:
     import importlib
 
     from controller.scenarios import EFFECTS as SCENARIO_EFFECTS
-    from identification.diagnosis.model import CANDIDATES
+    from identification.diagnosis.model import CANDIDATES, FORMS
     from rig.cfg_sim import EffectsSection
     from rig.effects import EFFECTS
     from sim_backend import effects as sim_effects
+    from sim_backend.effects import hooks
     from sim_backend.params import ROW
 
     def present(names, check):
@@ -278,6 +279,8 @@ def derived_effect_lists() -> dict[str, tuple[str, ...]]:
         "sim physics modules": present(EFFECTS, lambda n: importlib.util.find_spec(f"{sim_effects.__name__}.{n}") is not None),
         "plant parameter rows": present(EFFECTS, lambda n: all(r in ROW for r in EFFECTS[n].rows)),
         "diagnosis candidates": tuple(CANDIDATES),
+        "diagnosis forms": tuple(FORMS),
+        "sim hooks": tuple(n for n in EFFECTS if any(n in names for names in hooks.PLUGGED.values())),
         "scenario samplers": SCENARIO_EFFECTS,
         "sim_backend.effects.NAMES": tuple(sim_effects.NAMES),
     }
@@ -316,3 +319,127 @@ def test_each_descriptor_fills_its_rows_and_its_patch_and_sampler_are_valid_conf
         table = patch_dict(name, [2], fitted)["sim"]["effects"][name]
         assert set(table) - {"cylinders"} <= set(spec.config.model_fields), name
         parse_config("", "patch", overrides={"sim": {"effects": {name: table}}})
+
+
+def test_every_effect_has_one_hook_implementation_and_one_form_acting_at_the_same_point():
+    from identification.diagnosis.forms import base, module as form_module
+    from rig.effects import EFFECTS, HOOKS
+    from sim_backend.effects import hooks, module
+
+    every_piece = {piece.function for piece in hooks.PIECES.values()}
+    for name, spec in EFFECTS.items():
+        assert spec.hook in HOOKS and spec.hook in base.POINTS, name
+        implemented = {f for f in every_piece if callable(getattr(module(name), f, None))}
+        assert implemented == set(hooks.pieces_of(spec.hook)), name  # all of its hook's pieces, none of another's
+        form = form_module(name).FORM
+        assert isinstance(form, base.Form), name
+        assert base.overridden(form) and base.overridden(form) <= base.POINTS[spec.hook], (name, base.overridden(form))
+    assert set(HOOKS) == set(base.POINTS) == {piece.hook for piece in hooks.PIECES.values()}
+    assert hooks.PLUGGED == {h: tuple(n for n, s in EFFECTS.items() if s.hook == h) for h in HOOKS}
+
+
+def test_hooks_compose_in_registry_order_and_do_nothing_without_an_effect():
+    from sim_backend import kernel as K
+    from sim_backend.effects import deadband, hooks, load_bias
+
+    assert hooks.PLUGGED["spool_opening"] == ("deadband", "saturation")
+    cp = np.zeros((K.NPARAM, 6))
+    cp[K.DB_ON, 0], cp[K.DB_POS, 0], cp[K.DB_NEG, 0] = 1.0, 0.5, 0.5
+    cp[K.SAT_ON, 0], cp[K.SAT_E, 0], cp[K.SAT_R, 0] = 1.0, 1.0, 1.0
+    assert K.effective_spool(3.0, cp, 0) == 1.0  # dead-band first (3 - 0.5), then the limit
+    assert K.effective_spool(1.2, cp, 0) == pytest.approx(0.7)  # inside the limit once the band is taken off
+    assert hooks.compose("leg_force", ("load_bias",)) is load_bias.force
+    assert hooks.compose("spool_opening", ("deadband",)) is deadband.effective
+    nothing = {k: hooks.compose(k, ()) for k in hooks.PIECES}
+    assert nothing["spool_opening"](0.3, cp, 0) == 0.3 and nothing["leg_force"](0.1, cp, 0) == 0.0
+    assert nothing["sensor_position"](0.1, 0.2, cp, 0) == 0.2 and not nothing["chamber_on"](cp, 0)
+    assert nothing["spool_rates"](0.1, 0.2, 0.4, cp, 0) == (0.4, 0.0, 0.0)
+    with pytest.raises(ValueError, match="hook 'stick_slip' holds one effect"):
+        hooks.compose("stick_or_slip", ("friction", "friction"))
+
+
+THROWAWAY_SIM = '''"""push: a constant extra force on the rod, N (the throwaway effect of test_sim_effects)."""
+from sim_backend.jit import njit
+from sim_backend.params import ROW
+
+PU_F = ROW["PU_F"]
+
+
+@njit
+def force(v, cp, i):
+    return cp[PU_F, i]
+'''
+
+THROWAWAY_FORM = '''"""push's candidate form: a constant extra acceleration."""
+from identification.diagnosis.forms.base import Form
+
+
+class Push(Form):
+    def bias(self, params):
+        return params[:, 0][:, None]
+
+
+FORM = Push()
+'''
+
+# Run in a fresh interpreter: the descriptor is added to the registry before anything derives from it, and
+# the effect's two files sit in a scratch directory on the packages' paths. No other file is touched.
+THROWAWAY_RUN = '''
+import json, sys
+import numpy as np
+from pydantic import Field
+import rig.effects as E
+
+class PushEffect(E.Effect):
+    """A constant push on the rod."""
+    force_n: E.AnyPC = Field(0.0, description="push, N")
+
+E.EFFECTS["push"] = E.EffectSpec(
+    "push", PushEffect, {"force_n": "PU_F"}, None, (),
+    E.CandidateSpec(("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, 1.0),), "l'' = a u - b l' + g"),
+    (E.PatchKey("force_n", 0, "times_mass"),), lambda rng: {"force_n": 100.0}, hook="leg_force")
+E.NAMES = tuple(E.EFFECTS)
+import identification.diagnosis.forms, sim_backend.effects
+sim_backend.effects.__path__.append(sys.argv[1] + "/sim")
+identification.diagnosis.forms.__path__.append(sys.argv[1] + "/forms")
+
+from identification.diagnosis.model import CANDIDATES, FORMS
+from rig.cfg_sim import EffectsSection
+from rig.config import RigConfig
+from sim_backend.effects import hooks
+from sim_backend.plant import Plant
+
+def run(effects, like):
+    plant = Plant(RigConfig.model_validate({"sim": {"effects": effects}}))
+    for name in ("y", "direction", "slip_sign", "stuck", "sensor", "u"):
+        setattr(plant, name, getattr(like, name).copy())
+    for k in range(50):
+        plant.set_valve_volts(0.3 * np.sin(0.2 * k + np.arange(6)))
+        plant.advance(0.01)
+    return plant.y
+
+start = Plant(RigConfig())
+pushed = run({"push": {"cylinders": [2], "force_n": 150.0}}, start)
+biased = run({"load_bias": {"cylinders": [2], "force_n": 150.0}}, start)
+print(json.dumps({"schema": list(EffectsSection.model_fields), "candidates": list(CANDIDATES), "forms": list(FORMS),
+                  "leg_force": list(hooks.PLUGGED["leg_force"]), "as_load_bias": bool(np.array_equal(pushed, biased)),
+                  "moved": float(np.max(np.abs(pushed - run({}, start))))}))
+'''
+
+
+def test_a_throwaway_effect_needs_only_its_descriptor_and_its_files(tmp_path):
+    """A constant extra leg force: a descriptor plus a sim file and a form file act like load_bias, bit for bit."""
+    import json
+    import subprocess
+    import sys
+
+    for folder, text in (("sim", THROWAWAY_SIM), ("forms", THROWAWAY_FORM)):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "push.py").write_text(text)
+    done = subprocess.run([sys.executable, "-c", THROWAWAY_RUN, str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    for place in ("schema", "candidates", "forms"):
+        assert out[place][-1] == "push", place
+    assert out["leg_force"] == ["load_bias", "push"]
+    assert out["as_load_bias"] and out["moved"] > 1e-5
