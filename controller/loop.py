@@ -116,14 +116,17 @@ def stats_fields(core: ControlCore, stats: LoopStats, clock, link: dict) -> dict
 
 
 def short_stats(fields: dict) -> str:
-    """loop.stats in one short line for a terminal: counters, state, the p99s and the link misses summed."""
+    """loop.stats in one short line for a terminal: counters, state, lateness and tick p99, link misses and CRC errors summed.
+
+    The exchange/control split and the per-board counters are in the JSON format, the summary and the console.
+    """
     def p99(name):
         return fields.get(name, {}).get("p99", 0.0)
-    misses = sum(int(v.get("misses", 0)) for v in (fields.get("link") or {}).values() if isinstance(v, dict))
-    crc = sum(int(v.get("crc_errors", 0)) for v in (fields.get("link") or {}).values() if isinstance(v, dict))
+    boards = [v for v in (fields.get("link") or {}).values() if isinstance(v, dict)]
+    misses = sum(int(v.get("misses", 0)) for v in boards)
+    crc = sum(int(v.get("crc_errors", 0)) for v in boards)
     return (f"ticks={fields.get('ticks')} overruns={fields.get('overruns')} state={fields.get('state')} "
-            f"p99_us late={p99('wake_lateness_us'):.0f} exchange={p99('exchange_us'):.0f} control={p99('control_us'):.0f} "
-            f"misses={misses} crc={crc}")
+            f"late_p99={p99('wake_lateness_us'):.0f}us compute_p99={p99('compute_us'):.0f}us misses={misses} crc={crc}")
 
 
 def _take_commands(core: ControlCore, tick: int, stop_requested, endpoint, stop_sent: bool) -> bool:

@@ -84,7 +84,7 @@ def test_loop_stats_is_one_short_line_in_console_format_and_whole_in_json(monkey
         if log_format == "console":
             line = lines[0]
             assert len(line) < 160, line
-            for part in ("ticks=1235", "overruns=0", "state=RUNNING", "late=217", "control=217", "misses=6"):
+            for part in ("ticks=1235", "overruns=0", "state=RUNNING", "late_p99=217us", "compute_p99=217us", "misses=6", "crc=3"):
                 assert part in line, (part, line)
         else:
             event = json.loads(lines[0])
@@ -151,7 +151,7 @@ def test_on_a_pty_the_status_line_and_the_log_events_keep_apart(tmp_path):
     shown = [line for line in _visible_lines(text) if line.strip()]
     stats = [line for line in shown if "loop.stats" in line]
     assert stats and all(len(line) < 160 for line in stats), stats
-    glued = [line for line in shown if re.search(r"\d{4}-\d\d-\d\d", line) and "late_p99=" in line]
+    glued = [line for line in shown if re.search(r"\d{4}-\d\d-\d\d", line) and "|e|max=" in line]
     assert not glued, glued
     assert re.search(r"loop\.stats[^\n]*\n\r?\x1b\[Kt=", text)  # after an event the status line is drawn again
 
