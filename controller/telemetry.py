@@ -24,6 +24,7 @@ JOB_FILE, CONSOLE_SOCK, COMMAND_SOCK = "job.json", "console.sock", "command.sock
 ROW_TAG, STATUS_TAG = b"R", b"S"
 COMMANDS = ("stop", "stop_now")
 MAX_COMMANDS_PER_TICK = 4
+KEEP_COMMANDS = 100
 RETRY_TICKS = 25  # without a console, look for one every 25 rows (0.25 s at 100 Hz)
 COMMAND_BYTES = 512  # a command datagram is a small JSON object; a longer one is not a command
 STOP_NOW_CAUSE = "operator: stop now ({source})"
@@ -197,7 +198,8 @@ class CommandInbox:
         self.poller.register(self.sock.fileno(), select.POLLIN)
         self.buffer = bytearray(COMMAND_BYTES)
         self.unknown = 0
-        self.received: list[dict] = []
+        self.taken: list[str] = []  # the commands read, for the summary (the first KEEP_COMMANDS of them)
+        self.last: dict = {}
 
     def poll(self) -> str | None:
         """The most urgent command waiting ("stop_now" over "stop"), or None; reads at most a few datagrams."""
@@ -224,12 +226,14 @@ class CommandInbox:
         if not isinstance(message, dict) or message.get("command") not in COMMANDS:
             self.unknown += 1
             return None
-        self.received.append(message)
+        self.last = message
+        if len(self.taken) < KEEP_COMMANDS:
+            self.taken.append(message["command"])
         return message["command"]
 
     def source(self) -> str:
         """Who sent the last command (for the cause text); "console" unless the datagram named a short source."""
-        source = self.received[-1].get("source") if self.received else None
+        source = self.last.get("source")
         return source if isinstance(source, str) and 0 < len(source) <= 40 else "console"
 
     def close(self) -> None:
@@ -297,7 +301,7 @@ class JobEndpoint:
     def counters(self) -> dict:
         """For the run summary: rows sent and dropped, status datagrams dropped, commands taken and unknown."""
         return {"sent_rows": self.tap.sent_rows, "dropped_rows": self.tap.dropped_rows,
-                "dropped_status": self.tap.dropped_status, "commands": [m.get("command") for m in self.inbox.received],
+                "dropped_status": self.tap.dropped_status, "commands": self.inbox.taken,
                 "unknown_commands": self.inbox.unknown, "directory": str(self.directory)}
 
     def cause(self, command: str) -> str:
