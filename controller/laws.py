@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rig import portable
 from rig.config import RigConfig
 
 N = 6
@@ -73,7 +74,7 @@ class SlidingMode:
         if self.friction_v:
             # Known seal friction (e.g. from `platformd diagnose`) as feedforward: psi_f alone leaves an error of
             # about F_c / (K Ksv |alpha_1|) wherever the platform moves.
-            u = u + self.friction_v * np.tanh(ref_vel / self.friction_speed)
+            u = u + self.friction_v * portable.tanh(ref_vel / self.friction_speed)
         return u, s, self.direction
 
 

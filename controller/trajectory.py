@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from rig import kinematics as kin
+from rig import portable
 from rig.config import RigConfig
 from rig.errors import UserError
 
@@ -41,7 +42,8 @@ class Reference:
 def smoothstep(tau):
     """Quintic 0->1 blend and its first two derivatives w.r.t. tau (clipped outside [0, 1])."""
     tau = np.clip(tau, 0.0, 1.0)
-    return (10 * tau**3 - 15 * tau**4 + 6 * tau**5, 30 * tau**2 - 60 * tau**3 + 30 * tau**4, 60 * tau - 180 * tau**2 + 120 * tau**3)
+    t3, t4, t5 = portable.power(tau, 3), portable.power(tau, 4), portable.power(tau, 5)
+    return (10 * t3 - 15 * t4 + 6 * t5, 30 * tau**2 - 60 * t3 + 30 * t4, 60 * tau - 180 * tau**2 + 120 * t3)
 
 
 def fade_window(t: np.ndarray, duration: float, ramp: float):
@@ -64,7 +66,7 @@ def windowed_sines(t, duration, ramp, amplitudes, omegas, phases):
     x_d, x_dd = np.zeros_like(x), np.zeros_like(x)
     for amp, om, ph in zip(amplitudes, omegas, phases):
         arg = om * t[:, None] + ph
-        s, c = np.sin(arg), np.cos(arg)
+        s, c = portable.sin(arg), portable.cos(arg)
         x += amp * s
         x_d += amp * om * c
         x_dd += -amp * om**2 * s

@@ -6,6 +6,7 @@ from math import cos, sin
 
 import numpy as np
 
+from rig import portable
 from rig.config import RigConfig
 from rig.errors import UserError
 
@@ -19,9 +20,9 @@ def rotation(alpha, beta, gamma) -> np.ndarray:
 
     The paper prints element (1,3) as cos(beta); it is sin(beta).
     """
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    cb, sb = np.cos(beta), np.sin(beta)
-    cg, sg = np.cos(gamma), np.sin(gamma)
+    ca, sa = portable.cos(alpha), portable.sin(alpha)
+    cb, sb = portable.cos(beta), portable.sin(beta)
+    cg, sg = portable.cos(gamma), portable.sin(gamma)
     return np.stack(
         [
             np.stack([cb * cg, -cb * sg, sb], axis=-1),
@@ -34,8 +35,8 @@ def rotation(alpha, beta, gamma) -> np.ndarray:
 
 def angular_rate_matrix(alpha, beta) -> np.ndarray:
     """T with omega (base frame) = T @ [alpha', beta', gamma'] for Bryant x-y-z angles -> (..., 3, 3)."""
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    cb, sb = np.cos(beta), np.sin(beta)
+    ca, sa = portable.cos(alpha), portable.sin(alpha)
+    cb, sb = portable.cos(beta), portable.sin(beta)
     one, zero = np.ones_like(ca), np.zeros_like(ca)
     return np.stack(
         [
@@ -49,8 +50,8 @@ def angular_rate_matrix(alpha, beta) -> np.ndarray:
 
 def angular_rate_matrix_dot(alpha, beta, alpha_dot, beta_dot) -> np.ndarray:
     """Time derivative of T."""
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    cb, sb = np.cos(beta), np.sin(beta)
+    ca, sa = portable.cos(alpha), portable.sin(alpha)
+    cb, sb = portable.cos(beta), portable.sin(beta)
     zero = np.zeros_like(ca)
     return np.stack(
         [
@@ -68,7 +69,7 @@ def generated_joints(radius: float, half_spacing: float, centres_deg: tuple[floa
     for centre in np.deg2rad(centres_deg):
         angles += [centre - sign * half_spacing, centre + sign * half_spacing]
     angles = np.array(angles)
-    return np.stack([radius * np.cos(angles), radius * np.sin(angles), np.zeros(6)], axis=-1)
+    return np.stack([radius * portable.cos(angles), radius * portable.sin(angles), np.zeros(6)], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ class Geometry:
                 top_angles += [centre - np.deg2rad(60) + plat.top_half_spacing_rad, centre + np.deg2rad(60) - plat.top_half_spacing_rad]
             top_angles = np.array(top_angles)
             r = plat.top_radius_m
-            top = np.stack([r * np.cos(top_angles), r * np.sin(top_angles), np.zeros(6)], axis=-1)
+            top = np.stack([r * portable.cos(top_angles), r * portable.sin(top_angles), np.zeros(6)], axis=-1)
         planar = top[:, :2] - base[:, :2]
         dz = top[:, 2] - base[:, 2]
         mid = cyl.mid_length_m

@@ -67,7 +67,9 @@ def test_changed_gain_changes_the_frames_on_the_wire(log_name, raw_name):
 
     log = read_log(LOGS / log_name)
     assert log.controller == "smc"
-    changed = {"controller": {"smc": {"cylinder": [{"c_per_s": 20.2}] * 6}}}  # default slope 20 /s, 1 % steeper
+    # default slope 20 /s, 25 % steeper: the switching term saturates on most ticks of this short demo, so a
+    # 1 % change moved 0-1 of the 1200 recorded commands (re-recorded logs of 2026-12-18); 25 % moves 20-28
+    changed = {"controller": {"smc": {"cylinder": [{"c_per_s": 25.0}] * 6}}}
     assert replay(log, changed).mismatches > 0
     result = replay_on_wire(log, LOGS / raw_name, changed)
     assert result.frame_mismatches > 0 and result.command_mismatches > 0
