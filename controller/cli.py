@@ -44,7 +44,10 @@ def build_parser(commands: dict[str, tuple[str, str]]) -> argparse.ArgumentParse
 
 
 def _configure_logging(args) -> None:
-    """structlog on stderr in the chosen format, before the verb runs (the main job then sets the config's level)."""
+    """--log-format given: structlog on stderr in that format before the verb runs (the main job then sets the
+    config's level). Not given: each verb logs as it always did (the main job and replay in console format)."""
+    if args.log_format is None:
+        return
     from controller.job import configure_logging
 
     configure_logging("info", args.log_format)

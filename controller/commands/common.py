@@ -19,8 +19,8 @@ LOG_FORMATS = ("console", "json")  # controller.job.configure_logging's formats
 
 def add_log_format_argument(parser: argparse.ArgumentParser) -> None:
     """--log-format for every verb (controller/cli.py adds it and configures structlog before the verb runs)."""
-    parser.add_argument("--log-format", choices=LOG_FORMATS, default="console",
-                        help="log events on stderr: console (one readable line each, default) or json (one JSON object per line)")
+    parser.add_argument("--log-format", choices=LOG_FORMATS, default=None,
+                        help="log events on stderr: console (one readable line each, the default) or json (one JSON object per line)")
 
 
 def add_config_argument(parser: argparse.ArgumentParser, required: bool = True) -> None:
