@@ -28,6 +28,7 @@ from sim_backend.effects.delay import make_history
 from sim_backend.params import fill_effect_rows
 
 log = structlog.get_logger("sim_backend.plant")
+UNANNOUNCED_COMPILE_S = 2.0  # a warm-up from numba's cache takes tens of ms; longer means it compiled
 STEP_STABILITY = 1.0  # largest omega * h of the RK4 sub-step (well inside RK4's oscillatory limit 2.8)
 
 
@@ -208,9 +209,12 @@ class Plant:
                   self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
         self.io.warm_up()
         self.true_stroke_m()
+        seconds = time.perf_counter() - start
         if compiling:
-            seconds = time.perf_counter() - start
             log.info(f"compiled in {seconds:.1f} s", seconds=round(seconds, 2))
+        elif seconds > UNANNOUNCED_COMPILE_S:  # an index was there but did not match (an effect or the kernel changed)
+            log.info(f"compiled the sim kernel in {seconds:.1f} s (numba's cache did not match this code; cached now)",
+                     seconds=round(seconds, 2))
 
     # ---- inputs and sensors ----------------------------------------------------------------
     def set_dac_counts(self, counts) -> None:

@@ -166,10 +166,20 @@ def test_kernel_compile_is_announced_only_without_a_cache(monkeypatch, restore_l
         plant_module.Plant(cfg, seed=1).warm_up()
         text = err.getvalue()
         if cached:
-            assert text == ""
+            assert text == ""  # a warm-up from the cache is quick, so nothing is said after it either
         else:
             assert "compiling the sim kernel (first run only, cached afterwards) ..." in text
             assert re.search(r"compiled in \d+\.\d s", text)
+
+
+def test_a_slow_warm_up_despite_an_index_says_it_compiled(monkeypatch, restore_logging):
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    configure_logging("info", "console")
+    monkeypatch.setattr(plant_module, "kernel_cached", lambda: True)
+    monkeypatch.setattr(plant_module, "UNANNOUNCED_COMPILE_S", -1.0)  # every warm-up counts as slow
+    plant_module.Plant(parse_config(""), seed=1).warm_up()
+    assert re.search(r"compiled the sim kernel in \d+\.\d s \(numba's cache did not match", err.getvalue())
 
 
 def test_kernel_cached_reads_numba_index_age(tmp_path):
