@@ -136,10 +136,9 @@ PIECES: dict[str, Piece] = {
 }
 
 
-def plugged(registry=None) -> dict[str, tuple[str, ...]]:
+def plugged() -> dict[str, tuple[str, ...]]:
     """{hook: the effects plugged into it, in registry order} for every hook of rig.effects.HOOKS."""
-    registry = EFFECTS if registry is None else registry
-    return {hook: tuple(name for name, spec in registry.items() if spec.hook == hook) for hook in HOOKS}
+    return {hook: tuple(name for name, spec in EFFECTS.items() if spec.hook == hook) for hook in HOOKS}
 
 
 def pieces_of(hook: str) -> tuple[str, ...]:
