@@ -177,9 +177,9 @@ def run_ticks(backend: Backend, core: ControlCore, writer, clock, max_ticks: int
             writer.append(core.row)
         if endpoint is not None:
             endpoint.tap.send_row(core.row)
-            if len(transitions) != seen:  # a few times per run: the console hears of it at once
-                endpoint.publish_transition(core, tick)
         stats.add(lateness_ns / 1000, (exchanged - start) / 1000, (time.perf_counter_ns() - exchanged) / 1000)
+        if endpoint is not None and len(transitions) != seen:  # a few times per run: the console hears of it at once
+            endpoint.publish_transition(core, tick)  # (out of band like the once-a-second status, after the tick's timing)
         if time.monotonic() >= next_stats:  # once a second of wall time, live or offline
             next_stats += stats_period_s
             _once_a_second(core, stats, clock, backend, endpoint)
