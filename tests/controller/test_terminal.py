@@ -5,13 +5,13 @@ import os
 import pty
 import re
 import select
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import structlog
 
@@ -35,6 +35,14 @@ FIELDS = {"tick": 1234, "ticks": 1235, "overruns": 0, "state": "RUNNING",
 class FakeTty(io.StringIO):
     def isatty(self):
         return True
+
+
+@pytest.fixture
+def runtime_dir():
+    """A short private $XDG_RUNTIME_DIR for the job's endpoint (unix socket paths are limited to 107 bytes)."""
+    path = tempfile.mkdtemp(prefix="pdt", dir="/tmp")
+    yield path
+    shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture
@@ -110,8 +118,8 @@ def _config(tmp: Path) -> Path:
     return path
 
 
-def test_json_log_format_gives_json_lines_only(tmp_path, monkeypatch, capsys, restore_logging):
-    monkeypatch.setenv("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="pdj", dir="/tmp"))
+def test_json_log_format_gives_json_lines_only(tmp_path, monkeypatch, capsys, restore_logging, runtime_dir):
+    monkeypatch.setenv("XDG_RUNTIME_DIR", runtime_dir)
     code = cli.main(["--config", str(_config(tmp_path)), "--duration", "1.5", "--log-format", "json"])
     captured = capsys.readouterr()
     assert code == 0
@@ -122,11 +130,11 @@ def test_json_log_format_gives_json_lines_only(tmp_path, monkeypatch, capsys, re
     assert {"ticks", "overruns", "state", "wake_lateness_us", "exchange_us", "control_us", "link"} <= set(stats)
 
 
-def test_on_a_pty_the_status_line_and_the_log_events_keep_apart(tmp_path):
+def test_on_a_pty_the_status_line_and_the_log_events_keep_apart(tmp_path, runtime_dir):
     """The real job on a pseudo-terminal: no visible line has a log event glued to the status text."""
     config = _config(tmp_path)
     master, slave = pty.openpty()
-    env = {**os.environ, "XDG_RUNTIME_DIR": tempfile.mkdtemp(prefix="pdp", dir="/tmp")}
+    env = {**os.environ, "XDG_RUNTIME_DIR": runtime_dir}
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "--config", str(config), "--duration", "2.5"],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, cwd=tmp_path, env=env)
     os.close(slave)
