@@ -3,6 +3,7 @@ without and with the console's telemetry attached (a receiver in another process
 import gc
 import json
 import multiprocessing
+import os
 import sys
 import tempfile
 import time
@@ -96,28 +97,41 @@ def _receiver(config_path: str, ready, done, out) -> None:
 
 def attached_run(rate_hz: float, seconds: float) -> dict:
     """The same live run published through controller.telemetry, with a receiver process reading the rows."""
+    previous = os.environ.get("XDG_RUNTIME_DIR")
     with tempfile.TemporaryDirectory(prefix="lt", dir="/tmp") as tmp:
-        path = Path(tmp) / "rig.toml"
-        path.write_text(_config_text(rate_hz, seconds, tmp))
-        ctx = multiprocessing.get_context("spawn")
-        ready, done, out = ctx.Event(), ctx.Event(), ctx.Queue()
-        receiver = ctx.Process(target=_receiver, args=(str(path), ready, done, out), daemon=True)
-        receiver.start()
-        if not ready.wait(60):
-            raise RuntimeError("the telemetry receiver did not start")
-        cfg = load_config(path)
+        os.environ["XDG_RUNTIME_DIR"] = tmp  # the endpoint goes away with the run (the receiver inherits it)
         try:
-            result = execute(cfg, configured_reference(cfg), realtime=True, status=False, publish=True)
+            result, received = _published_run(Path(tmp), rate_hz, seconds)
         finally:
-            time.sleep(0.2)  # the last datagrams in flight
-            done.set()
-            received = out.get(timeout=30)
-            receiver.join(10)
+            if previous is None:
+                os.environ.pop("XDG_RUNTIME_DIR", None)
+            else:
+                os.environ["XDG_RUNTIME_DIR"] = previous
     figures = _summary_figures(result.summary)
     tele = result.summary.get("telemetry", {})
     figures.update(sent_rows=tele.get("sent_rows"), dropped_rows=tele.get("dropped_rows"), received_rows=received["rows"],
                    received_status=received["statuses"])
     return figures
+
+
+def _published_run(tmp: Path, rate_hz: float, seconds: float):
+    path = tmp / "rig.toml"
+    path.write_text(_config_text(rate_hz, seconds, str(tmp)))
+    ctx = multiprocessing.get_context("spawn")
+    ready, done, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    receiver = ctx.Process(target=_receiver, args=(str(path), ready, done, out), daemon=True)
+    receiver.start()
+    if not ready.wait(60):
+        raise RuntimeError("the telemetry receiver did not start")
+    cfg = load_config(path)
+    try:
+        result = execute(cfg, configured_reference(cfg), realtime=True, status=False, publish=True)
+    finally:
+        time.sleep(0.2)  # the last datagrams in flight
+        done.set()
+        received = out.get(timeout=30)
+        receiver.join(10)
+    return result, received
 
 
 ROUNDS = 3  # detached and attached runs alternate, so a change of the machine's load hits both cases alike
