@@ -17,8 +17,8 @@ minimal CSV interchange file (t, ref_i, pos_i, u_i; no metadata). What it lets a
 Leg law (per direction d, chosen by the rod's velocity, by the effective command while nearly at rest):
 force = K_d u_eff - C_d l' (+ effects). Independent legs: l'' = force / M_d with Table 3's (M_TL, C_TL)
 and K_d from wn_d^2 M_d / Kp, so the P loop has the paper's (wn, zeta) exactly. Rigid platform: the
-legs' own masses plus the body, M(q) q'' = J^T force + gravity wrench (small-angle pose, velocity
-products neglected), with the legs' static force at the start pose held by the hydraulics, so a moved
+legs' own masses plus the body, M(q) q'' = J^T force + gravity wrench (the pose's Euler rates mapped to the
+body's angular velocity, so the rods move as the sensors see them; velocity products neglected), with the legs' static force at the start pose held by the hydraulics, so a moved
 or tilted platform pulls on the legs (gravity stiffness) and each leg's motion drags the others.
 """
 from __future__ import annotations
@@ -220,7 +220,7 @@ def _rotation(roll, pitch, yaw):
 
 @numba.njit(cache=True)
 def _legs(q, base, top, height):
-    """Leg lengths and the Jacobian rows [n_i, (R t_i) x n_i] at pose q (small-angle rates)."""
+    """Leg lengths and the Jacobian rows [n_i, (R t_i) x n_i] at pose q (columns 3-5 for the world angular velocity)."""
     r = _rotation(q[3], q[4], q[5])
     lengths = np.empty(6)
     jac = np.empty((6, 6))
@@ -235,6 +235,17 @@ def _legs(q, base, top, height):
         jac[i, 4] = arm[2] * n[0] - arm[0] * n[2]
         jac[i, 5] = arm[0] * n[1] - arm[1] * n[0]
     return lengths, jac, r
+
+
+@numba.njit(cache=True)
+def _euler_rates(q):
+    """(6, 6): pose rates (x', y', z', roll', pitch', yaw') -> (linear velocity, world angular velocity) of R = Rz Ry Rx."""
+    cp, sp, cy, sy = math.cos(q[4]), math.sin(q[4]), math.cos(q[5]), math.sin(q[5])
+    e = np.eye(6)
+    e[3, 3], e[4, 3], e[5, 3] = cy * cp, sy * cp, -sp
+    e[3, 4], e[4, 4], e[5, 4] = -sy, cy, 0.0
+    e[3, 5], e[4, 5], e[5, 5] = 0.0, 0.0, 1.0
+    return e
 
 
 @numba.njit(cache=True)
@@ -299,6 +310,8 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
     if coupled:
         q, qd = state[0:6], state[6:12]
         lengths, jac, r = _legs(q, base, top, height)
+        euler = _euler_rates(q)
+        jac = jac @ euler  # leg rates from the pose's rates: the rods move as the sensors see them
         x_dot = jac @ qd
     else:
         x_dot = state[6:12]
@@ -306,8 +319,8 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
     out[0:6] = state[6:12]
     if coupled:
         com_w = r @ com
-        mm = _body_mass(mass, com_w, r @ inertia @ r.T) + leg_mass * (jac.T @ jac)
-        out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + _gravity_wrench(mass, com_w))
+        mm = euler.T @ _body_mass(mass, com_w, r @ inertia @ r.T) @ euler + leg_mass * (jac.T @ jac)
+        out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + euler.T @ _gravity_wrench(mass, com_w))
     else:
         for leg in range(6):
             out[6 + leg] = force[leg] / m[leg, direction[leg]]
@@ -398,7 +411,9 @@ def hidden_effect(name: str, rng: np.random.Generator) -> tuple[Effects, list[in
     return effects, [leg + 1 for leg in legs]
 
 
-def diagnosis_logs(rig: StandIn, seed: int) -> dict[str, dict[str, np.ndarray]]:
-    """The three runs of a diagnosis: an 80 s identification signal, then 60 s and 60 s of six-DOF-like motion."""
-    return {"ident": rig.run(periodic_test_signal(periods=19, seed=seed)),
-            "real": rig.run(motion_run(60, seed=seed + 1)), "hold": rig.run(motion_run(60, seed=seed + 2))}
+def diagnosis_logs(rig: StandIn, seed: int, only: str | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The three runs of a diagnosis: an 80 s identification signal, then 60 s and 60 s of six-DOF-like motion
+    (only: just the run of that name)."""
+    plan = {"ident": lambda: periodic_test_signal(periods=19, seed=seed), "real": lambda: motion_run(60, seed=seed + 1),
+            "hold": lambda: motion_run(60, seed=seed + 2)}
+    return {name: rig.run(reference()) for name, reference in plan.items() if only in (None, name)}
