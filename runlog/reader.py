@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from runlog.csvlog import read_csv
+from runlog.ipc_file import END_OF_STREAM, FILE_HEAD, FILE_MAGIC
 from runlog.run_log import LogError, RunLog  # noqa: F401 - the readers' results, importable from here too
 
 LOG_SUFFIXES = (".arrows", ".csv")
 METADATA_KEY = b"platformd"
-END_OF_STREAM = b"\xff\xff\xff\xff\x00\x00\x00\x00"  # Arrow IPC continuation marker + zero length
 
 
 def read_log(path: str | Path) -> RunLog:
@@ -40,21 +40,21 @@ def is_csv(path: Path) -> bool:
         return True
     with open(path, "rb") as f:
         head = f.read(64)
-    return head[:1] == b"#" or (bool(head) and head[:4] != b"\xff\xff\xff\xff" and head.isascii() and b"," in head)
+    arrow = head[:4] == b"\xff\xff\xff\xff" or head.startswith(FILE_MAGIC)
+    return head[:1] == b"#" or (bool(head) and not arrow and head.isascii() and b"," in head)
 
 
 def read_arrow_log(path: Path) -> RunLog:
-    """Read an Arrow IPC stream run log; a stream cut short by a kill yields the complete batches before the cut."""
+    """Read a run log: an Arrow IPC file (a closed log) or stream (being written, or cut short by a kill)."""
     import pyarrow as pa
 
+    with open(path, "rb") as f:
+        is_file_format = f.read(len(FILE_MAGIC)) == FILE_MAGIC
+    kind = "Arrow IPC file" if is_file_format else "Arrow IPC stream"
     try:
-        with pa.OSFile(str(path), "rb") as source:
-            reader = pa.ipc.open_stream(source)
-            batches, truncated = _complete_batches(reader)
-            schema = reader.schema
-        truncated = truncated or not _ends_with_end_of_stream(path)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise LogError(path, f"not a readable run log (Arrow IPC stream): {exc}") from None
+        schema, batches, truncated = (_read_file_format if is_file_format else _read_stream_format)(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise LogError(path, f"not a readable run log ({kind}): {exc}") from None
     metadata = _schema_metadata(path, schema)
     try:
         names = schema.names
@@ -65,6 +65,33 @@ def read_arrow_log(path: Path) -> RunLog:
     except (pa.ArrowException, KeyError, TypeError, ValueError) as exc:  # ValueError includes bad UTF-8 names
         raise LogError(path, f"run log columns are damaged: {exc}") from None
     return RunLog(path=path, data=data, metadata=metadata, source_format="arrow", truncated=truncated)
+
+
+def _read_stream_format(path: Path, offset: int = 0) -> tuple:
+    """(schema, batches, truncated) of the stream from byte offset; a stream cut short gives its complete batches."""
+    import pyarrow as pa
+
+    with pa.OSFile(str(path), "rb") as source:
+        source.seek(offset)
+        reader = pa.ipc.open_stream(source)
+        batches, truncated = _complete_batches(reader)
+        schema = reader.schema
+    return schema, batches, truncated or not _ends_with_end_of_stream(path)
+
+
+def _read_file_format(path: Path) -> tuple:
+    """(schema, batches, truncated) of an IPC file; one without a whole footer is read as the stream inside it."""
+    import pyarrow as pa
+
+    try:
+        with pa.OSFile(str(path), "rb") as source:
+            reader = pa.ipc.open_file(source)
+            batches = [reader.get_batch(i) for i in range(reader.num_record_batches)]
+            return reader.schema, batches, False
+    except (pa.ArrowException, OSError):
+        pass  # a damaged or cut file: the stream behind the magic has the batches written before the damage
+    schema, batches, _ = _read_stream_format(path, offset=len(FILE_HEAD))
+    return schema, batches, True
 
 
 def _ends_with_end_of_stream(path: Path) -> bool:

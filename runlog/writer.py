@@ -17,15 +17,17 @@ import structlog
 from hal.transports import raw_traffic_suffix
 from rig.errors import RuntimeFault, UserError
 from runlog import metadata as run_metadata
+from runlog.ipc_file import finalising_path
 from runlog.schema import TICK_COLUMNS
-from runlog.writer_process import (CTL_ROWS, CTL_SLOT, DONE, FAILED, FINISH, FREED, MESSAGE_MAX, MSG, READY, shared_size,
-                                   shared_views)
+from runlog.writer_process import (CTL_ROWS, CTL_SLOT, DONE, FAILED, FINISH, FREED, MESSAGE_MAX, MSG, NOT_FINALISED, READY,
+                                   TEXT_KINDS, UNFINALISED, shared_size, shared_views)
 
-LOG_SUFFIX = ".arrows"  # the usual extension of the Arrow IPC *stream* format
+LOG_SUFFIX = ".arrows"  # Arrow IPC: a stream while the run writes it, the IPC file format once it is closed
 BLOCK_S = 0.5  # a full block goes to disk every BLOCK_S: a SIGKILL loses less than that
 N_SLOTS = 16  # shared blocks in flight: the writer process may stall N_SLOTS * BLOCK_S before the loop buffers privately
 READY_TIMEOUT_S = 30.0
 CLOSE_TIMEOUT_S = 60.0
+FINALISE_BUDGET_S_PER_ROW = 20e-6  # added to the close timeout: 4x the measured ~5 us per row (bench/runlog_writer.py)
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 
 log = structlog.get_logger("runlog.writer")
@@ -53,6 +55,7 @@ class RunLogWriter:
         self.n_rows = 0
         self._closed = False
         self._warned_behind = False
+        self.finalise_ms: float | None = None  # after close(): the time taken to finalise the IPC file, None if not
 
     # --- the loop side --------------------------------------------------------------------------
 
@@ -67,7 +70,7 @@ class RunLogWriter:
             self._hand_over_block()
 
     def close(self) -> Path:
-        """Write the rows still held, wait for the writer process to finish the file, return its path."""
+        """Write the rows still held, wait for the writer process to finish and finalise the file, return its path."""
         if self._closed:
             return self.path
         self._closed = True
@@ -75,7 +78,9 @@ class RunLogWriter:
             self._hand_over_block()
         self._flush_backlog_blocking()
         self._send(FINISH, 0)
-        self._wait_for(DONE, CLOSE_TIMEOUT_S)
+        finalise_us = self._wait_for(DONE, CLOSE_TIMEOUT_S + FINALISE_BUDGET_S_PER_ROW * self.n_rows)
+        if finalise_us is not None and finalise_us != NOT_FINALISED:
+            self.finalise_ms = finalise_us / 1000.0
         try:
             self._process.wait(timeout=CLOSE_TIMEOUT_S)
         except subprocess.TimeoutExpired:
@@ -83,6 +88,7 @@ class RunLogWriter:
             self._process.kill()
         self._sock.close()
         if self._failure:
+            finalising_path(self.path).unlink(missing_ok=True)  # a writer that died finalising: the stream stays
             raise LogWriteError(f"run log {self.path}: {self._failure}")
         return self.path
 
@@ -155,7 +161,7 @@ class RunLogWriter:
             self._note_failure(f"writer process exited early ({reason})")
             return None
         kind, value = MSG.unpack(data[: MSG.size])
-        return (kind, data[MSG.size:]) if kind == FAILED else (kind, value)
+        return (kind, data[MSG.size:]) if kind in TEXT_KINDS else (kind, value)
 
     def _drain_messages(self, timeout: float = 0.0) -> None:
         while self._failure is None and (message := self._receive(timeout)) is not None:
@@ -167,18 +173,22 @@ class RunLogWriter:
             self._free.append(value)
         elif kind == FAILED:
             self._note_failure(value.decode(errors="replace") if isinstance(value, bytes) else "writer process failed")
+        elif kind == UNFINALISED:  # the log is a complete stream, readable as one; only the IPC file footer is missing
+            log.warning("run_log_not_finalised", path=str(self.path), reason=value.decode(errors="replace"))
 
-    def _wait_for(self, wanted: int, timeout_s: float) -> None:
+    def _wait_for(self, wanted: int, timeout_s: float) -> int | None:
+        """The value of the `wanted` message, or None (failure noted) if it did not come within timeout_s."""
         deadline = time.monotonic() + timeout_s
         while self._failure is None and time.monotonic() < deadline:
             message = self._receive(0.05)
             if message is None:
                 continue
             if message[0] == wanted:
-                return
+                return message[1]
             self._handle(*message)
         if self._failure is None:
             self._note_failure(f"writer process did not answer within {timeout_s:.0f} s")
+        return None
 
     def _note_failure(self, message: str) -> None:
         if self._failure is None:

@@ -2,6 +2,8 @@
 
 Started by runlog.writer as `python -m runlog.writer_process PATH SHM_FD SOCK_FD N_SLOTS ROWS WIDTH`, the metadata
 JSON on stdin. It imports only numpy and pyarrow, so the loop's process never hosts a CPU-busy thread.
+When the loop closes the log, the closed stream is finalised into the IPC file format (runlog.ipc_file), after
+the loop has ended; a log whose loop died stays a stream.
 """
 from __future__ import annotations
 
@@ -12,16 +14,20 @@ import signal
 import socket
 import struct
 import sys
+import time
 
 import numpy as np
 import pyarrow as pa
 
+from runlog.ipc_file import finalise_stream
 from runlog.schema import TICK_COLUMNS, UNITS
 
 MSG = struct.Struct("<qq")  # loop -> writer (slot, n_rows); writer -> loop (kind, value)
 MESSAGE_MAX = 65536
-FINISH = -1  # slot value: write the end-of-stream marker and exit
-READY, FREED, DONE, FAILED = 1, 2, 3, 4  # writer -> loop kinds; FAILED is followed by the reason text
+FINISH = -1  # slot value: write the end-of-stream marker, finalise the log into the IPC file format and exit
+READY, FREED, DONE, FAILED, UNFINALISED = 1, 2, 3, 4, 5  # writer -> loop kinds
+TEXT_KINDS = (FAILED, UNFINALISED)  # followed by the reason text (UNFINALISED: the log stays a complete stream)
+NOT_FINALISED = -1  # DONE's value when the log was not finalised; else the finalisation time in us
 CTL_SLOT, CTL_ROWS = 0, 1  # shared control words: slot being filled and its row count (crash recovery)
 CTL_BYTES = 16
 METADATA_KEY = b"platformd"
@@ -70,14 +76,26 @@ def main(argv: list[str]) -> int:
         stream = pa.ipc.new_stream(sink, schema, options=write_options())
         stream.write_batch(block_batch(slots[0][:0], schema))  # pyarrow writes the schema with the first batch
         _send(sock, READY, 0)  # from now on the file is a readable log, if an empty one
-        if _serve(sock, stream, schema, slots, ctl):
+        closed = _serve(sock, stream, schema, slots, ctl)
+        if closed:
             stream.close()  # the end-of-stream marker says the run closed its log
         sink.close()
     except Exception as exc:  # report any failure to the loop, which raises it at close
         _send(sock, FAILED, 0, f"{type(exc).__name__}: {exc}".encode())
         return 1
-    _send(sock, DONE, 0)
+    _send(sock, DONE, _finalise(sock, path) if closed else NOT_FINALISED)
     return 0
+
+
+def _finalise(sock, path: str) -> int:
+    """The closed stream -> IPC file; the time it took in us. A failure leaves the stream and is reported, not fatal."""
+    start = time.perf_counter()
+    try:
+        finalise_stream(path)
+    except Exception as exc:  # disk full, say: the stream is complete and readable, only the footer is missing
+        _send(sock, UNFINALISED, 0, f"{type(exc).__name__}: {exc}".encode())
+        return NOT_FINALISED
+    return int(round(1e6 * (time.perf_counter() - start)))
 
 
 def _yield_to_the_loop() -> None:

@@ -60,8 +60,8 @@ def export(log, tmp_path, option, name) -> Path:
 def test_new_log_carries_value_tables_of_its_coded_columns(faulted):
     import pyarrow as pa
 
-    with pa.OSFile(str(faulted[0]), "rb") as f:
-        meta = json.loads(pa.ipc.open_stream(f).schema.metadata[b"platformd"])
+    with pa.OSFile(str(faulted[0]), "rb") as f:  # a closed log is an IPC file (runlog.ipc_file)
+        meta = json.loads(pa.ipc.open_file(f).schema.metadata[b"platformd"])
     tables = meta["value_tables"]
     assert tables["state"] == {"kind": "enum", "columns": ["state"], "values": {str(s.value): s.name for s in State}}
     assert tables["fault_flags"]["kind"] == "bits" and tables["fault_flags"]["values"]["2"] == "COMMS"
@@ -71,14 +71,13 @@ def test_new_log_carries_value_tables_of_its_coded_columns(faulted):
     assert tables["status"]["values"]["2"] == "FAULT_LATCHED" and tables["dio_in"]["values"]["1"] == "ESTOP"
 
 
-def test_finished_log_streams_through_duckdb_without_a_full_read(faulted):
-    """DuckDB scans the IPC stream batch by batch (a RecordBatchReader, never materialised whole)."""
+def test_finished_log_scans_through_duckdb_without_a_full_read(faulted):
+    """DuckDB scans the IPC file as a pyarrow dataset, batch by batch with the filter pushed down (never read whole)."""
     import duckdb
-    import pyarrow as pa
+    import pyarrow.dataset as ds
 
-    with pa.OSFile(str(faulted[0]), "rb") as f:
-        batches = pa.ipc.open_stream(f)  # noqa: F841 - DuckDB finds it by name
-        running, last_pos = duckdb.sql("SELECT count(*), max(pos_1) FROM batches WHERE state = 2").fetchall()[0]
+    batches = ds.dataset(faulted[0], format="ipc")  # noqa: F841 - DuckDB finds it by name
+    running, last_pos = duckdb.sql("SELECT count(*), max(pos_1) FROM batches WHERE state = 2").fetchall()[0]
     rows = faulted[1]
     assert running == FAULT_TICK - 10
     assert last_pos == rows[10:FAULT_TICK, COLUMN_INDEX["pos_1"]].max()
