@@ -1,6 +1,7 @@
 """Identify-as-a-job: play the configured test signal under P control through the normal loop, then estimate from its run log."""
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -21,6 +22,7 @@ def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: 
     """Play the test signal under P control on the configured backend (run log in out/log), then estimate from
     the run log into results_dir (default out; the command stages the results there and moves them in whole)."""
     reference = build_reference(cfg, cylinders)
+    warn_fewer_than_six(cylinders)
     realtime = cfg.boards.transport != "sim"
     seconds = len(reference.stroke_m) / cfg.controller.rate_hz
     progress(f"playing the test signal on cylinders {','.join(map(str, cylinders))}: {reference.periods} periods of "
@@ -33,6 +35,26 @@ def run_identify(cfg: RigConfig, cylinders: tuple[int, ...], out: Path, method: 
     progress(f"run finished in {time.perf_counter() - started:.1f} s, log {result.log_path}")
     check_played_out(result, cfg.controller.rate_hz, seconds, out)
     return identify_from_log(result.log_path, results_dir or out, cfg, method, cylinders)
+
+
+def fewer_than_six_warning(cylinders: tuple[int, ...]) -> str:
+    """The warning for a run that moves some legs while the others hold ("" with all six: the heave the SMC design wants)."""
+    if len(set(cylinders)) >= 6:
+        return ""
+    legs = ",".join(map(str, cylinders))
+    return (f"identify: WARNING: cylinders {legs} move while the other {6 - len(set(cylinders))} hold. A leg moved alone also "
+            "feels the platform's other modes through the top plate (on the paper's rig wn came out about 9.3 rad/s for "
+            "one leg alone against 15 rad/s measured in heave with all six). The wn and zeta identified here describe "
+            "each leg with the others holding, its test-stand behaviour, not the per-leg model of the SMC design "
+            "(Eqs. 21, 25, `platformd gains`): for the SMC gains identify all six in heave (--cylinders 1,2,3,4,5,6, the "
+            "default); use this result only for that leg's test-stand behaviour.")
+
+
+def warn_fewer_than_six(cylinders: tuple[int, ...]) -> None:
+    """Print fewer_than_six_warning once on stderr (before any motion), nothing with all six."""
+    message = fewer_than_six_warning(cylinders)
+    if message:
+        print(message, file=sys.stderr, flush=True)
 
 
 def check_played_out(result: RunResult, rate_hz: float, seconds: float, out: Path) -> None:
