@@ -87,13 +87,15 @@ def footer(schema, blocks: list[tuple[int, int, int]]) -> bytes:
     """The file footer for these blocks: pyarrow's footer of as many empty batches, with the block entries replaced."""
     import pyarrow as pa
 
-    sink = pa.BufferOutputStream()
+    tail = _Tail(BLOCK.size * len(blocks) + 2 * schema.serialize().size + (1 << 20))  # more than the footer
     empty = pa.RecordBatch.from_arrays([pa.array([], type=f.type) for f in schema], schema=schema)
-    with pa.ipc.new_file(sink, schema) as writer:
+    with pa.PythonFile(tail, mode="w") as sink, pa.ipc.new_file(sink, schema) as writer:
         for _ in blocks:
             writer.write_batch(empty)
-    data = sink.getvalue().to_pybytes()
+    data = bytes(tail.data)
     (length,) = struct.unpack_from("<i", data, len(data) - FOOTER_TAIL)
+    if not 0 < length <= len(data) - FOOTER_TAIL:
+        raise FinaliseError("pyarrow's footer is longer than expected")
     buf = bytearray(data[len(data) - FOOTER_TAIL - length: len(data) - FOOTER_TAIL])
     vector = _vector(buf, RECORD_BATCHES_FIELD)
     if struct.unpack_from("<I", buf, vector)[0] != len(blocks):
@@ -101,6 +103,29 @@ def footer(schema, blocks: list[tuple[int, int, int]]) -> bytes:
     for i, block in enumerate(blocks):
         BLOCK.pack_into(buf, vector + 4 + i * BLOCK.size, *block)
     return bytes(buf)
+
+
+class _Tail:
+    """A write-only file that keeps only its last `keep` bytes (the empty batches before the footer are dropped)."""
+
+    def __init__(self, keep: int):
+        self.keep, self.data, self.position, self.closed = keep, bytearray(), 0, False
+
+    def write(self, chunk) -> int:
+        self.data += chunk
+        self.position += len(chunk)
+        if len(self.data) > 2 * self.keep:
+            del self.data[: -self.keep]
+        return len(chunk)
+
+    def tell(self) -> int:
+        return self.position
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.closed = True
 
 
 def _vector(buf: bytearray, field: int) -> int:

@@ -89,11 +89,11 @@ def test_duckdb_scans_the_log_as_a_pyarrow_dataset(sim_run):
     assert max_s1 == log.column("s_1")[main].max()
 
 
-def write_stream(path: Path, rows: np.ndarray, close: bool = True) -> list:
+def write_stream(path: Path, rows: np.ndarray, close: bool = True, per_batch: int = ROWS_PER_BATCH) -> list:
     """A stream as the writer process writes one (schema with an empty batch, then 50-row batches); its batches."""
     schema = arrow_schema(json.dumps({"rate_hz": 100.0, "value_tables": {"x": {"kind": "enum"}}}))
-    batches = [block_batch(rows[:0], schema)] + [block_batch(rows[i:i + ROWS_PER_BATCH], schema)
-                                                for i in range(0, len(rows), ROWS_PER_BATCH)]
+    batches = [block_batch(rows[:0], schema)] + [block_batch(rows[i:i + per_batch], schema)
+                                                for i in range(0, len(rows), per_batch)]
     sink = pa.OSFile(str(path), "wb")
     writer = pa.ipc.new_stream(sink, schema, options=write_options())
     for batch in batches:
@@ -110,9 +110,10 @@ def random_rows(n: int) -> np.ndarray:
     return rows
 
 
-def test_finalised_file_is_the_stream_behind_the_magic_and_what_pyarrow_writes(tmp_path):
+@pytest.mark.parametrize("n_rows, per_batch", [(237, ROWS_PER_BATCH), (1500, 1)])  # 1500 batches: a long log's footer
+def test_finalised_file_is_the_stream_behind_the_magic_and_what_pyarrow_writes(tmp_path, n_rows, per_batch):
     path = tmp_path / "run.arrows"
-    batches = write_stream(path, random_rows(237))
+    batches = write_stream(path, random_rows(n_rows), per_batch=per_batch)
     stream = path.read_bytes()
     assert ipc_file.finalise_stream(path) == len(batches)
     finished = path.read_bytes()
