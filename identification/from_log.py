@@ -183,11 +183,12 @@ def main_rows(log) -> slice:
 
 
 def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylinders: tuple[int, ...] | None = None,
-                      command_delay_ticks: int | None = None) -> dict:
+                      command_delay_ticks: int | None = None, check_timing=None) -> dict:
     """Estimate every excited cylinder of a log, write identification.json and report.html into out.
 
     command_delay_ticks: the user's timing, used as given (still checked); None: the log's, checked
-    against the data, or inferred from the data when the log states none.
+    against the data, or inferred from the data when the log states none. check_timing(arrays, timing) ->
+    (timing, note): a second look at the timing from above (the command passes the coupled-platform check).
     """
     from dataclasses import replace
 
@@ -197,6 +198,10 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     cfg = cfg or parse_config("", "<defaults>")
     progress("checking the command timing against the data (nominal fits with the command 0-3 ticks late)")
     timing = segment_timing(arrays, cfg, command_delay_ticks)
+    if check_timing is not None:
+        timing, note = check_timing(arrays, timing)
+        if note:
+            progress(note)
     report_timing(timing)
     arrays = replace(arrays, delay=timing.command_delay_ticks)
     progress(f"estimating cylinders {','.join(map(str, arrays.cylinders))} from {arrays.source} "

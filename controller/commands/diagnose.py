@@ -4,11 +4,10 @@ from __future__ import annotations
 import sys
 import time
 
-import numpy as np
 from pathlib import Path
 
 from identification.diagnosis import nominal_rows as nominal_source
-from identification.diagnosis.structure import coupled_timing, ident_timing, resolve_coupling, undecided, with_inferred_kp, with_timing
+from identification.diagnosis.structure import ident_timing, resolve_structure, undecided, with_inferred_kp, with_timing
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
@@ -64,16 +63,23 @@ def run(args) -> int:
         cfg = load_config(args.config)
         k_ksv = (cfg.cylinders.k_ksv_expansion_n_per_v, cfg.cylinders.k_ksv_retraction_n_per_v)
         rows, note = nominal_source.from_config(cfg, ident.cylinders), f"nominal of sim config {args.config}"
+    elif isinstance(ident.metadata.get("config"), dict):  # a rig of known geometry: its nominal times the coupled refit
+        rows, note = nominal_source.from_ident_log(ident)
     else:
+        rows, note = None, ""
+    if undecided(timing):
+        say("the uncoupled fits cannot tell the timing: refitting the coupled model with the command 0 and 1 tick late")
+    timing, coupling, coupling_report = resolve_structure(ident, [ident, real], timing, rows, cfg, args.config or "")
+    ident, real, holdout = with_timing([ident, real, holdout], timing)
+    if timing is not None:
+        say(timing.describe())
+    if not note and coupling.estimated:
+        note = (f"nominal: the coupled model refit on the fit data (a per-cylinder identification of {ident.name} "
+                "has no platform in it)")
+    elif not note:  # an unknown rig of independent legs: the nominal is identified under the timing found
         rows, note = nominal_source.from_ident_log(ident)
     if not args.quiet:
         print(f"diagnose: {note}", file=sys.stderr)
-    coupling, coupling_report = resolve_coupling(ident, [ident, real], cfg, args.config or "")
-    if undecided(timing) and np.any(coupling.rho):
-        say("the uncoupled fits cannot tell the timing: refitting the coupled model with the command 0 and 1 tick late")
-        timing = coupled_timing(timing, [ident, real], rows, coupling)
-        ident, real, holdout = with_timing([ident, real, holdout], timing)
-        say(timing.describe())
     say(f"platform coupling: {coupling_report['source']}, scale {coupling_report['scale']:g} ({coupling_report['note']}; "
         f"measured scale {coupling_report['measured_scale']})")
     diag = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=not args.quiet), coupling=coupling)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from controller.commands.common import check_output_dir, config_from_args, delay_ticks
 from controller.outputs import staged_directory
 from rig.errors import UserError
@@ -50,6 +52,20 @@ def run(args) -> int:
         return exc.exit_code
 
 
+def coupled_platform_timing(arrays, timing):
+    """A log of an unknown rig whose legs turn out coupled through a platform: the coupled model decides the timing
+    (the uncoupled fits see the platform's pull as a lag). (timing, note)."""
+    from identification.diagnosis.data import LogArrays
+    from identification.diagnosis.structure import platform_timing
+
+    if arrays.u is None or arrays.valid is not None:
+        return timing, ""
+    rate = 1.0 / float(np.median(np.diff(arrays.t)))
+    log = LogArrays(arrays.source, rate, arrays.ref.T, arrays.pos.T, arrays.u.T, timing.command_delay_ticks, "p",
+                    arrays.kp, tuple(arrays.cylinders))
+    return platform_timing(log, timing)
+
+
 def identify(args) -> int:
     from controller.identify_job import run_identify
     from identification.from_log import RESULT_FILE, identify_from_log
@@ -61,7 +77,8 @@ def identify(args) -> int:
         method = args.method or (cfg.identification.method if cfg else "oe")
         check_output_dir(out, inputs=[args.from_log, args.config], force=args.force)
         with staged_directory(out, RESULT_FILE) as stage:  # the result and its report land together, or not at all
-            identify_from_log(args.from_log, stage, cfg, method, cylinders, args.command_delay_ticks)
+            identify_from_log(args.from_log, stage, cfg, method, cylinders, args.command_delay_ticks,
+                              None if cfg else coupled_platform_timing)
     else:
         if not args.config:
             raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")

@@ -33,6 +33,9 @@ class Coupling:
     source: str
     gravity: np.ndarray | None = None
     mid_stroke_m: float = 0.5 * CylindersSection().stroke_m
+    velocity: np.ndarray | None = None  # (C, C (C + 1) / 2) weights of the legs' velocity products, 1/m (estimated)
+    pose_inertia: np.ndarray | None = None  # (C, C C) weights of l_j'' (l_k - mid): M_L changing with the pose, 1/m
+    estimated: bool = False  # True: estimated from the logs (coupling_fit), not from a geometry
 
     @classmethod
     def none(cls, n_cyl: int) -> "Coupling":
@@ -111,7 +114,33 @@ def pull_series(coupling: Coupling, pos: np.ndarray, dt: float) -> np.ndarray:
     pull = coupling.rho @ mean_tick_acceleration(pos, dt)
     if coupling.gravity is not None:
         pull += coupling.gravity @ (pos - coupling.mid_stroke_m)
+    if coupling.velocity is not None:
+        pull += coupling.velocity @ velocity_products(mean_tick_velocity(pos, dt))
+    if coupling.pose_inertia is not None:
+        pull += coupling.pose_inertia @ acceleration_pose_products(mean_tick_acceleration(pos, dt), pos - coupling.mid_stroke_m)
     return pull
+
+
+def acceleration_pose_products(acc: np.ndarray, stroke: np.ndarray) -> np.ndarray:
+    """l_j'' (l_k - mid) for every j, k, (C C, N): the first-order change of the leg-space mass matrix with the pose
+    (on a platform of 1 m legs M_L moves by about 5 % per 30 mm of heave)."""
+    return (acc[:, None, :] * stroke[None, :, :]).reshape(acc.shape[0] * stroke.shape[0], -1)
+
+
+def mean_tick_velocity(pos: np.ndarray, dt: float) -> np.ndarray:
+    """Mean velocity over each tick [t_k, t_k+1) of the smoothed positions, (C, N), m/s (the last tick repeats)."""
+    smooth = savgol_filter(pos, SMOOTH_TICKS, SMOOTH_ORDER, axis=1, mode="interp")
+    vel = np.empty_like(smooth)
+    vel[:, :-1] = np.diff(smooth, axis=1) / dt
+    vel[:, -1] = vel[:, -2] if pos.shape[1] > 1 else 0.0
+    return vel
+
+
+def velocity_products(vel: np.ndarray) -> np.ndarray:
+    """v_j v_k for j <= k, (C (C + 1) / 2, N), m^2/s^2: the platform's velocity terms in leg space (the legs'
+    accelerations carry J' q' of the kinematics, and a real body its Coriolis and centripetal forces)."""
+    j, k = np.triu_indices(vel.shape[0])
+    return vel[j] * vel[k]
 
 
 DEFAULT_CONFIG = "config/sim.toml"

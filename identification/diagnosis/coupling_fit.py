@@ -16,7 +16,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from identification.diagnosis.coupling import Coupling, mean_tick_acceleration, pull_series
+from scipy.signal import savgol_filter
+
+from identification.diagnosis.coupling import (Coupling, acceleration_pose_products, mean_tick_acceleration,
+                                                mean_tick_velocity, pull_series, velocity_products)
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis.windows import smoothed_velocity
 
@@ -87,3 +90,127 @@ def scaled(pattern: Coupling, scale: float, source: str) -> Coupling:
     gravity = None if pattern.gravity is None else scale * pattern.gravity
     return replace(pattern, rho=scale * pattern.rho, heave_factor=1.0 + scale * (pattern.heave_factor - 1.0),
                    gravity=gravity, source=source)
+
+
+# --- the leg-space coupling itself, estimated -------------------------------------------------------------
+# Row i of M_L l'' = F + dG/dl (l - mid), divided by m_ii, with the others' accelerations and every leg's
+# stroke as regressors beside the leg's own force law:
+#     l_i'' = a_e u+ + a_r u- - b_e l'+ - b_r l'- + c - sum_{j != i} rho_ij l_j'' - sum_j g_ij (l_j - mid)
+# rho_ij = m_ij / m_ii (the normalised leg-space mass matrix) and g_ij (the gravity stiffness over m_ii) are
+# linear in the data, so one least-squares problem per leg gives them, pulled towards a prior (the config's
+# kinematics, else none) where the data say little. Velocity and acceleration are tick means of the
+# smoothed positions, so the model holds over each tick as the diagnosis' windows integrate it.
+N_OWN = 5
+PATTERN_AGREES = 1.25  # a geometry's pattern within 25 % of the estimate's residual is kept (the prior holds)
+COUPLED_SHARE = 0.5  # the others' accelerations and strokes explain this share of what a leg's own law leaves: coupled
+PRIOR_WEIGHT = 1e-3  # ridge towards the prior, relative to each coupling column's energy
+
+
+@dataclass(frozen=True)
+class MatrixEstimate:
+    """The coupling the logs support: rho (C, C) zero diagonal, gravity (C, C) 1/s^2, and how sure."""
+
+    rho: np.ndarray
+    gravity: np.ndarray
+    rss_own: float  # residual sum of squares of the legs' own force laws alone, (m/s^2)^2
+    rss_coupled: float  # ... with the coupling terms
+    n_samples: int
+    explained_share: float  # median over the legs: share of the own law's residual the others' accelerations and
+    # strokes explain (0: independent legs; a rigid platform over legs of similar mass: 0.9 and more)
+    separable: np.ndarray  # (C,) per leg: share of the others' accelerations not explained by its own motion
+    own_law: np.ndarray  # (C, 5) per leg: a_e, a_r, b_e, b_r (leg-local, with the coupling), constant
+    velocity: np.ndarray  # (C, C (C + 1) / 2) weights of the velocity products (coupling.velocity_products)
+    pose_inertia: np.ndarray  # (C, C C) weights of the acceleration-stroke products (coupling.acceleration_pose_products)
+    pattern_fit_ratio: float = 1.0  # median over the legs: residual with the given pattern's pull / with the estimated
+    # accelerations and strokes terms (1: the pattern fits as well as the estimate)
+
+    @property
+    def significant(self) -> bool:
+        return self.explained_share >= COUPLED_SHARE
+
+
+MOTION_THRESHOLD_M_PER_S = 1e-3  # the engine's 'motion' direction rule: the velocity's sign beyond this, else the command's
+
+
+def regression_blocks(log: LogArrays, mid_m: float):
+    """Per log: own features (C, M, 5), the coupling's regressors (M, K) shared by the legs, target (C, M).
+
+    Regressors, in the order of the estimate's blocks: the legs' accelerations (C), strokes (C), velocity products
+    (C (C + 1) / 2) and acceleration-stroke products (C C), each negated (the pull is subtracted)."""
+    acc = mean_tick_acceleration(log.pos, log.dt)
+    vel = mean_tick_velocity(log.pos, log.dt)
+    u = log.applied_u()
+    keep = slice(10, log.n - 10)
+    n_leg, m = log.pos.shape[0], log.n - 20
+    own = np.empty((n_leg, m, N_OWN))
+    for i in range(n_leg):
+        v, cmd = vel[i, keep], u[i, keep]
+        up = (v > MOTION_THRESHOLD_M_PER_S) | ((np.abs(v) <= MOTION_THRESHOLD_M_PER_S) & (cmd >= 0))
+        own[i] = np.column_stack([cmd * up, cmd * ~up, -v * up, -v * ~up, np.ones(m)])
+    stroke = log.pos[:, keep] - mid_m
+    cross = -np.vstack([acc[:, keep], stroke, velocity_products(vel[:, keep]),
+                        acceleration_pose_products(acc[:, keep], stroke)]).T
+    return own, cross, acc[:, keep]
+
+
+def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | None = None) -> MatrixEstimate:
+    """The coupling terms per leg by least squares, ridge-pulled towards the prior's (zero where it has none).
+
+    pattern: a coupling from a geometry to hold against the estimate (prior_fit_ratio)."""
+    n_leg = prior.rho.shape[0]
+    blocks = [regression_blocks(log, prior.mid_stroke_m) for log in logs]
+    pulls = None if pattern is None else np.hstack([pull_series(pattern, log.pos, log.dt)[:, 10:log.n - 10] for log in logs])
+    pattern_ratio = np.ones(n_leg)
+    sizes = (n_leg, n_leg, n_leg * (n_leg + 1) // 2, n_leg * n_leg)
+    priors = [prior.rho, prior.gravity, prior.velocity, prior.pose_inertia]
+    priors = [np.zeros((n_leg, k)) if p is None else p for p, k in zip(priors, sizes)]
+    prior_all = np.hstack(priors)
+    found = np.zeros((n_leg, sum(sizes)))
+    own_law = np.zeros((n_leg, N_OWN))
+    rss_own = rss_coupled = 0.0
+    separable, explained = np.zeros(n_leg), np.zeros(n_leg)
+    n_total = 0
+    cross_all = np.vstack([b[1] for b in blocks])
+    for i in range(n_leg):
+        own = np.vstack([b[0][i] for b in blocks])
+        cross = np.delete(cross_all, i, axis=1)  # the leg's own acceleration is the target
+        target = np.concatenate([b[2][i] for b in blocks])
+        theta, rss_c = ridge_towards(np.hstack([own, cross]), target, N_OWN, np.delete(prior_all[i], i))
+        own_only, *_ = np.linalg.lstsq(own, target, rcond=None)
+        rss_i = float(np.sum((target - own @ own_only) ** 2))
+        rss_own += rss_i
+        rss_pair = residual_ss(np.hstack([own, cross[:, :2 * n_leg - 1]]), target)
+        explained[i] = 1.0 - rss_pair / max(rss_i, 1e-300)
+        if pulls is not None:
+            pattern_ratio[i] = residual_ss(own, target + pulls[i]) / max(rss_pair, 1e-300)
+        rss_coupled += rss_c
+        own_law[i] = theta[:N_OWN]
+        found[i] = np.insert(theta[N_OWN:], i, 0.0)
+        separable[i] = unexplained_share(own, cross[:, :n_leg - 1])
+        n_total += target.size
+    rho, gravity, velocity, pose_inertia = np.split(found, np.cumsum(sizes)[:-1], axis=1)
+    return MatrixEstimate(rho, gravity, rss_own, rss_coupled, n_total, float(np.median(explained)), separable, own_law, velocity,
+                          pose_inertia, float(np.median(pattern_ratio)))
+
+
+def ridge_towards(design: np.ndarray, target: np.ndarray, n_free: int, prior: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least squares with the columns after n_free pulled weakly towards prior; (theta, residual sum of squares)."""
+    energy = np.sum(design[:, n_free:] ** 2, axis=0)
+    weight = np.sqrt(PRIOR_WEIGHT * energy + 1e-12)
+    rows = np.zeros((prior.size, design.shape[1]))
+    rows[:, n_free:] = np.diag(weight)
+    theta, *_ = np.linalg.lstsq(np.vstack([design, rows]), np.concatenate([target, weight * prior]), rcond=None)
+    return theta, float(np.sum((target - design @ theta) ** 2))
+
+
+def residual_ss(design: np.ndarray, target: np.ndarray) -> float:
+    """Residual sum of squares of the plain least-squares fit."""
+    theta, *_ = np.linalg.lstsq(design, target, rcond=None)
+    return float(np.sum((target - design @ theta) ** 2))
+
+
+def unexplained_share(own: np.ndarray, others: np.ndarray) -> float:
+    """Smallest share (over the other legs) of an other leg's acceleration that the leg's own features leave."""
+    coef, *_ = np.linalg.lstsq(own, others, rcond=None)
+    left = np.sum((others - own @ coef) ** 2, axis=0) / np.maximum(np.sum(others**2, axis=0), 1e-300)
+    return float(np.min(left))

@@ -126,6 +126,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon,
                                       ident.dt, coupling.rho)
     diag.holdout = holdout_gaps(ws_held, diag)
+    structure_floor(diag, settings)
     decide(diag, settings)
     progress(settings, "locating the gap in direction, band, regime and time")
     locate_gap(diag)
@@ -133,6 +134,28 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     diag.timings["total_s"] = time.perf_counter() - started
     log.info("diagnosis_done", effect=diag.effect, cylinders=diag.cylinders, seconds=round(diag.timings["total_s"], 2))
     return diag
+
+
+def structure_floor(diag: Diagnosis, settings: Settings) -> None:
+    """With a coupling estimated from the logs, the coupled model's own limit joins the noise floor.
+
+    An estimated leg-space coupling is linear about the pose it was fitted around, and a platform's kinematics are
+    not: the refit leaves every leg a gap above the noise that no candidate removes. The limit is the median over
+    the cylinders of what the best candidate leaves on each (fit and held-out data alike): an effect on some legs
+    leaves the others' limit, an effect on every leg that a candidate explains leaves the noise floor."""
+    if diag.coupling is None or not diag.coupling.estimated or diag.floor.size < 3 or not diag.fits:
+        return
+    fit_left = np.min([result.rms for result in diag.fits.values()], axis=0)
+    held_left = np.min([diag.holdout[name] for name in diag.fits], axis=0)
+    fit_limit, held_limit = float(np.median(fit_left)), float(np.median(held_left))
+    if fit_limit <= float(np.median(diag.floor)):
+        return
+    diag.floor = np.maximum(diag.floor, fit_limit)
+    diag.floor_holdout = np.maximum(diag.floor_holdout, held_limit)
+    note = (f"the estimated coupling's own limit: every cylinder's floor raised to what the best candidate leaves on "
+            f"the median cylinder ({1e6 * fit_limit:.0f} um fit, {1e6 * held_limit:.0f} um held-out)")
+    diag.notes.append(note)
+    progress(settings, note)
 
 
 def burn_in_notes(sets: dict[str, WindowSet], names: dict[str, str], horizon: int, dt: float) -> list[str]:

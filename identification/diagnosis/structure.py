@@ -12,7 +12,8 @@ from dataclasses import replace
 import numpy as np
 
 from identification.diagnosis.coupling import Coupling, for_logs
-from identification.diagnosis.coupling_fit import INDEPENDENT_BELOW, measure_scale, scaled
+from identification.diagnosis.coupling_fit import (COUPLED_SHARE, INDEPENDENT_BELOW, PATTERN_AGREES, SEPARABLE_SHARE, estimate_matrix,
+                                                   measure_scale, scaled)
 from identification.diagnosis.data import LogArrays
 from identification.from_log import p_gain_of, record_timing
 from identification.timing import Timing
@@ -38,12 +39,14 @@ def undecided(timing: Timing | None) -> bool:
     return timing is not None and max(rms["0"], rms["1"]) < UNDECIDED_RATIO * min(rms["0"], rms["1"])
 
 
-def coupled_timing(timing: Timing, logs: list[LogArrays], nominal, coupling: Coupling) -> Timing:
-    """Decide the convention with the coupled model when the uncoupled fits cannot (the refit of both, the better)."""
+def coupled_timing(timing: Timing, logs: list[LogArrays], nominal, couplings: dict[int, Coupling]) -> Timing:
+    """Decide the convention with the coupled model when the uncoupled fits cannot: each convention's refit with the
+    coupling estimated under it, the better."""
     from identification.diagnosis.engine import nominal_refit_rms
     from identification.timing import decide
 
-    rms = {d: nominal_refit_rms(with_timing(logs, replace(timing, command_delay_ticks=d)), nominal, coupling) for d in (0, 1)}
+    rms = {d: nominal_refit_rms(with_timing(logs, replace(timing, command_delay_ticks=d)), nominal, couplings[d])
+           for d in (0, 1)}
     delay, source = decide(rms, min(rms, key=rms.get), timing.stated, timing.insisted)
     by_delay = {"0": rms[0], "1": rms[1]}  # the coupled model's refit RMS replaces the uncoupled fits
     return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0)
@@ -64,6 +67,90 @@ def with_timing(logs: list[LogArrays | None], timing: Timing | None) -> list[Log
     if timing is None:
         return logs
     return [None if log is None else replace(log, command_delay_ticks=timing.command_delay_ticks) for log in logs]
+
+
+def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timing | None, nominal,
+                      cfg=None, cfg_name: str = "") -> tuple[Timing | None, Coupling, dict]:
+    """The timing and coupling to diagnose with, and the report's `coupling` object.
+
+    A configured or recorded rig keeps its kinematics' coupling (the estimate is reported beside it). A log of an
+    unknown rig gets the coupling the data support (coupling_fit.estimate_matrix) under the uncoupled fits'
+    timing; when that finds the legs coupled, the uncoupled fits were the wrong model to time it with, so the
+    coupling is estimated under each convention and the coupled refit decides."""
+    pattern = for_logs(ident, cfg, cfg_name)
+    known = cfg is not None or isinstance((ident.metadata or {}).get("config"), dict)
+    if not np.any(pattern.rho) or known:
+        coupling, report = resolve_coupling(ident, fit_logs, cfg, cfg_name)
+        if undecided(timing) and np.any(coupling.rho):
+            timing = coupled_timing(timing, fit_logs, nominal, {0: coupling, 1: coupling})
+        return timing, coupling, report
+    first = timing.command_delay_ticks if timing else fit_logs[0].command_delay_ticks
+    found = {first: estimated_coupling(timed(fit_logs, timing, first), pattern)}
+    if timing is None or timing.insisted or not np.any(found[first][0].rho):
+        return timing, *found[first]
+    other = 1 - first
+    found[other] = estimated_coupling(timed(fit_logs, timing, other), pattern)
+    # the user's nominal was identified with the uncoupled model: the refits start from Table 3
+    timing = coupled_timing(timing, fit_logs, None, {d: c for d, (c, _) in found.items()})
+    return timing, *found[timing.command_delay_ticks]
+
+
+def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str]:
+    """The ident log's timing checked for a coupled platform (identify --from-log): when the legs of a log of an
+    unknown rig are coupled, the coupled refit decides the convention. (timing, a note; empty when unchanged)."""
+    if timing is None or timing.insisted or tuple(sorted(ident.cylinders)) != (1, 2, 3, 4, 5, 6):
+        return timing, ""
+    pattern = for_logs(ident)
+    coupling, report = estimated_coupling(timed([ident], timing, timing.command_delay_ticks), pattern)
+    if report["source"] != "inferred" or not np.any(coupling.rho):
+        return timing, ""
+    other, _ = estimated_coupling(timed([ident], timing, 1 - timing.command_delay_ticks), pattern)
+    couplings = {timing.command_delay_ticks: coupling, 1 - timing.command_delay_ticks: other}
+    decided = coupled_timing(timing, [ident], None, couplings)
+    return decided, (f"the legs are coupled through a platform ({report['note']}): the command timing is decided by "
+                     "the coupled model's refit")
+
+
+def timed(logs: list[LogArrays], timing: Timing | None, delay: int) -> list[LogArrays]:
+    """The logs with the command `delay` ticks late."""
+    return [replace(log, command_delay_ticks=delay) for log in logs]
+
+
+def estimated_coupling(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling, dict]:
+    """The coupling of an unknown rig from its logs: none, the estimated matrix, or (legs moving alike) the paper rig's."""
+    est = estimate_matrix(logs, Coupling.none(paper.rho.shape[0]), paper)
+    scale = pattern_scale(est.rho, paper.rho)
+    report = {"measured_scale": round(scale, 3), "separable_share": round(float(np.min(est.separable)), 3),
+              "explained_share": round(est.explained_share, 3)}
+    if np.min(est.separable) < SEPARABLE_SHARE:
+        note = (f"the logs cannot tell the coupling (legs moving alike, separable share {np.min(est.separable):.2f}): "
+                f"{paper.source}")
+        return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "assumed", **report, "note": note}
+    if not est.significant:
+        note = (f"independent legs: the other legs' accelerations and strokes explain {100 * est.explained_share:.0f} % of "
+                f"what each leg's own force law leaves (median; coupled from {100 * COUPLED_SHARE:.0f} %)")
+        return replace(Coupling.none(paper.rho.shape[0]), source=note), {"scale": 0.0, "payload_kg": None,
+                                                                          "source": "inferred", **report, "note": note}
+    report["pattern_fit_ratio"] = round(est.pattern_fit_ratio, 3)
+    if est.pattern_fit_ratio <= PATTERN_AGREES:
+        note = (f"the data agree with the paper rig's coupling (its pull fits within {100 * (est.pattern_fit_ratio - 1):.0f} "
+                f"% of the estimated one's residual): {paper.source}, used as it is")
+        return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "inferred", **report, "note": note}
+    coupling = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "", est.gravity, paper.mid_stroke_m, est.velocity,
+                        est.pose_inertia, estimated=True)
+    note = (f"leg-space coupling estimated from the logs ({100 * est.explained_share:.0f} % of what the legs' own laws leave; rho up to {np.abs(est.rho).max():.2f}, heave factors "
+            f"{coupling.heave_factor.min():.2f}-{coupling.heave_factor.max():.2f}; the paper rig's pattern fits it at "
+            f"scale {scale:.2f})")
+    matrix = {"rho": np.round(est.rho, 4).tolist(), "gravity_per_s2": np.round(est.gravity, 3).tolist(),
+              "heave_factor": np.round(coupling.heave_factor, 4).tolist()}
+    return replace(coupling, source=note), {"scale": round(scale, 3), "payload_kg": None, "source": "inferred", **report,
+                                            "note": note, "matrix": matrix}
+
+
+def pattern_scale(rho: np.ndarray, pattern: np.ndarray) -> float:
+    """Least-squares scale of a pattern in an estimated rho (0: nothing of it, 1: the pattern as it is)."""
+    norm = float(np.sum(pattern**2))
+    return float(np.sum(rho * pattern) / norm) if norm > 0 else 0.0
 
 
 def resolve_coupling(ident: LogArrays, fit_logs: list[LogArrays], cfg=None, cfg_name: str = "") -> tuple[Coupling, dict]:

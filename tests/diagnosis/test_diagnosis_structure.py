@@ -25,3 +25,54 @@ def test_independent_legs_same_sample_timing_inferred_and_the_leg_found(tmp_path
     assert doc["location"]["cylinders"] == [2] and doc["shrink_pct"] >= 50
     err = capsys.readouterr().err
     assert "inferred Kp = 25" in err and "independent legs" in err
+
+
+def standin_logs(rig, names=("ident", "real")):
+    from identification.diagnosis.data import LogArrays
+
+    refs = {"ident": fr.periodic_test_signal(periods=8, seed=3), "real": fr.motion_run(30, seed=4)}
+    runs = {name: rig.run(refs[name]) for name in names}
+    return [LogArrays(name, fr.RATE_HZ, r["ref"].T, r["pos"].T, r["u"].T, rig.convention, "p", fr.KP)
+            for name, r in runs.items()]
+
+
+def standin_leg_space_rho(platform) -> np.ndarray:
+    """rho = m_ij / m_ii of the stand-in's own rigid body at its start pose (its kinematics, not the estimator's)."""
+    base, top = platform.joints()
+    mass, com, inertia = platform.body()
+    _, jac, _ = fr._legs(np.zeros(6), base, top, platform.height_m)
+    inverse = np.linalg.inv(jac)
+    m_leg = inverse.T @ fr._body_mass(mass, com, inertia) @ inverse + platform.leg_mass_kg * np.eye(6)
+    rho = m_leg / np.diag(m_leg)[:, None]
+    np.fill_diagonal(rho, 0.0)
+    return rho
+
+
+def test_leg_space_coupling_estimated_from_the_logs_of_a_platform_of_unknown_layout():
+    from identification.diagnosis.coupling import Coupling
+    from identification.diagnosis.coupling_fit import estimate_matrix
+
+    rig = fr.StandIn(convention=0, coupled=True, seed=8)
+    est = estimate_matrix(standin_logs(rig), Coupling.none(6))
+    truth = standin_leg_space_rho(rig.platform)
+    assert est.significant and est.explained_share > 0.8
+    assert np.abs(est.rho - truth).max() < 0.2 and np.corrcoef(est.rho.ravel(), truth.ravel())[0, 1] > 0.95
+    assert np.min(est.separable) > 0.5  # each leg moved on its own: the coupling is observable
+
+
+def test_independent_legs_show_no_coupling_and_a_heave_run_cannot_tell():
+    from identification.diagnosis.coupling import Coupling, for_logs
+    from identification.diagnosis.coupling_fit import estimate_matrix
+    from identification.diagnosis.structure import estimated_coupling
+
+    logs = standin_logs(fr.StandIn(convention=1, coupled=False, seed=9))
+    coupling, report = estimated_coupling(logs, for_logs(logs[0]))
+    assert not np.any(coupling.rho) and report["scale"] == 0.0 and report["source"] == "inferred"
+    assert estimate_matrix(logs, Coupling.none(6)).explained_share < 0.1
+    heave = np.tile(fr.periodic_test_signal(periods=6, legs=(0,), seed=3)[:, :1], (1, 6))
+    run = fr.StandIn(convention=1, coupled=True, seed=9).run(heave)
+    from identification.diagnosis.data import LogArrays
+
+    log = LogArrays("heave", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP)
+    _, report = estimated_coupling([log], for_logs(log))
+    assert report["source"] == "assumed" and "cannot tell" in report["note"]
