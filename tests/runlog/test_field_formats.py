@@ -166,13 +166,28 @@ def test_mcap_state_and_faults_by_name(faulted, tmp_path):
     assert any(line.startswith(f"tick {FAULT_TICK}: fault COMMS: board 2: link MISS") for line in lines)
 
 
+def _without_value_tables(source: Path, out: Path) -> Path:
+    """A copy of a run log whose metadata has no value tables, as logs written before 2026-12-18 have."""
+    import pyarrow as pa
+
+    reader = pa.ipc.open_stream(source)
+    meta = json.loads(reader.schema.metadata[b"platformd"])
+    del meta["value_tables"]
+    schema = reader.schema.with_metadata({b"platformd": json.dumps(meta).encode()})
+    with pa.OSFile(str(out), "wb") as sink, pa.ipc.new_stream(sink, schema) as writer:
+        for batch in reader:
+            writer.write_batch(batch)
+    return out
+
+
 def test_mcap_of_a_log_without_tables_measures_the_pose(tmp_path):
-    """The committed sim log predates the value tables (today's are used) and carries its config (pose by FK)."""
+    """A log older than the value tables (today's are used) that carries its config (pose by FK)."""
     from runlog.reader import read_log
 
-    log = read_log(SIM_DEMO)
+    old_log = _without_value_tables(SIM_DEMO, tmp_path / "old-demo.arrows")
+    log = read_log(old_log)
     assert "value_tables" not in log.metadata
-    _, messages, metadata = read_mcap(export(SIM_DEMO, tmp_path, "mcap", "demo.mcap"))
+    _, messages, metadata = read_mcap(export(old_log, tmp_path, "mcap", "demo.mcap"))
     assert [d["state_name"] for _, d in on(messages, "/state")][-1] == "SAFE"
     assert "value_tables" in json.loads(metadata["platformd"]["run_metadata"])
     poses = [d for _, d in on(messages, "/pose")]
