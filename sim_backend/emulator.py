@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import structlog
 
 from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
 from rig.calibration import Calibration
-from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, frame_length
+from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, encode_frame, frame_length
 from rig.config import RigConfig
 from sim_backend.emulator_faults import CrcBlindDecoder, FaultInjector
 
@@ -204,6 +205,21 @@ class BoardFirmware:
         return int((now - self.boot_time) * 1e6 / BOARD_TIME_UNIT_US) & 0xFFFF
 
 
+@dataclass
+class SelfCheck:
+    """The outcome of BoardEmulator.self_check: whether `streak` probes in a row answered within budget_s."""
+
+    ready: bool
+    streak: int
+    probes: int
+    worst_s: float  # the latest in-time answer of the final streak (due time to every board's reply encoded)
+    seconds: float
+
+    def describe(self, budget_s: float) -> str:
+        return (f"{self.streak} probe ticks in a row answered by every board within {budget_s * 1e3:.1f} ms "
+                f"(worst {self.worst_s * 1e3:.2f} ms; {self.probes} probes in {self.seconds:.1f} s)")
+
+
 class BoardEmulator:
     """Three emulated boards on one transport, with optional fault injection."""
 
@@ -227,6 +243,39 @@ class BoardEmulator:
 
     def warm_up(self) -> None:
         self.rig.warm_up(self.clock())
+
+    def self_check(self, rate_hz: float, budget_s: float, needed: int, timeout_s: float) -> SelfCheck:
+        """Probe every board with a COMMAND (valves off) at the loop rate, waiting on the transport as run() does,
+        until `needed` ticks in a row each had every board's reply encoded within budget_s of the tick's due time
+        (wake-up lateness, plant advance, firmware, encoding), or timeout_s passes. Run before the host can find
+        the boards; the fault injector never sees the probes. Afterwards every board boots afresh (power-on state)."""
+        period, start = 1.0 / rate_hz, self.clock()
+        due, streak, probes, worst = start + period, 0, 0, 0.0
+        while streak < needed and self.clock() - start < timeout_s:
+            while (left := due - self.clock()) > 0:
+                self.transport.receive(left)  # nobody has the ports yet: this only waits, as the serving loop does
+            late = self._probe(probes) - due
+            probes += 1
+            streak, worst = (streak + 1, max(worst, late)) if late <= budget_s else (0, 0.0)
+            due = max(due + period, self.clock())  # a late tick does not make the next ones come in a burst
+        self._reboot()
+        return SelfCheck(streak >= needed, streak, probes, worst, self.clock() - start)
+
+    def _probe(self, number: int) -> float:
+        """One probe COMMAND to every board, answered and encoded as for the host; the time when all are done."""
+        values = {"seq": number & 0xFF, "dac0": 0, "dac1": 0, "dio_out": 0}
+        for board_id, fw in self.boards.items():
+            now = self.clock()
+            self.rig.sync(now)
+            for mtype, reply in fw.handle(Message(board_id, MsgType.COMMAND, values), now):
+                encode_frame(board_id, mtype, reply)
+        return self.clock()
+
+    def _reboot(self) -> None:
+        """Every board back to its power-on state (BOARD_RESET latched, watchdog off, outputs off)."""
+        now = self.clock()
+        for fw in self.boards.values():
+            fw.boot(now)
 
     def step(self, wait_s: float | None = None) -> float:
         """One pass: wait for input (at most wait_s), answer it, run the timers, advance the plant; the wait planned."""

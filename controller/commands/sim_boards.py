@@ -10,9 +10,11 @@ import time
 
 from controller.commands.common import DURATION_HELP, add_config_argument, duration_seconds, parse_set_overrides
 from rig.config import RigConfig, load_config, merge_tables, parse_config
-from rig.errors import UserError
+from rig.errors import RuntimeFault, UserError
 
 EMULATOR_PRIORITY = 40  # the host loop uses 50
+READY_SECONDS = 0.5  # in-time probe ticks in a row before the ports are announced, in seconds at the loop rate
+READY_TIMEOUT_S = 10.0  # well inside the hil configs' open_timeout_s (30 s), which the host waits for the ports file
 
 
 def add_arguments(parser) -> None:
@@ -50,19 +52,21 @@ def run(args) -> int:
 
 
 def _serve(emulator, transport, ports_file: str, stop: threading.Event, args) -> None:
-    """Prepare (priority, JIT warm-up, frozen GC), announce the ports, run until stopped, clean up."""
+    """Prepare (priority, JIT warm-up, frozen GC, the self-check at the loop rate), announce the ports, run until
+    stopped, clean up."""
     from hal.ports_file import remove_ports_file, write_ports_file
 
     achieved = _enter_realtime() if not args.no_realtime else {}
-    emulator.warm_up()
-    gc.collect()
-    gc.freeze()  # numba & co. leave ~10^5 objects: a full collection of them stalls the boards for tens of ms
-    entry = transport.ports_entry()
-    if ports_file:  # only now: the boards answer from the moment the host can find them
-        write_ports_file(ports_file, entry)
-    _announce(entry, ports_file)
-    started = time.monotonic()
     try:
+        emulator.warm_up()
+        gc.collect()
+        gc.freeze()  # numba & co. leave ~10^5 objects: a full collection of them stalls the boards for tens of ms
+        _check_ready(emulator)
+        entry = transport.ports_entry()
+        if ports_file:  # only now: the boards answer at the loop rate from the moment the host can find them
+            write_ports_file(ports_file, entry)
+        _announce(entry, ports_file)
+        started = time.monotonic()
         emulator.run(stop, args.duration)
     finally:
         gc.unfreeze()
@@ -76,6 +80,21 @@ def _serve(emulator, transport, ports_file: str, stop: threading.Event, args) ->
         f"longest plant advance {emulator.rig.max_advance_s * 1e3:.1f} ms",
         file=sys.stderr,
     )
+
+
+def _check_ready(emulator) -> None:
+    """Every board answers internal probes at the loop rate, READY_SECONDS in a row within half the host's reply
+    timeout, before anything is announced; RuntimeFault (exit 1, nothing announced) when that fails."""
+    cfg = emulator.cfg
+    budget_s = 0.5 * cfg.boards.reply_timeout_s
+    needed = max(10, round(READY_SECONDS * cfg.controller.rate_hz))
+    check = emulator.self_check(cfg.controller.rate_hz, budget_s, needed, READY_TIMEOUT_S)
+    if not check.ready:
+        raise RuntimeFault(f"sim-boards: not ready after {READY_TIMEOUT_S:g} s: the boards could not answer "
+                           f"{needed} probe ticks in a row at {cfg.controller.rate_hz:g} Hz within {budget_s * 1e3:.1f} ms "
+                           f"(a streak of {check.streak} at the end, {check.probes} probes); the machine is too busy for this "
+                           "loop rate, so no ports were announced")
+    print(f"sim-boards: self-check passed: {check.describe(budget_s)}", file=sys.stderr, flush=True)
 
 
 def _enter_realtime() -> dict:
