@@ -182,6 +182,19 @@ def effective_spool(hooks_key):
     return effective_spool
 
 
+@keyed(H.KEY)
+def rest_leg_forces(hooks_key):
+    @njit
+    def rest_leg_forces(cp):
+        """The leg_force hook's forces (6,) on rods at rest (v = 0), N, summed over its effects (for the holding input)."""
+        hooks_key  # noqa: B018 (numba's cache key: sim_backend.jit.keyed)
+        out = np.empty(6)
+        for i in range(6):
+            out[i] = H.leg_force(0.0, cp, i)
+        return out
+    return rest_leg_forces
+
+
 def workspace():
     """Scratch arrays of one derivative evaluation (allocated once per advance call)."""
     return (np.empty((3, 3)), np.empty((6, 3)), np.empty((6, 3)), np.empty(6), np.empty(6), np.empty(6),

@@ -24,7 +24,7 @@ from rig.rigid_body import GRAVITY_M_S2
 from sim_backend import kernel as K
 from sim_backend.convert import FastIO
 from sim_backend.effects import complete_rows
-from sim_backend.effects.delay import make_history
+from sim_backend.effects import hooks as H
 from sim_backend.params import fill_effect_rows
 
 log = structlog.get_logger("sim_backend.plant")
@@ -103,16 +103,16 @@ class Plant:
         cp[K.F_MAX_E], cp[K.F_MAX_R] = null["force_max_expansion_n"], null["force_max_retraction_n"]
         cp[K.P1_LO], cp[K.P1_HI] = null["p1_range"]
         cp[K.P2_LO], cp[K.P2_HI] = null["p2_range"]
-        self.delay_s = cp[K.DL_S].copy()
+        self.delay_s = np.array([H.input_delay_s(cp, i) for i in range(6)], float)
         return cp, gp
 
     def _substep(self) -> tuple[int, float]:
-        """Sub-steps per configured dt so the fastest enabled mode stays resolved by RK4."""
+        """Sub-steps per configured dt so the fastest mode (the end stop's, an effect's) stays resolved by RK4."""
         dt = self.cfg.sim.dt_s
         light_kg = 50.0  # lower bound of the leg-space mass seen by one rod
         hyd = self.cfg.sim.hydraulics
         omegas = [math.sqrt(hyd.end_stop_stiffness_n_per_m / light_kg)]
-        omegas += list(self.cp[K.VD_WN][self.cp[K.VD_ON] > 0])
+        omegas += [H.fastest_mode(self.cp, i) for i in range(6)]
         n = max(1, math.ceil(dt * max(omegas) / STEP_STABILITY))
         return n, dt / n
 
@@ -127,7 +127,7 @@ class Plant:
         self.y[0:6] = pose
         self.direction = np.ones(6)
         self.slip_sign = np.ones(6)
-        self.stuck = (self.cp[K.FR_ON] > 0).astype(np.int64)
+        self.stuck = np.array([H.starts_stuck(self.cp, i) for i in range(6)], np.int64)
         self.sensor = stroke.copy()
         hold = self.holding_volts()
         self.y[12:18] = hold
@@ -136,7 +136,7 @@ class Plant:
         self.u = hold.copy()
         self.dac = self.cal.volts_to_counts(hold)
         self.delay_steps = self.delay_s / self.h
-        self.hist, self.head = make_history(self.delay_steps, hold)
+        self.hist, self.head = H.input_history(self.delay_steps, hold)
         self._sample_t = None
         self._sample = None
 
@@ -145,14 +145,15 @@ class Plant:
         return K.static_leg_forces(self.y[0:6].copy(), self.gp, self.base, self.top)
 
     def holding_volts(self) -> np.ndarray:
-        """Valve inputs (V) that hold the platform at rest at the current pose (without friction)."""
-        force = self.static_leg_forces_n() - self.cp[K.LB_F] - self.cp[K.F_NULL]
+        """Valve inputs (V) that hold the platform at rest at the current pose (stick-slip holding forces aside).
+
+        The valve's force makes up the static leg force less the extra leg forces at rest (leg_force hook);
+        the spool opening giving it is inverted through the spool_opening hook (its effects in reverse order).
+        """
+        force = self.static_leg_forces_n() - K.rest_leg_forces(self.cp) - self.cp[K.F_NULL]
         gain = np.where(force >= 0, self.cp[K.K_E], self.cp[K.K_R])
-        spool = force / gain
-        db = self.cp[K.DB_ON] > 0
-        spool = np.where(db & (spool > 0), spool + self.cp[K.DB_POS], spool)
-        spool = np.where(db & (spool < 0), spool - self.cp[K.DB_NEG], spool)
-        return spool
+        opening = force / gain
+        return np.array([H.hold_input(opening[i], self.cp, i) for i in range(6)], float)
 
     def _set_equilibrium_pressures(self, hold: np.ndarray) -> None:
         g, cp = self.gp, self.cp
@@ -180,11 +181,11 @@ class Plant:
         return K.leg_state(self.y, self.gp, self.base, self.top)[1]
 
     def spool_v(self) -> np.ndarray:
-        """Spool positions in volt equivalents (the valve input itself without valve_dynamics)."""
-        return np.where(self.cp[K.VD_ON] > 0, self.y[12:18], self.u)
+        """Spool positions in volt equivalents (the spool_dynamics hook's state, else the valve input itself)."""
+        return np.array([H.spool_position(self.y, self.u, self.cp, i) for i in range(6)], float)
 
     def pressures_pa(self) -> tuple[np.ndarray, np.ndarray]:
-        """Chamber pressure deviations from the null point, P1 and P2 (compressibility states)."""
+        """Chamber pressure deviations from the null point, P1 and P2 (the chamber hook's states)."""
         return self.y[24:30].copy(), self.y[30:36].copy()
 
     def energy_j(self) -> float:
@@ -234,13 +235,13 @@ class Plant:
             K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, n, self.h,
                       self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
         rest = seconds - n * self.h
-        if rest > 1e-12:  # the delay line counts it as a whole step
+        if rest > 1e-12:  # the input history counts it as a whole step
             K.advance(self.y, self.direction, self.slip_sign, self.stuck, self.sensor, self.u, 1, rest,
                       self.hist, self.head, self.delay_steps, self.cp, self.gp, self.base, self.top)
         self.t += seconds
 
     def measured_stroke_m(self) -> np.ndarray:
-        """What the LVDT reports now (backlash + noise), before the ADC; one draw per instant."""
+        """What the LVDT reports now (the sensor hook's reading + noise), before the ADC; one draw per instant."""
         if self._sample_t != self.t:
             noise = self.cfg.sim.sensor.noise_std_m
             self._sample = self.sensor + self.rng.normal(0.0, noise, 6) if noise > 0 else self.sensor.copy()

@@ -22,3 +22,13 @@ def effective(x, cp, i):
     if cp[DB_ON, i] > 0.0:
         return apply(x, cp[DB_POS, i], cp[DB_NEG, i])
     return x
+
+
+def hold_input(x_eff, cp, i):
+    """A spool x whose opening is x_eff (setup, for the holding input): the overlap added on its side."""
+    if cp[DB_ON, i] > 0.0:
+        if x_eff > 0.0:
+            return x_eff + cp[DB_POS, i]
+        if x_eff < 0.0:
+            return x_eff - cp[DB_NEG, i]
+    return x_eff

@@ -11,6 +11,14 @@ import math
 import numpy as np
 
 from sim_backend.jit import njit
+from sim_backend.params import ROW
+
+DL_S = ROW["DL_S"]
+
+
+def delay_s(cp, i) -> float:
+    """The transport delay of cylinder i, s (0 where the effect is off)."""
+    return cp[DL_S, i]
 
 
 def make_history(delay_steps: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -28,6 +28,11 @@ def complete_rows(cp) -> None:
     cp[FR_FS] = np.maximum(cp[FR_FS], cp[FR_FC])
 
 
+def starts_stuck(cp, i) -> bool:
+    """A leg with friction starts stuck at rest (its holding force is below F_s until the valve moves it)."""
+    return cp[FR_ON, i] > 0.0
+
+
 @njit
 def friction_force(v, slip_sign, stuck, cp, i):
     """Friction on the slipping leg i, N (0 when off or stuck: a stuck leg's holding force is a constraint)."""

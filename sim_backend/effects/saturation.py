@@ -22,3 +22,8 @@ def effective(x, cp, i):
     if cp[SAT_ON, i] > 0.0:
         return apply(x, cp[SAT_E, i], cp[SAT_R, i])
     return x
+
+
+def hold_input(x_eff, cp, i):
+    """A spool x whose opening is x_eff (setup): x_eff itself within the limits; beyond them none holds, x_eff is kept."""
+    return x_eff

@@ -12,6 +12,11 @@ def spool_acceleration(x: float, x_dot: float, u: float, wn: float, zeta: float)
     return wn * wn * (u - x) - 2.0 * zeta * wn * x_dot
 
 
+def fastest_mode(cp, i) -> float:
+    """The spool's natural frequency of cylinder i, rad/s, which the integration step must resolve (0 when off)."""
+    return cp[VD_WN, i] if cp[VD_ON, i] > 0.0 else 0.0
+
+
 @njit
 def spool_rates(x, x_dot, u, cp, i):
     """(spool the flow sees, x', x'') of cylinder i from its spool state: the valve input itself and no rates when off."""

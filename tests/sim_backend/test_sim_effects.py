@@ -354,8 +354,28 @@ def test_hooks_compose_in_registry_order_and_do_nothing_without_an_effect():
     assert nothing["spool_opening"](0.3, cp, 0) == 0.3 and nothing["leg_force"](0.1, cp, 0) == 0.0
     assert nothing["sensor_position"](0.1, 0.2, cp, 0) == 0.2 and not nothing["chamber_on"](cp, 0)
     assert nothing["spool_rates"](0.1, 0.2, 0.4, cp, 0) == (0.4, 0.0, 0.0)
+    assert nothing["hold_input"](0.3, cp, 0) == 0.3 and nothing["input_delay_s"](cp, 0) == 0.0
+    assert not nothing["starts_stuck"](cp, 0) and nothing["fastest_mode"](cp, 0) == 0.0
+    hist, head = nothing["input_history"](np.zeros(6), np.arange(6.0))
+    assert hist.shape == (2, 6) and np.all(hist == np.arange(6.0)) and head.tolist() == [0]
     with pytest.raises(ValueError, match="hook 'stick_slip' holds one effect"):
         hooks.compose("stick_or_slip", ("friction", "friction"))
+
+
+def test_the_holding_input_inverts_the_spool_opening_in_reverse_registry_order():
+    from sim_backend import kernel as K
+    from sim_backend.effects import hooks
+
+    cp = np.zeros((K.NPARAM, 6))
+    cp[K.DB_ON, 0], cp[K.DB_POS, 0], cp[K.DB_NEG, 0] = 1.0, 0.5, 0.25
+    cp[K.SAT_ON, 0], cp[K.SAT_E, 0], cp[K.SAT_R, 0] = 1.0, 1.0, 1.0
+    for opening in (0.7, -0.7, 0.0, 1e-3):
+        x = hooks.hold_input(opening, cp, 0)
+        assert K.effective_spool(x, cp, 0) == pytest.approx(opening, abs=1e-15), opening
+    assert hooks.hold_input(0.7, cp, 0) == pytest.approx(1.2) and hooks.hold_input(-0.7, cp, 0) == pytest.approx(-0.95)
+    # (first, then) inverts as then's inverse first: x -> 2x then +1 is undone by -1 then /2
+    undo = hooks.PIECES["hold_input"].combine(lambda x, cp, i: x / 2, lambda x, cp, i: x - 1)
+    assert undo(5.0, cp, 0) == 2.0
 
 
 THROWAWAY_SIM = '''"""push: a constant extra force on the rod, N (the throwaway effect of test_sim_effects)."""
@@ -418,17 +438,35 @@ def run(effects, like):
         plant.advance(0.01)
     return plant.y
 
+def rest_speed(effects, volts=None):
+    """Largest rod speed after 0.2 s at the holding input (or at `volts`), m/s, and the holding input."""
+    plant = Plant(RigConfig.model_validate({"sim": {"effects": effects}}))
+    hold = plant.holding_volts()
+    plant.set_valve_volts(hold if volts is None else volts)
+    plant.advance(0.2)
+    return float(np.max(np.abs(plant.stroke_speed_m_per_s()))), hold
+
 start = Plant(RigConfig())
-pushed = run({"push": {"cylinders": [2], "force_n": 150.0}}, start)
+push = {"push": {"cylinders": [2], "force_n": 150.0}}
+pushed = run(push, start)
 biased = run({"load_bias": {"cylinders": [2], "force_n": 150.0}}, start)
+rest_pushed, hold_pushed = rest_speed(push)
+_, hold_biased = rest_speed({"load_bias": {"cylinders": [2], "force_n": 150.0}})
+rest_both, hold_both = rest_speed({**push, "load_bias": {"cylinders": [2, 4], "force_n": -60.0}})
+unheld, _ = rest_speed(push, start.holding_volts())
 print(json.dumps({"schema": list(EffectsSection.model_fields), "candidates": list(CANDIDATES), "forms": list(FORMS),
                   "leg_force": list(hooks.PLUGGED["leg_force"]), "as_load_bias": bool(np.array_equal(pushed, biased)),
-                  "moved": float(np.max(np.abs(pushed - run({}, start))))}))
+                  "moved": float(np.max(np.abs(pushed - run({}, start)))),
+                  "rest_pushed": rest_pushed, "rest_both": rest_both, "unheld": unheld,
+                  "hold_as_load_bias": bool(np.array_equal(hold_pushed, hold_biased)),
+                  "hold_pushed": hold_pushed.tolist(), "hold_both": hold_both.tolist(),
+                  "k_ksv_n_per_v": [start.hydraulics[f"k_ksv_{d}_n_per_v"] for d in ("expansion", "retraction")]}))
 '''
 
 
 def test_a_throwaway_effect_needs_only_its_descriptor_and_its_files(tmp_path):
-    """A constant extra leg force: a descriptor plus a sim file and a form file act like load_bias, bit for bit."""
+    """A constant extra leg force: a descriptor plus a sim file and a form file act like load_bias, bit for bit,
+    and the plant starts at rest in equilibrium with it (alone and summed with load_bias on the same leg)."""
     import json
     import subprocess
     import sys
@@ -443,3 +481,11 @@ def test_a_throwaway_effect_needs_only_its_descriptor_and_its_files(tmp_path):
         assert out[place][-1] == "push", place
     assert out["leg_force"] == ["load_bias", "push"]
     assert out["as_load_bias"] and out["moved"] > 1e-5
+    # the holding input takes the new force off the valve's share: the rods stay at rest ...
+    assert out["hold_as_load_bias"]
+    assert out["rest_pushed"] < 1e-9 and out["rest_both"] < 1e-9
+    assert out["unheld"] > 1e-3  # ... which they do not at the holding input that ignores it
+    # the forces at rest are summed: leg 2 has 150 - 60 N to spare (the valve retracts), leg 4 needs 60 N more
+    k_expansion, k_retraction = out["k_ksv_n_per_v"]
+    assert out["hold_both"][1] == pytest.approx(-90.0 / k_retraction, rel=1e-9)
+    assert out["hold_both"][3] == pytest.approx(60.0 / k_expansion, rel=1e-9)
