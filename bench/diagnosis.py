@@ -3,9 +3,12 @@
 Prints the confusion matrix (hidden effect x diagnosed effect), attribution rate (correct effect), location
 rate (exact cylinder set), median held-out shrink, `none` on clean cases, and the time of one six-cylinder
 diagnosis of 80 s + 60 s + 60 s logs. Goals (issue #8): >= 90 %, >= 90 %, >= 70 %, every clean case `none`,
-<= 30 s. The last line is one JSON object.
+<= 30 s. Then issue 15's figures on bare CSVs of the foreign stand-in (bench/foreign_rigs.py: timing and
+coupling not stated, conventions 0/1, independent legs and a coupled platform of its own layout), split by
+convention and coupling. The last line is one JSON object.
 
-    python bench/diagnosis.py [--per-effect N] [--clean N] [--short] [--seed S]
+    python bench/diagnosis.py [--per-effect N] [--clean N] [--short] [--seed S] [--foreign-seeds 3,4]
+                              [--foreign-effects none,friction,...]
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import ambiguity
 from identification.diagnosis.nominal_rows import from_ident_log
 from controller.scenarios import EFFECTS, generate, random_scenario
+import foreign_rigs  # bench/, after the packages
 
 LABELS = EFFECTS + ("none", "unexplained")
 
@@ -62,12 +66,28 @@ def print_table(table: dict) -> None:
         print(f"{hidden:<16}" + "".join(f"{row[f]:>8}" for f in LABELS))
 
 
+def foreign_split(effects: list[str], seeds: list[int]) -> dict:
+    """Issue 15's figures on bare CSVs of the foreign stand-in, per convention and coupling, printed and returned."""
+    cases = foreign_rigs.run_plan([e for e in effects if e], seeds)
+    split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
+             foreign_rigs.figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
+             for coupled in (False, True) for conv in (0, 1)}
+    print("\nforeign rig stand-in (bare CSVs, timing and coupling not stated; tests/standin/foreign_rig.py):")
+    for name, f in split.items():
+        print(f"  {name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
+              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  "
+              f"{f['median_diagnosis_s']:.1f} s")
+    return {"all": foreign_rigs.figures(cases), **split}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--per-effect", type=int, default=3, help="random cases per effect")
     parser.add_argument("--clean", type=int, default=4, help="clean cases (no hidden effect)")
     parser.add_argument("--short", action="store_true", help="short logs (20+30+30 s) for a quick look")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--foreign-seeds", default="3,4", help="seeds of the foreign-rig cases ('' skips them)")
+    parser.add_argument("--foreign-effects", default=",".join(foreign_rigs.ALL), help="effects of the foreign-rig cases")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     plan = [e for e in EFFECTS for _ in range(args.per_effect)] + ["none"] * args.clean
@@ -109,6 +129,9 @@ def main() -> int:
               "clean_none": f"{sum(c['found'] == 'none' for c in clean)}/{len(clean)}",
               "six_cylinder_diagnosis_s": six_cyl_s,
               "confusion": confusion(cases)}
+    seeds = [int(x) for x in args.foreign_seeds.split(",") if x]
+    if seeds:
+        result["foreign_rigs_by_convention"] = foreign_split(args.foreign_effects.split(","), seeds)
     print(json.dumps(result))
     return 0
 

@@ -7,7 +7,7 @@ Table 3 is the truth), diagnosis effect and exact cylinders, median held-out shr
 time per diagnosis. Goals (issue 15): 0.5 % wn, 1 % zeta, >= 90 %, >= 90 %, >= 70 %, every clean rig
 `none`, the delay right on every case, <= 30 s. The last line is one JSON object.
 
-    python bench/foreign_rigs.py [--effects friction,delay,...] [--seed S]
+    python bench/foreign_rigs.py [--effects friction,delay,...] [--seeds 3,4] [--coupling both|independent|coupled]
 """
 from __future__ import annotations
 
@@ -59,6 +59,35 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
             "seconds": seconds}
 
 
+def identify_case(convention: int, coupled: bool, seed: int) -> dict:
+    """identify --from-log alone on the stand-in's 80 s ident CSV: the inferred timing and, for independent legs
+    (whose truth is Table 3), the worst (wn, zeta) error."""
+    rig = fr.StandIn(convention=convention, coupled=coupled, seed=seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        fr.write_csv(tmp / "ident.csv", fr.diagnosis_logs(rig, seed, only="ident")["ident"])
+        assert quiet_platformd(["identify", "--from-log", str(tmp / "ident.csv"), "--out", str(tmp / "ident")]) == 0
+        ident = json.loads((tmp / "ident" / "identification.json").read_text())
+    return {"convention": convention, "coupled": coupled, "delay": ident["timing"]["command_delay_ticks"],
+            "fit_rms_m_by_delay": ident["timing"]["fit_rms_m_by_delay"],
+            "ident_err": None if coupled else ident_error(ident)}
+
+
+def identification_split(seeds: list[int], couplings=(False, True)) -> dict:
+    """Identification figures per convention and coupling over the seeds (the JSON of bench/identification.py)."""
+    cases = [identify_case(conv, coupled, seed * 1000 + 100 + conv) for seed in seeds for coupled in couplings
+             for conv in (0, 1)]
+    out = {}
+    for coupled in couplings:
+        for conv in (0, 1):
+            mine = [c for c in cases if c["convention"] == conv and c["coupled"] == coupled]
+            errors = [c["ident_err"] for c in mine if c["ident_err"]]
+            out[f"convention_{conv}_{'coupled' if coupled else 'independent'}"] = {
+                "cases": len(mine), "delay_right": f"{sum(c['delay'] == conv for c in mine)}/{len(mine)}",
+                "ident_worst_err_pct": {k: round(max(e[k] for e in errors), 3) for k in ("wn", "zeta")} if errors else None}
+    return out
+
+
 def ident_error(doc: dict) -> dict:
     """Worst relative error (%) against Table 3 over the cylinders and directions."""
     wn, zeta = [], []
@@ -87,27 +116,36 @@ def figures(cases: list[dict]) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--effects", default=",".join(ALL), help="comma-separated: none and effect names")
-    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--seeds", default="3,4", help="comma-separated seeds: each runs the whole plan")
+    parser.add_argument("--coupling", choices=("both", "independent", "coupled"), default="both")
     args = parser.parse_args()
     effects = [e for e in args.effects.split(",") if e]
-    plan = [(conv, coupled, e) for coupled in (False, True) for conv in (0, 1) for e in effects]
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    cases = run_plan(effects, seeds, args.coupling)
+    split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
+             figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
+             for coupled in (False, True) for conv in (0, 1) if any(c["coupled"] == coupled for c in cases)}
+    for name, f in split.items():
+        print(f"{name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
+              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  ident {f['ident_worst_err_pct']}")
+    print(json.dumps({"bench": "foreign_rigs", "seeds": seeds, "effects": effects, "all": figures(cases), **split}))
+    return 0
+
+
+def run_plan(effects: list[str], seeds: list[int], coupling: str = "both") -> list[dict]:
+    """Every (seed, coupling, convention, effect) case, one progress line each on stderr."""
+    couplings = {"both": (False, True), "independent": (False,), "coupled": (True,)}[coupling]
+    plan = [(seed, conv, coupled, e) for seed in seeds for coupled in couplings for conv in (0, 1) for e in effects]
     cases = []
-    for i, (conv, coupled, effect) in enumerate(plan):
-        case = run_case(conv, coupled, effect, args.seed * 1000 + i)
+    for i, (seed, conv, coupled, effect) in enumerate(plan):
+        case = run_case(conv, coupled, effect, seed * 1000 + i)
         cases.append(case)
         ok = case["found"] == effect and sorted(case["cylinders"]) == case["legs"]
         print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
               f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
               f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling']:.2f} {'ok' if ok else 'MISS'} "
               f"({case['seconds']:.1f} s)", file=sys.stderr, flush=True)
-    split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
-             figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
-             for coupled in (False, True) for conv in (0, 1)}
-    for name, f in split.items():
-        print(f"{name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
-              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  ident {f['ident_worst_err_pct']}")
-    print(json.dumps({"bench": "foreign_rigs", "seed": args.seed, "effects": effects, "all": figures(cases), **split}))
-    return 0
+    return cases
 
 
 if __name__ == "__main__":

@@ -7,7 +7,11 @@ estimates, this project's paper method, plain SCM, the default 'oe' estimator; a
 in the paper's own setting (continuous P loop, no delay) to show the reproduction itself.
 Platform: `platformd identify` on config/sim.toml (six cylinders, 250 kg), 'oe' estimates against
 the sim's calibration [sim.nominal] (Table 3), and the estimation time for the 6 x 2 directions.
-Last line: one JSON object.
+Foreign rigs (issue 15): `identify --from-log` on bare CSVs of tests/standin/foreign_rig.py, conventions 0 and
+1, independent legs (truth: Table 3) and a coupled platform (timing only: its legs have no Table 3), split by
+convention and coupling. Last line: one JSON object.
+
+    python bench/identification.py [--foreign-seeds 3,4]
 """
 from __future__ import annotations
 
@@ -21,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT))  # the packages before bench/ (this file would shadow `identification`)
+
+import foreign_rigs  # noqa: E402  (bench/, after the packages)
 
 from identification.estimate import identify_record  # noqa: E402
 from identification.from_log import arrays_from_log  # noqa: E402
@@ -176,7 +182,18 @@ def platform_summary(p: dict) -> dict:
             "fit_rms_mm_max": round(max(c["fit_rms_m"] for c in p["cylinders"]) * 1e3, 4)}
 
 
+def print_foreign(split: dict) -> None:
+    print("\nforeign rig stand-in (bare CSVs, timing and coupling not stated; tests/standin/foreign_rig.py):")
+    for name, f in split.items():
+        print(f"  {name:<28} delay right {f['delay_right']:<6} worst error vs Table 3 {f['ident_worst_err_pct']}")
+
+
 def main() -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--foreign-seeds", default="3,4", help="seeds of the foreign-rig cases ('' skips them)")
+    args = parser.parse_args()
     cfg_path = ROOT / "config" / "sim.toml"
     cfg = load_config(cfg_path)
     rows, worst = run_table1(cfg)
@@ -185,6 +202,9 @@ def main() -> int:
     print_platform(clean)
     shipped = run_platform(cfg_path, friction=True)
     print_platform(shipped)
+    seeds = [int(x) for x in args.foreign_seeds.split(",") if x]
+    foreign = foreign_rigs.identification_split(seeds) if seeds else {}
+    print_foreign(foreign)
     goal = worst["oe"][0] <= GOAL_WN_PCT and worst["oe"][1] <= GOAL_ZETA_PCT
     slowest = max(clean["estimate_s_first"], shipped["estimate_s_first"])
     summary = {
@@ -196,6 +216,7 @@ def main() -> int:
         "estimate_6x2_s": round(min(clean["estimate_s_best"], shipped["estimate_s_best"]), 3),
         "estimate_6x2_first_call_s": round(slowest, 3),
         "speed_goal_met": slowest < 2.0,
+        "foreign_rigs_by_convention": foreign,
     }
     print(json.dumps(summary))
     return 0
