@@ -41,26 +41,58 @@ def read_identification(path: str | Path) -> dict:
     return load_identification(path, GainsError)[0]
 
 
+MARGIN = 0.2  # a suggested gain lies this fraction of its bound's size beyond the bound (bound x 1.2 or x 0.8)
+GAIN_NAMES = ("alpha", "beta", "gamma")
+
+
 def design(ident: dict, cfg: RigConfig, origin: str = "identification") -> dict:
-    """Per cylinder and direction: M_TL, C_TL, c_max, the alpha/beta/gamma limits and the configured gains' violations."""
+    """Per cylinder and direction: M_TL, C_TL, c_max, the alpha/beta/gamma limits, the configured gains' violations,
+    whether they pass Eq. (25), and a gain set that passes (the configured one with each violated value moved
+    beyond its bound); "pass" on top when every checked direction passes."""
     kp = float(ident.get("kp_v_per_m", cfg.controller.kp_v_per_m))
     k_ksv = {"expansion": cfg.cylinders.k_ksv_expansion_n_per_v, "retraction": cfg.cylinders.k_ksv_retraction_n_per_v}
     out = []
     for index, entry in enumerate(ident["cylinders"]):
         number = cylinder_number(entry, index, origin, GainsError)
         smc = cfg.controller.smc.cylinder[number - 1]
-        row = {"cylinder": number}
+        plant = {}
         for direction in ("expansion", "retraction"):
-            est = entry.get(direction)
-            where = f"{origin}: cylinders[{index}].{direction}"
-            if not isinstance(est, dict):
-                raise GainsError(f"{where}: missing")
-            m, c_damp = _mass_damping(entry, index, direction, kp, k_ksv[direction], origin)
+            if not isinstance(entry.get(direction), dict):
+                raise GainsError(f"{origin}: cylinders[{index}].{direction}: missing")
+            plant[direction] = _mass_damping(entry, index, direction, kp, k_ksv[direction], origin)
+        c_ok = suggested_slope(smc.c_per_s, [c_damp / m for m, c_damp in plant.values()])
+        row = {"cylinder": number}
+        for direction, (m, c_damp) in plant.items():
             lim = limits(m, c_damp, k_ksv[direction], smc.c_per_s)
+            found = violations(lim, smc.c_per_s, getattr(smc, direction))
             row[direction] = {"M_TL": round(m, 4), "C_TL": round(c_damp, 4), **{k: round(v, 6) for k, v in lim.items()},
-                              "violations": violations(lim, smc.c_per_s, getattr(smc, direction))}
+                              "violations": found, "pass": not found,
+                              "suggested": suggested_gains(limits(m, c_damp, k_ksv[direction], c_ok), c_ok,
+                                                           getattr(smc, direction))}
         out.append(row)
-    return {"cylinders": out}
+    return {"cylinders": out, "pass": all(r[d]["pass"] for r in out for d in ("expansion", "retraction"))}
+
+
+def beyond(bound: float, side: int) -> float:
+    """A value below (side -1) or above (side +1) `bound` by MARGIN of its size (at least 1e-3), to 4 digits."""
+    return float(f"{bound + side * max(abs(bound) * MARGIN, 1e-3):.4g}")
+
+
+def suggested_slope(c: float, c_max: list[float]) -> float:
+    """The configured slope c when it is below every direction's c_max, else c_max's smallest less MARGIN of it."""
+    low = min(c_max)
+    return float(c) if c < low else float(f"{low * (1 - MARGIN):.4g}")
+
+
+def suggested_gains(lim: dict, c: float, gains) -> dict:
+    """{"c_per_s", "alpha", "beta", "gamma"} that pass Eq. (25) for limits `lim` (computed with slope c): each
+    configured value kept where it passes, else moved beyond its bound by `beyond`."""
+    out = {"c_per_s": c}
+    for name in GAIN_NAMES:
+        low, high = getattr(gains, name)
+        bound = lim[f"{name}_limit"]
+        out[name] = [float(low) if low < bound else beyond(bound, -1), float(high) if high > bound else beyond(bound, +1)]
+    return out
 
 
 def _mass_damping(entry: dict, index: int, direction: str, kp: float, k_ksv: float, origin: str) -> tuple[float, float]:

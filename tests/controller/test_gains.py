@@ -19,7 +19,7 @@ TABLE4 = [  # tables.json table4 with the c_4 retraction typo (1.4) read as 21.4
 
 
 def gains_json(capsys, ident=IDENT, config="config/paper.toml"):
-    assert main(["gains", "--ident", str(ident), "--config", config, "--json"]) == 0
+    assert main(["gains", "--ident", str(ident), "--config", config, "--json"]) == 1  # Table 5 violates beta_21
     return json.loads(capsys.readouterr().out)
 
 
