@@ -1,7 +1,9 @@
 """Generate docs/config.md from the rig.toml schema, so every key is documented with its default and limits."""
 from __future__ import annotations
 
+import enum
 import sys
+import types
 import typing
 
 from pydantic import BaseModel
@@ -29,11 +31,46 @@ def constraints(field) -> str:
     return ", ".join(parts)
 
 
-def type_name(annotation) -> str:
+def choices(annotation) -> tuple | None:
+    """The allowed values of an enum annotation (a Literal or an Enum, also inside Annotated), else None."""
+    if typing.get_origin(annotation) is typing.Annotated:
+        return choices(typing.get_args(annotation)[0])
     if typing.get_origin(annotation) is typing.Literal:
-        return "one of " + ", ".join(repr(v) for v in typing.get_args(annotation))
+        return typing.get_args(annotation)
+    if isinstance(annotation, type) and issubclass(annotation, enum.Enum):
+        return tuple(member.value for member in annotation)
+    return None
+
+
+def has_choices(annotation) -> bool:
+    """An enum anywhere in the annotation (a Literal, an Enum, or one inside an Optional, a union or a tuple)."""
+    return choices(annotation) is not None or any(has_choices(a) for a in typing.get_args(annotation))
+
+
+def enum_type_name(annotation) -> str:
+    """The type of an annotation holding an enum, with every allowed value spelled out (never shortened)."""
+    values = choices(annotation)
+    if values is not None:
+        return "one of " + ", ".join(repr(v) for v in values)
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return enum_type_name(args[0])
+    if origin in (typing.Union, types.UnionType):
+        parts = [enum_type_name(a) if has_choices(a) else type_name(a) for a in args if a is not type(None)]
+        return " or ".join(parts) + (" (or left out)" if type(None) in args else "")
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"array, each {enum_type_name(args[0])}"
+        items = [enum_type_name(a) if has_choices(a) else type_name(a) for a in args]
+        return f"{len(items)} x [{items[0]}]" if len(set(items)) == 1 else "[" + "; ".join(items) + "]"
+    return "; ".join(enum_type_name(a) for a in args if has_choices(a))
+
+
+def type_name(annotation) -> str:
+    if has_choices(annotation):
+        return enum_type_name(annotation)
     text = getattr(annotation, "__name__", None) or str(annotation)
-    text = text.replace("typing.", "").replace("Literal", "one of ")
+    text = text.replace("typing.", "")
     text = text.replace("tuple[float, float, float]", "xyz").replace("tuple[xyz, xyz, xyz, xyz, xyz, xyz]", "6 x [x, y, z]")
     return text if len(text) <= 60 else "array (see meaning)"
 
