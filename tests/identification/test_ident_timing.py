@@ -73,3 +73,16 @@ def test_command_delay_ticks_option_is_checked(tmp_path, capsys):
         main(["identify", "--from-log", str(COMMITTED_IDENT), "--out", str(tmp_path / "o"), "--command-delay-ticks", "x"])
     assert stopped.value.code == 2
     assert "--command-delay-ticks" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("convention", [0, 1])
+def test_coupled_platform_timed_by_the_coupled_model(tmp_path, convention, capsys):
+    """A rigid platform of its own layout: the uncoupled fits see the pull as a lag (best at 2 ticks on convention
+    0), so the coupled refit decides, and stderr says why."""
+    rig = fr.StandIn(convention=convention, coupled=True, seed=13)
+    fr.write_csv(tmp_path / "rig.csv", rig.run(fr.periodic_test_signal(periods=12, seed=13)))
+    doc = identify(tmp_path / "rig.csv", tmp_path / "out")
+    assert doc["timing"]["command_delay_ticks"] == convention and doc["timing"]["source"] == "inferred"
+    rms = doc["timing"]["fit_rms_m_by_delay"]
+    assert rms[str(convention)] < rms[str(1 - convention)]
+    assert "coupled through a platform" in capsys.readouterr().err
