@@ -16,7 +16,7 @@ import structlog
 
 from hal.backend import N_BOARDS, BoardStatus, DioIn, DioOut
 from rig.calibration import Calibration
-from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, encode_frame, frame_length
+from hal.protocol import BOARD_TIME_UNIT_US, FaultCode, Message, MsgType, frame_length
 from rig.config import RigConfig
 from sim_backend.emulator_faults import CrcBlindDecoder, FaultInjector
 
@@ -262,13 +262,14 @@ class BoardEmulator:
         return SelfCheck(streak >= needed, streak, probes, worst, self.clock() - start)
 
     def _probe(self, number: int) -> float:
-        """One probe COMMAND to every board, answered and encoded as for the host; the time when all are done."""
+        """One probe COMMAND to every board, answered and encoded by the transport as for the host; the time when all
+        are done."""
         values = {"seq": number & 0xFF, "dac0": 0, "dac1": 0, "dio_out": 0}
         for board_id, fw in self.boards.items():
             now = self.clock()
             self.rig.sync(now)
             for mtype, reply in fw.handle(Message(board_id, MsgType.COMMAND, values), now):
-                encode_frame(board_id, mtype, reply)
+                self.transport.encoded(board_id, mtype, reply)
         return self.clock()
 
     def _reboot(self) -> None:

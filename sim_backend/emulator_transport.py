@@ -1,6 +1,7 @@
 """The emulator's end of the wire: one pseudo-terminal per board, a python-can bus, or an slcan adapter on a pty.
 
 Every transport offers receive(wait_s) -> [(board_id, Message)], send(board_id, type, values, action),
+encoded(board_id, type, values) (a reply's bytes as send encodes them, before any injected damage),
 disconnect(board_id), close(), ports_entry() (what the ports file tells the host to open) and serial_line
 (whether replies travel as hal.protocol serial frames, whose 8N1 line time [boards.emulator] line_baud adds).
 EMULATOR_TRANSPORTS picks one per boards.transport name.
@@ -87,13 +88,16 @@ class PtyTransport:
         pty = self.ptys[board_id]
         if pty.master < 0:
             return
-        frame = bytearray(encode_frame(board_id, mtype, values))
+        frame = bytearray(self.encoded(board_id, mtype, values))
         if action == "corrupt":
             pos = int(self.rng.integers(1, len(frame)))
             frame[pos] ^= 1 << int(self.rng.integers(0, 8))
         elif action == "garbage":
             frame[:0] = self.rng.integers(0, 256, int(self.rng.integers(1, 8)), dtype=np.uint8).tobytes()
         pty.write(bytes(frame))
+
+    def encoded(self, board_id: int, mtype: MsgType, values: dict) -> bytes:
+        return encode_frame(board_id, mtype, values)
 
     def disconnect(self, board_id: int) -> None:
         if board_id in self.ptys:
@@ -147,9 +151,11 @@ class CanBusTransport:
         if action == "corrupt":
             self.bus.send(can.Message(is_error_frame=True, arbitration_id=0, data=b""))
             return
-        frame_id = can_id(board_id, mtype)
-        data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
-        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        data = self.encoded(board_id, mtype, values)
+        self.bus.send(can.Message(arbitration_id=can_id(board_id, mtype), data=data, is_extended_id=False))
+
+    def encoded(self, board_id: int, mtype: MsgType, values: dict) -> bytes:
+        return self.db.get_message_by_frame_id(can_id(board_id, mtype)).encode(values, scaling=False)
 
     def disconnect(self, board_id: int) -> None:
         self.unplugged.add(board_id)  # a node unplugged from the bus: silent, the bus lives on
@@ -251,12 +257,15 @@ class SlcanTransport:
         if board_id in self.unplugged or not self.bus_open:
             return
         frame_id = can_id(board_id, mtype)
-        data = self.db.get_message_by_frame_id(frame_id).encode(values, scaling=False)
+        data = self.encoded(board_id, mtype, values)
         if action == "corrupt":
             data = data[:-1]  # a damaged frame: the host's decoder rejects the wrong length
         elif action == "garbage":
             self.pty.write(SLCAN_NOISE[int(self.rng.integers(len(SLCAN_NOISE)))])
         self.pty.write(f"t{frame_id:03X}{len(data)}{data.hex().upper()}\r".encode())
+
+    def encoded(self, board_id: int, mtype: MsgType, values: dict) -> bytes:
+        return self.db.get_message_by_frame_id(can_id(board_id, mtype)).encode(values, scaling=False)
 
     def disconnect(self, board_id: int) -> None:
         self.unplugged.add(board_id)

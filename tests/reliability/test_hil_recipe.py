@@ -3,10 +3,18 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
+
+from hal.backend import BoardStatus
+from rig.config import load_config
+from sim_backend.emulator import BoardEmulator
+from sim_backend.emulator_plant import IntegratorPlant
+from sim_backend.emulator_transport import pty_transport_for
 
 sys.path.insert(0, str(Path(__file__).parent))
 from hil_runs import CFG, HilRun, describe, machine_stall  # noqa: E402
@@ -59,3 +67,40 @@ def test_can_recipe_as_written_ends_safe_three_times_in_a_row(tmp_path):
             warnings.warn(f"HIL recipe run {attempt}: {stall}; run repeated")  # two busy cores, not the start-up
             run = run_recipe(tmp_path / f"run{attempt}-again", recipe)
         assert run.summary.get("final_state") == "SAFE" and run.summary["faults"] == [], describe(run)
+
+
+class SlowPlant(IntegratorPlant):
+    """Every plant advance takes 3 ms: more than half the 4 ms reply timeout with the tick's other work."""
+
+    def advance(self, seconds: float) -> None:
+        time.sleep(0.003)
+        super().advance(seconds)
+
+
+def emulator(plant_class):
+    cfg = load_config(ROOT / "config" / "hil-serial.toml")
+    transport = pty_transport_for(cfg)
+    return BoardEmulator(cfg, plant_class(cfg), transport), transport
+
+
+def test_self_check_passes_unnoticed_by_the_host_side_state():
+    emu, transport = emulator(IntegratorPlant)
+    try:
+        check = emu.self_check(100.0, 0.002, 20, 5.0)
+        assert check.ready and check.streak == 20 and check.worst_s <= 0.002 and check.probes >= 20
+        assert emu.commands_received == 0 and emu.faults.t_start is None  # the fault injector's clock has not started
+        for fw in emu.boards.values():  # power-on state again: BOARD_RESET latched, watchdog off, outputs off
+            assert fw.status == BoardStatus.FAULT_LATCHED and not fw.armed and fw.dio_out == 0
+        host_ends = [pty.slave for pty in transport.ptys.values()]
+        assert select.select(host_ends, [], [], 0.05)[0] == [], "the probes put nothing on the wire"
+    finally:
+        transport.close()
+
+
+def test_self_check_fails_when_the_boards_cannot_answer_in_time():
+    emu, transport = emulator(SlowPlant)
+    try:
+        check = emu.self_check(100.0, 0.002, 20, 0.5)
+        assert not check.ready and check.streak < 20
+    finally:
+        transport.close()
