@@ -38,6 +38,10 @@ class LoopStats:
     def __post_init__(self):
         for name in TIMINGS:
             setattr(self, name, np.zeros(self.capacity))
+        # numpy's first percentile call imports and sets up ~17 ms of machinery: paid here, before the
+        # clock starts, not in tick 0's status line (which made the first live tick 20 ms late: ticks
+        # 0 -> 2 in every HIL log, two thirds of the boards' 30 ms watchdog)
+        np.percentile(self.lateness_us[:1], [50, 99])
 
     def add(self, lateness_us: float, exchange_us: float, control_us: float) -> None:
         i = self.ticks % self.capacity
