@@ -156,3 +156,9 @@ def test_unchanged_main_job_runs_over_hil(transport, tmp_path):
     for s in summary["link"].values():
         assert s["crc_errors"] == 0 and s["frames_received"] >= s["frames_sent"] - 1
     assert max(summary["tracking_error_mm"]["max"]) < 20
+    from runlog.reader import read_log
+
+    (log_path,) = (workdir / "runs").glob("*.arrows")
+    ticks = read_log(log_path).column("tick")[:5]
+    # tick 0 used to take ~20 ms (numpy's first percentile in the status line): ticks 0, 2, 3, ...
+    assert ticks.tolist() == [0, 1, 2, 3, 4], f"the first live ticks were late: {ticks.tolist()}"
