@@ -8,6 +8,7 @@ time per diagnosis. Goals (issue 15): 0.5 % wn, 1 % zeta, >= 90 %, >= 90 %, >= 7
 `none`, the delay right on every case, <= 30 s. The last line is one JSON object.
 
     python bench/foreign_rigs.py [--effects friction,delay,...] [--seeds 3,4] [--coupling both|independent|coupled]
+                                [--conventions 0,1]
 """
 from __future__ import annotations
 
@@ -118,13 +119,15 @@ def main() -> int:
     parser.add_argument("--effects", default=",".join(ALL), help="comma-separated: none and effect names")
     parser.add_argument("--seeds", default="3,4", help="comma-separated seeds: each runs the whole plan")
     parser.add_argument("--coupling", choices=("both", "independent", "coupled"), default="both")
+    parser.add_argument("--conventions", default="0,1", help="comma-separated timing conventions to run")
     args = parser.parse_args()
     effects = [e for e in args.effects.split(",") if e]
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    cases = run_plan(effects, seeds, args.coupling)
+    cases = run_plan(effects, seeds, args.coupling, tuple(int(c) for c in args.conventions.split(",") if c))
     split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
              figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
-             for coupled in (False, True) for conv in (0, 1) if any(c["coupled"] == coupled for c in cases)}
+             for coupled in (False, True) for conv in (0, 1)
+             if any(c["coupled"] == coupled and c["convention"] == conv for c in cases)}
     for name, f in split.items():
         print(f"{name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
               f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  ident {f['ident_worst_err_pct']}")
@@ -132,10 +135,10 @@ def main() -> int:
     return 0
 
 
-def run_plan(effects: list[str], seeds: list[int], coupling: str = "both") -> list[dict]:
+def run_plan(effects: list[str], seeds: list[int], coupling: str = "both", conventions=(0, 1)) -> list[dict]:
     """Every (seed, coupling, convention, effect) case, one progress line each on stderr."""
     couplings = {"both": (False, True), "independent": (False,), "coupled": (True,)}[coupling]
-    plan = [(seed, conv, coupled, e) for seed in seeds for coupled in couplings for conv in (0, 1) for e in effects]
+    plan = [(seed, conv, coupled, e) for seed in seeds for coupled in couplings for conv in conventions for e in effects]
     cases = []
     for i, (seed, conv, coupled, effect) in enumerate(plan):
         case = run_case(conv, coupled, effect, seed * 1000 + i)
