@@ -4,7 +4,7 @@ Every transport offers receive(wait_s) -> [(board_id, Message)], send(board_id, 
 encoded(board_id, type, values) (a reply's bytes as send encodes them, before any injected damage),
 disconnect(board_id), close(), ports_entry() (what the ports file tells the host to open) and serial_line
 (whether replies travel as hal.protocol serial frames, whose 8N1 line time [boards.emulator] line_baud adds).
-EMULATOR_TRANSPORTS picks one per boards.transport name.
+hal.transports' descriptors name the one for each boards.transport (`emulator`).
 `action` comes from the fault injector: 'ok', 'corrupt' (serial: one byte flipped; CAN: an error
 frame instead of the reply; slcan: a truncated frame) or 'garbage' (serial: random bytes first; slcan: a noise
 line first, see SLCAN_NOISE).
@@ -295,6 +295,3 @@ def can_transport_for(cfg: RigConfig) -> CanBusTransport | SlcanTransport:
         raise UserError(f"{cfg.source}: boards.can: cannot open {interface!r} channel {cfg.boards.can.channel!r}: {exc}") from None
     return CanBusTransport(bus, ids, interface, cfg.boards.can.channel)
 
-
-# boards.transport -> the emulator's end of that wire, for `platformd sim-boards` (the wire transports of hal.transports)
-EMULATOR_TRANSPORTS = {"serial": pty_transport_for, "can": can_transport_for}

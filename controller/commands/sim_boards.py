@@ -130,13 +130,13 @@ def _config(args) -> RigConfig:
 
 
 def _make_transport(cfg: RigConfig):
-    from sim_backend.emulator_transport import EMULATOR_TRANSPORTS
+    from hal.transports import WIRE_TRANSPORTS
 
-    make = EMULATOR_TRANSPORTS.get(cfg.boards.transport)
-    if make is None:
-        names = " or ".join(repr(name) for name in EMULATOR_TRANSPORTS)
+    wire = WIRE_TRANSPORTS.get(cfg.boards.transport)
+    if wire is None:
+        names = " or ".join(repr(name) for name in WIRE_TRANSPORTS)
         raise UserError(f"{cfg.source}: boards.transport = {cfg.boards.transport!r}: sim-boards emulates {names} boards")
-    return make(cfg)
+    return wire.emulator_factory()(cfg)
 
 
 def _plant(cfg: RigConfig, make_plant):

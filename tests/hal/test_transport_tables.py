@@ -4,7 +4,6 @@ from hal.backend import Backend
 from hal.board_set import BoardSetBackend
 from hal.transports import WIRE_TRANSPORTS, capture_transport, raw_traffic_suffix
 from rig.cfg_hal import TRANSPORT_NAMES, BoardsSection
-from sim_backend.emulator_transport import EMULATOR_TRANSPORTS
 
 
 def test_the_config_accepts_exactly_the_names_the_composition_root_builds():
@@ -16,8 +15,8 @@ def test_the_config_accepts_exactly_the_names_the_composition_root_builds():
 
 def test_every_wire_transport_has_a_backend_an_emulator_and_a_raw_capture():
     assert set(WIRE_TRANSPORTS) <= set(TRANSPORT_NAMES)
-    assert set(EMULATOR_TRANSPORTS) == set(WIRE_TRANSPORTS)
     for name, wire in WIRE_TRANSPORTS.items():
+        assert wire.emulator.startswith("sim_backend.") and callable(wire.emulator_factory())
         assert backend_class(name) is wire.backend_class() and issubclass(wire.backend_class(), BoardSetBackend)
         assert raw_traffic_suffix(name) == wire.raw_suffix and wire.raw_suffix in wire.capture_suffixes
         assert capture_transport(f"run{wire.raw_suffix}") is wire
