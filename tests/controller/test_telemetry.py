@@ -40,7 +40,9 @@ def runtime(monkeypatch):
 @pytest.fixture
 def config_file(runtime):
     path = runtime / "rig.toml"
-    path.write_text('name = "t"\n[boards]\ntransport = "sim"\n[trajectory]\nduration_s = 2.0\n[logging]\nlevel = "warning"\n')
+    # 30 s of trajectory: the free-running job must not finish it before the console thread, which gets the GIL
+    # only between the loop's switch intervals, has sent its command (2 s did on a fresh, loaded CI clone)
+    path.write_text('name = "t"\n[boards]\ntransport = "sim"\n[trajectory]\nduration_s = 30.0\n[logging]\nlevel = "warning"\n')
     return path
 
 
