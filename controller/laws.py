@@ -48,34 +48,63 @@ class SlidingMode:
         self.friction_v = smc.friction_comp_v
         self.friction_speed = smc.friction_comp_velocity_m_per_s
         self.direction = np.ones(N)
+        # what compute() reads per cylinder, as plain floats
+        self.blended = self._blended_gains()
+        self.c_list, self.m1_list, self.m2_list = self.c.tolist(), self.m1.tolist(), self.m2.tolist()
 
     def reset(self, pos, vel) -> None:
         self.direction = np.ones(N)
 
-    def _switched(self, name: str, x: np.ndarray, switching: np.ndarray, expanding: np.ndarray) -> np.ndarray:
+    def _blended_gains(self) -> dict:
+        """Per gain set and name: (mean, half-difference) of Eq. (24)'s two values, per cylinder, as lists."""
+        out = {}
+        for d, gains in self.gains.items():
+            out[d] = {g: ((0.5 * (v[0] + v[1])).tolist(), (0.5 * (v[0] - v[1])).tolist()) for g, v in gains.items()}
+        return out
+
+    def compute(self, pos, vel, ref_pos, ref_vel, ref_acc):
         """psi x with psi = value 1 if s x > 0 else value 2, written as mean x + half-difference |x| sign(s).
 
         With sign(s) this is exactly Eq. (24); with the boundary layer, sat(s / phi) replaces sign(s)
-        in every switching term, so the whole law is continuous inside the layer.
+        in every switching term, so the whole law is continuous inside the layer. Written per cylinder in
+        plain Python floats (the same IEEE operations in the same order as the vectorised form, so logs
+        replay bit for bit): on six values numpy's per-call overhead was most of the law's cost.
         """
-        exp, ret = self.gains["expansion"][name], self.gains["retraction"][name]
-        first = np.where(expanding, exp[0], ret[0])
-        second = np.where(expanding, exp[1], ret[1])
-        return 0.5 * (first + second) * x + 0.5 * (first - second) * np.abs(x) * switching
-
-    def compute(self, pos, vel, ref_pos, ref_vel, ref_acc):
-        self.direction = direction_with_hysteresis(self.direction, ref_vel, self.band)
-        expanding = self.direction > 0
-        e = pos - ref_pos
-        s = (vel - ref_vel) + self.c * e
-        switching = np.clip(s / self.phi, -1.0, 1.0) if self.phi > 0 else np.sign(s)
-        u = (self._switched("alpha", e, switching, expanding) + (self.m1 + self.m2 * np.abs(e)) * switching
-             + self._switched("beta", ref_vel, switching, expanding) + self._switched("gamma", ref_acc, switching, expanding))
+        blended, c, m1, m2 = self.blended, self.c_list, self.m1_list, self.m2_list
+        band, phi = self.band, self.phi
+        previous, rv_all = self.direction.tolist(), ref_vel.tolist()
+        pos, vel, ref_pos, ref_acc = pos.tolist(), vel.tolist(), ref_pos.tolist(), ref_acc.tolist()
+        u, s, direction = [0.0] * N, [0.0] * N, previous
+        for i in range(N):
+            rv = rv_all[i]
+            if rv > band:
+                direction[i] = 1.0
+            if rv < -band:
+                direction[i] = -1.0
+            gains = blended["expansion" if direction[i] > 0 else "retraction"]
+            e = pos[i] - ref_pos[i]
+            s[i] = (vel[i] - rv) + c[i] * e
+            sw = min(max(s[i] / phi, -1.0), 1.0) if phi > 0 else _sign(s[i])
+            u[i] = (_switched(gains["alpha"], i, e, sw) + (m1[i] + m2[i] * abs(e)) * sw
+                    + _switched(gains["beta"], i, rv, sw) + _switched(gains["gamma"], i, ref_acc[i], sw))
+        self.direction = np.array(direction)
+        u = np.array(u)
         if self.friction_v:
             # Known seal friction (e.g. from `platformd diagnose`) as feedforward: psi_f alone leaves an error of
             # about F_c / (K Ksv |alpha_1|) wherever the platform moves.
             u = u + self.friction_v * portable.tanh(ref_vel / self.friction_speed)
-        return u, s, self.direction
+        return u, np.array(s), self.direction
+
+
+def _switched(gain: tuple, i: int, x: float, switching: float) -> float:
+    """One switching term of Eq. (24) for cylinder i: mean x + half-difference |x| switching."""
+    mean, half = gain
+    return mean[i] * x + half[i] * abs(x) * switching
+
+
+def _sign(x: float) -> float:
+    """np.sign for one float (NaN stays NaN)."""
+    return 1.0 if x > 0 else -1.0 if x < 0 else 0.0 if x == x else x
 
 
 class Proportional:
@@ -142,7 +171,12 @@ class VelocityEstimator:
         self.vel = np.zeros(N)
 
     def update(self, measured, valid) -> None:
-        predicted = self.pos + self.vel * self.dt
-        residual = np.where(valid, measured - predicted, 0.0)
-        self.pos = predicted + self.alpha * residual
-        self.vel = self.vel + (self.beta / self.dt) * residual
+        """One predict-correct step; a cylinder without a valid sample coasts on its prediction."""
+        dt, alpha, gain = self.dt, self.alpha, self.beta / self.dt
+        pos, vel = self.pos.tolist(), self.vel.tolist()
+        for i, (ok, m) in enumerate(zip(np.asarray(valid).tolist(), np.asarray(measured).tolist())):
+            predicted = pos[i] + vel[i] * dt
+            residual = m - predicted if ok else 0.0
+            pos[i] = predicted + alpha * residual
+            vel[i] = vel[i] + gain * residual
+        self.pos, self.vel = np.array(pos), np.array(vel)

@@ -18,6 +18,22 @@ _OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)
 _ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(BoardStatus.FAULT_LATCHED)
 _LIMIT = int(DioIn.LIMIT_SWITCH)
 _ESTOP_LATCHED = int(BoardStatus.ESTOP_LATCHED)
+# What a board's reply reports about itself, in the order checked: (flag, applies(link_ok, link, dio_in, status)).
+# A board that latched the e-stop replies with link FAULT: its reply still names the cause.
+_REPLY_CHECKS = (
+    (FaultFlag.ESTOP, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _ESTOP or status & _ESTOP_LATCHED)),
+    (FaultFlag.LIMIT_SWITCH, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _LIMIT)),
+    (FaultFlag.VALVE_POWER, lambda ok, link, dio, status: ok and not dio & _POWER_OK),
+    (FaultFlag.BOARD_FAULT, lambda ok, link, dio, status: link == _FAULT or (ok and bool(status & _LATCHED))),
+)
+_REPLY_BITS_DIO, _REPLY_BITS_STATUS = _ESTOP | _LIMIT | _POWER_OK, _ESTOP_LATCHED | _LATCHED
+
+
+def _reply_nominal(dio: int, status: int) -> bool:
+    """A fresh reply none of _REPLY_CHECKS applies to: valve power on, no e-stop, no limit switch, nothing latched."""
+    return dio & _REPLY_BITS_DIO == _POWER_OK and not status & _REPLY_BITS_STATUS
+
+
 LATCHING = (FaultFlag.ESTOP | FaultFlag.COMMS | FaultFlag.BOARD_FAULT | FaultFlag.LVDT_RAIL | FaultFlag.LVDT_JUMP
             | FaultFlag.LVDT_FROZEN | FaultFlag.VALVE_POWER | FaultFlag.LIMIT_SWITCH | FaultFlag.OPERATOR_STOP)
 
@@ -58,18 +74,20 @@ class Supervisor:
         for b, cyls in enumerate(board_cylinders):
             for c in cyls:
                 self.board_of_cylinder[c - 1] = b
+        self.board_index = self.board_of_cylinder.tolist()  # the same, as a list for the per-tick checks
         self.board_names = [f"board {b.id}" for b in cfg.boards.board]  # as the HAL and its link stats name them
         self.board_cylinders = [tuple(cyls) for cyls in board_cylinders]
         self.startup_misses = 0
         self.ever_answered = np.zeros(len(board_cylinders), dtype=bool)
-        self.misses = np.zeros(3, dtype=int)
-        self.last_counts = np.full(6, -1, dtype=np.int64)
-        self.frozen_ticks = np.zeros(6, dtype=int)
-        self.frozen_travel = np.zeros(6)
+        # per-board and per-cylinder history of the checks, plain lists (read element by element every tick)
+        self.misses = [0] * len(board_cylinders)
+        self.last_counts = [-1] * 6
+        self.frozen_ticks = [0] * 6
+        self.frozen_travel = [0.0] * 6
         self.dt = cfg.period_s
         self.speed_per_volt = sf.valve_speed_m_per_s_per_v
         self.breakaway_v = sf.valve_breakaway_v
-        self.last_pos = np.full(6, np.nan)
+        self.last_pos = [float("nan")] * 6
         self.faults: list[Fault] = []
         self.transitions: list[tuple[int, State, State, str]] = []
         self.flags = 0
@@ -125,11 +143,11 @@ class Supervisor:
         """
         if self.state != State.INIT:
             return False
-        link_ok = fb.link == _OK
+        link_ok = [link == _OK for link in fb.link.tolist()]
         self.ever_answered |= link_ok
         if self._reply_problem(tick, fb, link_ok, dry_run=False):
             return False
-        if link_ok.all():
+        if all(link_ok):
             self.seed(fb)
             return True
         self.startup_misses += 1
@@ -149,11 +167,11 @@ class Supervisor:
 
     def seed(self, fb: Feedback) -> None:
         """Every per-cylinder "previous sample" starts from this measured feedback."""
-        self.misses[:] = 0
-        self.last_counts = np.array(fb.adc_counts, dtype=np.int64)
-        self.last_pos = np.array(fb.position_m, dtype=float)
-        self.frozen_ticks[:] = 0
-        self.frozen_travel[:] = 0.0
+        self.misses = [0] * len(self.misses)
+        self.last_counts = fb.adc_counts.tolist()
+        self.last_pos = np.asarray(fb.position_m, dtype=float).tolist()
+        self.frozen_ticks = [0] * 6
+        self.frozen_travel = [0.0] * 6
 
     # -- per tick ------------------------------------------------------
     def check(self, tick: int, fb: Feedback, last_u: np.ndarray) -> None:
@@ -162,65 +180,89 @@ class Supervisor:
             return
         self._first_problem(tick, fb, last_u, dry_run=False)
 
-    def _reply_problem(self, tick, fb: Feedback, link_ok: np.ndarray, dry_run: bool) -> str:
-        """The first fault a board's reply reports about itself (its inputs and status)."""
-        replied = link_ok | (fb.link == _FAULT)
-        dio, status = fb.dio_in.astype(np.int64), fb.status.astype(np.int64)
-        name = self.board_names
-        reply_checks = (
-            # a board that latched the e-stop replies with link FAULT: its reply still names the cause
-            (replied & (((dio & _ESTOP) != 0) | ((status & _ESTOP_LATCHED) != 0)), FaultFlag.ESTOP, lambda b: f"e-stop pressed ({name[b]})"),
-            (replied & ((dio & _LIMIT) != 0), FaultFlag.LIMIT_SWITCH,
-             lambda b: f"{name[b]} (cylinders {', '.join(map(str, self.board_cylinders[b]))}): limit switch hit"),
-            (link_ok & ((dio & _POWER_OK) == 0), FaultFlag.VALVE_POWER, lambda b: f"valve power lost ({name[b]})"),
-            ((fb.link == _FAULT) | (link_ok & ((status & _LATCHED) != 0)), FaultFlag.BOARD_FAULT,
-             lambda b: f"{name[b]} reports a latched fault ({_status_text(int(fb.status[b]))})"),
-        )
-        for mask, flag, message in reply_checks:
-            if mask.any():
-                return self._raise(tick, flag, message(int(np.argmax(mask))), dry_run)
+    def _reply_problem(self, tick, fb: Feedback, link_ok: list, dry_run: bool) -> str:
+        """The first fault a board's reply reports about itself (its inputs and status).
+
+        Plain Python over the three boards: numpy's per-call overhead on 3-element arrays cost the 100 Hz
+        tick more than the checks themselves (docs/timing.md, "What a tick costs").
+        """
+        links, dios, statuses = fb.link.tolist(), fb.dio_in.tolist(), fb.status.tolist()
+        if all(link_ok) and all(_reply_nominal(d, st) for d, st in zip(dios, statuses)):
+            return ""  # the usual tick: every board answered and reports nothing
+        for flag, applies in _REPLY_CHECKS:
+            for b, ok in enumerate(link_ok):
+                if applies(ok, links[b], dios[b], statuses[b]):
+                    return self._raise(tick, flag, self._reply_message(flag, b, statuses[b]), dry_run)
         return ""
 
+    def _reply_message(self, flag: FaultFlag, b: int, status: int) -> str:
+        name = self.board_names[b]
+        if flag == FaultFlag.ESTOP:
+            return f"e-stop pressed ({name})"
+        if flag == FaultFlag.LIMIT_SWITCH:
+            return f"{name} (cylinders {', '.join(map(str, self.board_cylinders[b]))}): limit switch hit"
+        if flag == FaultFlag.VALVE_POWER:
+            return f"valve power lost ({name})"
+        return f"{name} reports a latched fault ({_status_text(status)})"
+
     def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
-        """The first fault condition in this feedback (vectorised; messages built only when something is wrong)."""
-        link_ok = fb.link == _OK
-        self.misses = np.where(link_ok, 0, self.misses + 1)
+        """The first fault condition in this feedback (messages built only when something is wrong).
+
+        Order: what a reply reports, a silent board, then per cylinder the ADC rail, a jump, a frozen reading.
+        """
+        link_ok = [link == _OK for link in fb.link.tolist()]
+        self.misses = [0 if ok else m + 1 for ok, m in zip(link_ok, self.misses)]
         cause = self._reply_problem(tick, fb, link_ok, dry_run)
         if cause:
             return cause
-        silent = self.misses >= self.cfg.safety.comms_miss_limit
-        if silent.any():
-            b = int(np.argmax(silent))
-            return self._raise(tick, FaultFlag.COMMS, f"{self.board_names[b]}: {self.misses[b]} consecutive ticks without a valid reply "
-                               f"(last: {LinkError(int(fb.link[b])).name})", dry_run)
-        fresh_cyl = link_ok[self.board_of_cylinder]
-        counts = fb.adc_counts
-        rail = fresh_cyl & ((counts <= 0) | (counts >= self.adc_max))
-        if rail.any():
-            c = int(np.argmax(rail))
-            return self._raise(tick, FaultFlag.LVDT_RAIL, f"cylinder {c + 1}: LVDT at the ADC rail ({int(counts[c])} counts): wire break?", dry_run)
-        step = np.abs(fb.position_m - self.last_pos)
-        jump = fresh_cyl & (step > self.cfg.safety.lvdt_jump_m)  # NaN (no previous sample) compares False
-        if jump.any():
-            c = int(np.argmax(jump))
-            return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (fb.position_m[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
-        if not dry_run:
-            hard = np.abs(last_u) > 0.05 * self.valve_limit
-            same = (counts == self.last_counts) & fresh_cyl & hard
-            self.frozen_ticks = np.where(same, self.frozen_ticks + 1, 0)
-            # Expected travel with an unchanged reading: the command above the breakaway level would move the
-            # rod at least speed_per_volt per volt. Dips of the command do not reset it; a changed reading does.
-            unchanged = (counts == self.last_counts) & fresh_cyl
-            drive = np.maximum(np.abs(last_u) - self.breakaway_v, 0.0)
-            self.frozen_travel = np.where(unchanged, self.frozen_travel + drive * self.speed_per_volt * self.dt,
-                                          np.where(fresh_cyl, 0.0, self.frozen_travel))
-            stuck = (self.frozen_ticks >= self.cfg.safety.lvdt_frozen_ticks) | (self.frozen_travel > self.cfg.safety.lvdt_frozen_travel_m)
-            if stuck.any():
-                c = int(np.argmax(stuck))
+        for b, m in enumerate(self.misses):
+            if m >= self.cfg.safety.comms_miss_limit:
+                return self._raise(tick, FaultFlag.COMMS, f"{self.board_names[b]}: {m} consecutive ticks without a valid reply "
+                                   f"(last: {LinkError(int(fb.link[b])).name})", dry_run)
+        fresh = [link_ok[b] for b in self.board_index]
+        counts, pos = fb.adc_counts.tolist(), fb.position_m.tolist()
+        cause = self._sensor_problem(tick, fresh, counts, pos, dry_run)
+        if cause or dry_run:
+            return cause
+        cause = self._frozen_problem(tick, fresh, counts, last_u.tolist())
+        if cause:
+            return cause
+        self.last_counts = [n if ok else last for ok, n, last in zip(fresh, counts, self.last_counts)]
+        self.last_pos = [p if ok else last for ok, p, last in zip(fresh, pos, self.last_pos)]
+        return ""
+
+    def _sensor_problem(self, tick, fresh: list, counts: list, pos: list, dry_run: bool) -> str:
+        """An LVDT at the ADC rail (wire break), then one that jumped too far in one tick."""
+        for c, ok in enumerate(fresh):
+            if ok and (counts[c] <= 0 or counts[c] >= self.adc_max):
+                return self._raise(tick, FaultFlag.LVDT_RAIL, f"cylinder {c + 1}: LVDT at the ADC rail ({int(counts[c])} counts): wire break?", dry_run)
+        jump_m = self.cfg.safety.lvdt_jump_m
+        for c, ok in enumerate(fresh):
+            if ok and abs(pos[c] - self.last_pos[c]) > jump_m:  # NaN (no previous sample) compares False
+                return self._raise(tick, FaultFlag.LVDT_JUMP, f"cylinder {c + 1}: LVDT jumped {1000 * (pos[c] - self.last_pos[c]):+.1f} mm in one tick", dry_run)
+        return ""
+
+    def _frozen_problem(self, tick, fresh: list, counts: list, last_u: list) -> str:
+        """A reading that stays identical while the commands would have moved the rod.
+
+        Two counters per cylinder: ticks of an unchanged reading while commanded hard, and the travel the
+        commands above the breakaway level imply (speed_per_volt per volt). Dips of the command do not reset
+        them; a changed reading does.
+        """
+        hard_v = 0.05 * self.valve_limit
+        for c, ok in enumerate(fresh):
+            unchanged = ok and counts[c] == self.last_counts[c]
+            self.frozen_ticks[c] = self.frozen_ticks[c] + 1 if unchanged and abs(last_u[c]) > hard_v else 0
+            if unchanged:
+                drive = max(abs(last_u[c]) - self.breakaway_v, 0.0)
+                self.frozen_travel[c] = self.frozen_travel[c] + drive * self.speed_per_volt * self.dt
+            elif ok:
+                self.frozen_travel[c] = 0.0
+        sf = self.cfg.safety
+        for c in range(len(fresh)):
+            if self.frozen_ticks[c] >= sf.lvdt_frozen_ticks or self.frozen_travel[c] > sf.lvdt_frozen_travel_m:
                 return self._raise(tick, FaultFlag.LVDT_FROZEN, f"cylinder {c + 1}: LVDT frozen at {int(counts[c])} counts for {self.frozen_ticks[c]} ticks "
-                                   f"while commanded {last_u[c]:+.2f} V (expected travel {1000 * self.frozen_travel[c]:.1f} mm)", dry_run)
-            self.last_counts = np.where(fresh_cyl, counts, self.last_counts)
-            self.last_pos = np.where(fresh_cyl, fb.position_m, self.last_pos)
+                                   f"while commanded {last_u[c]:+.2f} V (expected travel {1000 * self.frozen_travel[c]:.1f} mm)", False)
         return ""
 
     def _raise(self, tick, flag, cause, dry_run) -> str:
@@ -229,17 +271,22 @@ class Supervisor:
         return cause
 
     def clamp(self, u: np.ndarray, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
-        """Valve limit, no push past a soft stroke limit, no push to a higher speed past the velocity limit."""
-        u = np.clip(u, -self.valve_limit, self.valve_limit)
-        past_hi, past_lo = pos > self.hi, pos < self.lo
-        if past_hi.any() or past_lo.any():
-            self.stroke_violations += int(past_hi.sum() + past_lo.sum())
-            cut = (past_hi & (u > 0)) | (past_lo & (u < 0))
-            if cut.any():
-                self.flags |= FaultFlag.SOFT_LIMIT
-                u = np.where(cut, 0.0, u)
-        fast = (np.abs(vel) > self.vel_limit) & (u * vel > 0)
-        if fast.any():
-            self.flags |= FaultFlag.VELOCITY_LIMIT
-            u = np.where(fast, 0.0, u)
-        return u
+        """Valve limit, no push past a soft stroke limit, no push to a higher speed past the velocity limit.
+
+        Per cylinder in plain floats (as the checks): six values, where numpy's per-call overhead dominates.
+        """
+        limit = self.valve_limit
+        out = [min(max(x, -limit), limit) for x in u.tolist()]  # np.clip's result, NaN included
+        pos, vel = pos.tolist(), vel.tolist()
+        for i, (p, v) in enumerate(zip(pos, vel)):
+            past_hi, past_lo = p > self.hi, p < self.lo
+            if past_hi or past_lo:
+                self.stroke_violations += 1
+                if (past_hi and out[i] > 0) or (past_lo and out[i] < 0):
+                    self.flags |= FaultFlag.SOFT_LIMIT
+                    out[i] = 0.0
+        for i, v in enumerate(vel):
+            if abs(v) > self.vel_limit and out[i] * v > 0:
+                self.flags |= FaultFlag.VELOCITY_LIMIT
+                out[i] = 0.0
+        return np.array(out)

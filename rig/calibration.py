@@ -5,6 +5,10 @@ import numpy as np
 
 from rig.config import CylindersSection
 
+# A tick's six commands are converted one by one in plain Python: numpy's per-call overhead on a
+# 6-element array cost more than the arithmetic (the 100 Hz tick's budget, docs/timing.md)
+PER_TICK_SIZE = 8
+
 
 class Calibration:
     """Linear LVDT and DAC calibration shared by every transport and by the board emulator."""
@@ -27,8 +31,19 @@ class Calibration:
         return np.clip(raw, 0, self.adc_full_scale).astype(np.int64)
 
     def volts_to_counts(self, volts) -> np.ndarray:
-        raw = np.rint((np.asarray(volts, float) - self.v_at_zero) / self.v_per_count)
+        """DAC counts of valve voltages (rounded half to even, clipped to the DAC range)."""
+        v = np.asarray(volts, float)
+        if v.ndim == 1 and v.size <= PER_TICK_SIZE:
+            try:
+                return np.array([self._volt_counts(x) for x in v.tolist()], dtype=np.int64)
+            except (ValueError, OverflowError):  # a NaN or an infinity: whatever the vectorised form makes of it
+                pass
+        raw = np.rint((v - self.v_at_zero) / self.v_per_count)
         return np.clip(raw, 0, self.dac_full_scale).astype(np.int64)
+
+    def _volt_counts(self, volts: float) -> int:
+        """One value as the vectorised form computes it (Python's round() is half to even, as np.rint)."""
+        return min(max(round((volts - self.v_at_zero) / self.v_per_count), 0), self.dac_full_scale)
 
     def counts_to_volts(self, counts) -> np.ndarray:
         return self.v_at_zero + np.asarray(counts, float) * self.v_per_count
