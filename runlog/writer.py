@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import deque
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -19,8 +20,8 @@ from rig.errors import RuntimeFault, UserError
 from runlog import metadata as run_metadata
 from runlog.ipc_file import finalising_path
 from runlog.schema import TICK_COLUMNS
-from runlog.writer_process import (CTL_ROWS, CTL_SLOT, DONE, FAILED, FINISH, FREED, MESSAGE_MAX, MSG, NOT_FINALISED, READY,
-                                   TEXT_KINDS, UNFINALISED, shared_size, shared_views)
+from runlog.writer_process import (CTL_ALERT, CTL_ROWS, CTL_SLOT, CTL_WRITTEN, DONE, FAILED, FINISH, MESSAGE_MAX, MSG,
+                                   NOT_FINALISED, READY, TEXT_KINDS, UNFINALISED, shared_size, shared_views)
 
 LOG_SUFFIX = ".arrows"  # Arrow IPC: a stream while the run writes it, the IPC file format once it is closed
 BLOCK_S = 0.5  # a full block goes to disk every BLOCK_S: a SIGKILL loses less than that
@@ -48,6 +49,8 @@ class RunLogWriter:
         self._rows_per_block = max(1, int(round(float(self.metadata["rate_hz"]) * block_s)))
         self._start_process(metadata_json)
         self._free = list(range(1, N_SLOTS))
+        self._in_flight: deque[int] = deque()  # slots handed to the writer, oldest first
+        self._reclaimed = 0  # of the writer's CTL_WRITTEN count, how many slots are back in _free
         self._backlog: list[np.ndarray] = []  # full private blocks waiting for a free slot (writer stalled)
         self._slot: int | None = 0
         self._block = self._slots[0]
@@ -99,7 +102,7 @@ class RunLogWriter:
         self.close()
 
     def _hand_over_block(self) -> None:
-        self._drain_messages()
+        self._check_writer()
         if self._failure is not None:  # the writer is gone: drop the rows rather than pile them up in the loop
             self._n = 0
             return
@@ -134,8 +137,23 @@ class RunLogWriter:
     def _flush_backlog_blocking(self) -> None:
         deadline = time.monotonic() + CLOSE_TIMEOUT_S
         while self._backlog and self._failure is None and time.monotonic() < deadline:
-            self._drain_messages(timeout=0.1)
+            self._check_writer()
             self._move_backlog_to_free_slots()
+            if self._backlog:
+                time.sleep(0.01)
+
+    def _check_writer(self) -> None:
+        """Slots the writer has written are free again; a FAILED reason is read when the writer raised its alert.
+
+        Shared memory only, no system call (one block hand-over every BLOCK_S would otherwise pay two
+        recv() calls in a tick, visible in the loop's p99). A writer that died is noticed at the next send.
+        """
+        written = int(self._ctl[CTL_WRITTEN])
+        while self._reclaimed < written and self._in_flight:
+            self._free.append(self._in_flight.popleft())
+            self._reclaimed += 1
+        if self._ctl[CTL_ALERT]:
+            self._drain_messages()
 
     # --- the socket to the writer process ------------------------------------------------------
 
@@ -143,7 +161,11 @@ class RunLogWriter:
         try:
             self._sock.send(MSG.pack(slot, n_rows))
         except OSError as exc:  # includes a full socket buffer: the writer is hopelessly behind or gone
+            self._drain_messages()  # its own reason first, if it sent one before it went
             self._note_failure(f"writer process not reachable ({exc})")
+            return
+        if slot != FINISH:
+            self._in_flight.append(slot)
 
     def _receive(self, timeout: float) -> tuple[int, int] | None:
         """One message from the writer, or None if none arrived within `timeout`; EOF -> failure noted."""
@@ -169,9 +191,7 @@ class RunLogWriter:
             timeout = 0.0
 
     def _handle(self, kind: int, value) -> None:
-        if kind == FREED:
-            self._free.append(value)
-        elif kind == FAILED:
+        if kind == FAILED:
             self._note_failure(value.decode(errors="replace") if isinstance(value, bytes) else "writer process failed")
         elif kind == UNFINALISED:  # the log is a complete stream, readable as one; only the IPC file footer is missing
             log.warning("run_log_not_finalised", path=str(self.path), reason=value.decode(errors="replace"))
@@ -204,7 +224,7 @@ class RunLogWriter:
         os.ftruncate(shm_fd, shared_size(shape))
         self._shared = mmap.mmap(shm_fd, shared_size(shape))
         self._ctl, self._slots = shared_views(self._shared, shape)
-        self._ctl[:] = (0, 0)
+        self._ctl[:] = 0
         self._sock, child_sock = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._sock.setblocking(False)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(PACKAGE_ROOT), os.environ.get("PYTHONPATH")])))

@@ -25,11 +25,15 @@ from runlog.schema import TICK_COLUMNS, UNITS
 MSG = struct.Struct("<qq")  # loop -> writer (slot, n_rows); writer -> loop (kind, value)
 MESSAGE_MAX = 65536
 FINISH = -1  # slot value: write the end-of-stream marker, finalise the log into the IPC file format and exit
-READY, FREED, DONE, FAILED, UNFINALISED = 1, 2, 3, 4, 5  # writer -> loop kinds
+READY, DONE, FAILED, UNFINALISED = 1, 3, 4, 5  # writer -> loop kinds (a written block is counted in shared memory)
 TEXT_KINDS = (FAILED, UNFINALISED)  # followed by the reason text (UNFINALISED: the log stays a complete stream)
 NOT_FINALISED = -1  # DONE's value when the log was not finalised; else the finalisation time in us
-CTL_SLOT, CTL_ROWS = 0, 1  # shared control words: slot being filled and its row count (crash recovery)
-CTL_BYTES = 16
+# Shared control words. The loop writes CTL_SLOT and CTL_ROWS (the slot being filled and its row count, for crash
+# recovery); the writer counts the blocks it has written in CTL_WRITTEN (the loop reuses their slots in the order it
+# sent them, reading the count without a system call) and sets CTL_ALERT before it sends a FAILED reason.
+CTL_SLOT, CTL_ROWS, CTL_WRITTEN, CTL_ALERT = 0, 1, 2, 3
+CTL_WORDS = 4
+CTL_BYTES = 8 * CTL_WORDS
 METADATA_KEY = b"platformd"
 NICENESS = 10
 
@@ -39,8 +43,8 @@ def shared_size(shape: tuple[int, int, int]) -> int:
 
 
 def shared_views(buffer, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(control words int64[2], slots float64[n_slots, rows, width]) over the shared buffer."""
-    ctl = np.frombuffer(buffer, dtype=np.int64, count=2)
+    """(control words int64[CTL_WORDS], slots float64[n_slots, rows, width]) over the shared buffer."""
+    ctl = np.frombuffer(buffer, dtype=np.int64, count=CTL_WORDS)
     slots = np.frombuffer(buffer, dtype=np.float64, offset=CTL_BYTES, count=shape[0] * shape[1] * shape[2])
     return ctl, slots.reshape(shape)
 
@@ -66,6 +70,7 @@ def main(argv: list[str]) -> int:
     path, shm_fd, sock_fd = argv[0], int(argv[1]), int(argv[2])
     shape = tuple(int(v) for v in argv[3:6])
     sock = socket.socket(fileno=sock_fd)
+    ctl = None
     try:
         metadata_json = sys.stdin.buffer.read().decode()
         json.loads(metadata_json)
@@ -81,6 +86,8 @@ def main(argv: list[str]) -> int:
             stream.close()  # the end-of-stream marker says the run closed its log
         sink.close()
     except Exception as exc:  # report any failure to the loop, which raises it at close
+        if ctl is not None:
+            ctl[CTL_ALERT] = 1  # the loop reads the reason at its next block
         _send(sock, FAILED, 0, f"{type(exc).__name__}: {exc}".encode())
         return 1
     _send(sock, DONE, _finalise(sock, path) if closed else NOT_FINALISED)
@@ -131,7 +138,7 @@ def _serve(sock, stream, schema, slots, ctl) -> bool:
         if n_rows:
             stream.write_batch(block_batch(slots[slot][:n_rows], schema))
         last_slot = slot
-        _send(sock, FREED, slot)
+        ctl[CTL_WRITTEN] += 1  # the slot is free again
 
 
 def _save_partial_block(stream, schema, slots, ctl, last_slot) -> None:
