@@ -85,6 +85,8 @@ def _receiver(config_path: str, ready, done, out) -> None:
     last_tick = -1.0
     while not done.is_set():
         time.sleep(0.005)
+        if link.job is None:  # the job's rows are read from its shared ring once its job.json is there
+            link.job = link.read_job()
         for kind, payload in link.receive():
             if kind == "R":
                 rows += 1
@@ -92,7 +94,7 @@ def _receiver(config_path: str, ready, done, out) -> None:
             else:
                 statuses += 1
     link.close()
-    out.put({"rows": rows, "statuses": statuses, "last_tick": last_tick})
+    out.put({"rows": rows, "statuses": statuses, "last_tick": last_tick, "missed": link.missed_rows})
 
 
 def attached_run(rate_hz: float, seconds: float) -> dict:
@@ -109,7 +111,7 @@ def attached_run(rate_hz: float, seconds: float) -> dict:
                 os.environ["XDG_RUNTIME_DIR"] = previous
     figures = _summary_figures(result.summary)
     tele = result.summary.get("telemetry", {})
-    figures.update(sent_rows=tele.get("sent_rows"), dropped_rows=tele.get("dropped_rows"), received_rows=received["rows"],
+    figures.update(sent_rows=tele.get("sent_rows"), dropped_rows=received["missed"], received_rows=received["rows"],
                    received_status=received["statuses"])
     return figures
 

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 RING_SECONDS = 60.0
-PUMP_WAIT_S = 0.05  # the pump's longest sleep between datagrams
+PUMP_WAIT_S = 0.02  # the pump's longest sleep: the rows of the job's shared ring are read at least at 50 Hz
 JOB_CHECK_S = 0.2  # how often job.json is read (a new job, or the attached one gone)
 
 
@@ -58,6 +58,7 @@ class JobView:
         self.transitions: list[dict] = []
         self.faults: list[dict] = []
         self.rows_received = 0
+        self.rows_missed = 0  # rows the job's ring no longer held when the pump read it
         self.attached_utc = time.time()
         self.last_row_time = 0.0
         self.final_row: np.ndarray | None = None  # the newest row when the job ended
@@ -148,7 +149,7 @@ class LiveFeed:
                 self._take(items)
 
     def _wait_readable(self) -> None:
-        """Sleep until a datagram waits (the socket queues only ~10 datagrams: the pump must be quick)."""
+        """Sleep until a status datagram waits or PUMP_WAIT_S has passed (the rows are read from the ring then)."""
         try:
             select.select([self.link], [], [], PUMP_WAIT_S)
         except (OSError, ValueError):
@@ -165,6 +166,7 @@ class LiveFeed:
 
     def _take(self, items: list) -> None:
         view, ring = self.view, self.ring
+        view.rows_missed = int(getattr(self.link, "missed_rows", 0))
         for kind, payload in items:
             if kind == "R" and len(payload) == ring.rows.shape[1]:
                 ring.append(payload)

@@ -43,7 +43,7 @@ def _job_part(view) -> dict:
         "faults": view.faults,
         "link": status.get("link", {}),
         "transitions": view.transitions,
-        "dropped_rows": status.get("dropped_rows"),
+        "dropped_rows": view.rows_missed,  # rows this console did not get (the job itself never drops one)
         "wake_lateness_us": status.get("wake_lateness_us"),
         "compute_us": status.get("compute_us"),
         "exchange_us": status.get("exchange_us"),

@@ -78,42 +78,74 @@ def test_a_stale_job_json_means_no_job_and_a_live_one_keeps_a_second_job_off(run
     assert tm.JobEndpoint.open(config_file, 0.01, []) is None
 
 
-def test_rows_arrive_bit_exact_and_undelivered_rows_are_counted(runtime, config_file):
+def test_rows_arrive_bit_exact_through_the_ring_and_a_reader_a_ring_behind_counts_what_it_lost(runtime, config_file):
     endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
     tap = endpoint.tap
+    capacity = tap.rows.capacity
+    assert capacity == 1000 and stat.S_IMODE(os.stat(endpoint.directory / tm.ROWS_FILE).st_mode) == 0o600
     row = np.arange(len(TICK_COLUMNS), dtype=float) * 0.1
-    tap.send_row(row)  # nobody bound console.sock yet
-    assert tap.dropped_rows == 1 and tap.sent_rows == 0 and not tap.connected
-    link = tm.ConsoleLink(config_file)
-    link.bind()
+    for k in range(3):  # no console yet: the rows go into the ring all the same, none is lost
+        row[0] = k
+        tap.send_row(row)
+    assert tap.sent_rows == 3
+    tap.send_status({"tick": 2, "state": "RUNNING"})  # nobody bound console.sock: counted as dropped
+    assert tap.dropped_status == 1
+    link = tm.ConsoleLink.attach(config_file)
     try:
-        for _ in range(tm.RETRY_TICKS):  # the tap looks for a console again within RETRY_TICKS rows
-            tap.send_row(row)
-        assert tap.connected and tap.sent_rows == 1 and tap.dropped_rows == tm.RETRY_TICKS
-        link.receive()
-        for k in range(5):
+        items = link.receive()  # a console that attaches late sees what the ring holds
+        assert [kind for kind, _ in items] == ["R"] * 3 and [r[0] for _, r in items] == [0, 1, 2]
+        assert np.array_equal(items[-1][1], row)
+        for k in range(3, 8):
             row[0] = k
             tap.send_row(row)
-        tap.send_status({"tick": 4, "state": "RUNNING"})
+        tap.send_status({"tick": 7, "state": "RUNNING"})
         items = link.receive()
-        assert [kind for kind, _ in items] == ["R"] * 5 + ["S"]  # in the order sent
-        rows = [payload for kind, payload in items if kind == "R"]
-        assert np.array_equal(rows[-1], row) and [r[0] for r in rows] == [0, 1, 2, 3, 4]
-        assert items[-1][1] == {"tick": 4, "state": "RUNNING"}
-        assert link.receive() == []  # never blocks
-        for _ in range(20):  # nobody reads: the kernel's queue fills, the rest are dropped, none waited for
+        assert [kind for kind, _ in items] == ["S"] + ["R"] * 5  # the status datagrams first, then the ring's rows
+        assert items[0][1] == {"tick": 7, "state": "RUNNING"} and [r[0] for _, r in items[1:]] == [3, 4, 5, 6, 7]
+        assert link.receive() == [] and link.missed_rows == 0  # never blocks
+        for k in range(8, 8 + capacity + 50):  # the console sleeps over a whole ring: the oldest rows are gone
+            row[0] = k
             tap.send_row(row)
-        assert tap.dropped_rows > tm.RETRY_TICKS and tap.connected
-        link.close()  # the console goes away, another one comes
-        tap.send_row(row)
-        assert not tap.connected
-        link = tm.ConsoleLink(config_file)
-        link.bind()
-        for _ in range(tm.RETRY_TICKS):
-            tap.send_row(row)
-        assert tap.connected and [kind for kind, _ in link.receive()] == ["R"]
+        rows = [payload for kind, payload in link.receive() if kind == "R"]
+        assert link.missed_rows == 51  # 50 overwritten, and the slot the next row will take is not trusted
+        assert [r[0] for r in rows] == list(range(8 + 51, 8 + capacity + 50)) and tap.sent_rows == 8 + capacity + 50
     finally:
         link.close()
+        endpoint.close()
+    assert not (endpoint.directory / tm.ROWS_FILE).exists()
+
+
+def test_a_stray_or_foreign_ring_file_is_not_read(runtime, config_file):
+    directory = tm.ensure_endpoint_dir(config_file)
+    (directory / tm.ROWS_FILE).write_bytes(b"not a ring" * 100)
+    assert tm.SharedRows.open(directory) is None
+    rows = tm.SharedRows.create(directory, 4, 10)
+    rows.close()
+    with open(directory / tm.ROWS_FILE, "r+b") as f:  # a header that claims more than the file holds
+        f.seek(16)
+        f.write((10**6).to_bytes(8, "little"))
+    assert tm.SharedRows.open(directory) is None
+
+
+def test_the_loop_looks_at_the_command_socket_when_the_doorbell_rings_or_every_few_ticks(runtime, config_file):
+    endpoint = tm.JobEndpoint.open(config_file, 0.01, [])
+    inbox = endpoint.inbox
+    try:
+        for _ in range(3 * tm.COMMAND_CHECK_TICKS):
+            assert inbox.poll() is None
+        polls = []
+        real_poll = inbox.poller
+        inbox.poller = type("Counting", (), {"poll": lambda self, t: polls.append(t) or real_poll.poll(t)})()
+        for _ in range(2 * tm.COMMAND_CHECK_TICKS):
+            assert inbox.poll() is None
+        assert len(polls) == 2  # no doorbell: the socket once every COMMAND_CHECK_TICKS ticks
+        assert tm.ConsoleLink(config_file).send_command("stop_now")  # rings the doorbell after sending
+        assert inbox.poll() == "stop_now"  # in the very next tick
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as raw:  # a sender that does not ring
+            raw.sendto(json.dumps({"command": "stop"}).encode(), str(inbox.path))
+        found = [inbox.poll() for _ in range(tm.COMMAND_CHECK_TICKS)]
+        assert found.count("stop") == 1
+    finally:
         endpoint.close()
 
 
@@ -150,9 +182,10 @@ def _mock_run(config_file, command_at=None, command="stop"):
     endpoint = tm.JobEndpoint.open(config_file, cfg.period_s, [])
     link = tm.ConsoleLink(config_file)
     link.bind()
+    link.job = link.read_job()  # attached: its rows come from the job's ring
     rows_u, rows, statuses = {}, [], []
 
-    def hook(tick, backend):  # the console reads as it goes (the kernel queues only max_dgram_qlen datagrams)
+    def hook(tick, backend):  # the console reads as it goes (the kernel queues only max_dgram_qlen datagrams of status)
         _sort(link.receive(), rows, statuses)
         if tick == command_at:
             link.send_command(command)
@@ -182,7 +215,7 @@ def test_a_stop_datagram_ends_safe_through_the_move_home(runtime, config_file):
     assert core.state == State.SAFE and backend.stopped_now == 0
     sent = [t for s in statuses for t in s["transitions"]]
     assert [t["to"] for t in sent] == ["READY", "RUNNING", "STOPPING", "SAFE"]  # each one, out of band
-    assert statuses[-1]["state"] == "SAFE" and statuses[-1]["dropped_rows"] == 0
+    assert statuses[-1]["state"] == "SAFE"
     assert len(rows) == statuses[-1]["sent_rows"] == int(rows[-1][COL["tick"]]) + 1
 
 
@@ -205,6 +238,8 @@ def _sim_job(config_file, command, write_log=False):
     def console():
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
+            if link.job is None:  # attach once the job's job.json is there: its rows come from its ring
+                link.job = link.read_job()
             rows = [payload for kind, payload in link.receive() if kind == "R"]
             seen["states"].update(int(r[COL["state"]]) for r in rows)
             if rows and rows[-1][COL["tick"]] > 50 and link.read_job() is not None:
