@@ -46,7 +46,7 @@ class Timing:
 
     def describe(self) -> str:
         """One line for stderr and the report."""
-        rms = ", ".join(f"d = {k}: {1e3 * v:.3f} mm" for k, v in self.fit_rms_m_by_delay.items())
+        rms = ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in self.fit_rms_m_by_delay.items())
         line = f"command delay {self.command_delay_ticks} tick(s), {self.source} (nominal fit RMS {rms})"
         if self.contradicted:
             other = 1 - self.command_delay_ticks if not self.insisted else 1 - self.stated

@@ -36,6 +36,7 @@ class Coupling:
     velocity: np.ndarray | None = None  # (C, C (C + 1) / 2) weights of the legs' velocity products, 1/m (estimated)
     pose_inertia: np.ndarray | None = None  # (C, C C) weights of l_j'' (l_k - mid): M_L changing with the pose, 1/m
     estimated: bool = False  # True: estimated from the logs (coupling_fit), not from a geometry
+    own_law: np.ndarray | None = None  # (C, 4) leg-local a_e, a_r, b_e, b_r the estimate found beside it (a refit's start)
 
     @classmethod
     def none(cls, n_cyl: int) -> "Coupling":

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from scipy.signal import savgol_filter
+from scipy.signal import butter, sosfiltfilt
 
 from identification.diagnosis.coupling import (Coupling, acceleration_pose_products, mean_tick_acceleration,
                                                 mean_tick_velocity, pull_series, velocity_products)
@@ -102,7 +102,8 @@ def scaled(pattern: Coupling, scale: float, source: str) -> Coupling:
 # smoothed positions, so the model holds over each tick as the diagnosis' windows integrate it.
 N_OWN = 5
 PATTERN_AGREES = 1.25  # a geometry's pattern within 25 % of the estimate's residual is kept (the prior holds)
-COUPLED_SHARE = 0.5  # the others' accelerations and strokes explain this share of what a leg's own law leaves: coupled
+COUPLED_SHARE = 0.6  # the others' accelerations and strokes, in step, explain this share of what they leave shifted out of
+# step (coupling_fit.chance_residual_ss): coupled (a rigid platform: > 0.98; independent legs with an own misfit: < 0.4)
 PRIOR_WEIGHT = 1e-3  # ridge towards the prior, relative to each coupling column's energy
 
 
@@ -115,8 +116,8 @@ class MatrixEstimate:
     rss_own: float  # residual sum of squares of the legs' own force laws alone, (m/s^2)^2
     rss_coupled: float  # ... with the coupling terms
     n_samples: int
-    explained_share: float  # median over the legs: share of the own law's residual the others' accelerations and
-    # strokes explain (0: independent legs; a rigid platform over legs of similar mass: 0.9 and more)
+    explained_share: float  # median over the legs: share of what the others' accelerations and strokes leave shifted out
+    # of step that they explain in step (0: independent legs; a rigid platform over legs of similar mass: 0.98 and more)
     separable: np.ndarray  # (C,) per leg: share of the others' accelerations not explained by its own motion
     own_law: np.ndarray  # (C, 5) per leg: a_e, a_r, b_e, b_r (leg-local, with the coupling), constant
     velocity: np.ndarray  # (C, C (C + 1) / 2) weights of the velocity products (coupling.velocity_products)
@@ -132,25 +133,43 @@ class MatrixEstimate:
 MOTION_THRESHOLD_M_PER_S = 1e-3  # the engine's 'motion' direction rule: the velocity's sign beyond this, else the command's
 
 
+EDGE_TICKS = 10  # the smoothing's ends
+BAND_HZ = 6.0  # the regression's band: the platform's motion (loop bandwidth ~2 Hz, test signals to ~4 Hz) lies below it
+BAND_ORDER = 4
+BAND_SETTLE_TICKS = 25  # the band filter's ends, trimmed after filtering
+
+
+def in_band(series: np.ndarray, rate_hz: float) -> np.ndarray:
+    """The regression's view of a (..., N) series: the smoothing's ends cut, zero-phase low-pass below BAND_HZ, ends cut.
+
+    Every column of the regression (target and regressors alike) goes through the same linear filter, so the
+    relation between them, linear in its coefficients, holds unchanged; what the filter takes away is the
+    band above the platform's motion, where the acceleration noise of white position noise (rising as f^4)
+    lives. Unfiltered, that noise sits in every other leg's acceleration and pulled the estimated coupling
+    ~20 % short (errors in the regressors), and it hid the one tick between the timing conventions."""
+    series = series[..., EDGE_TICKS:series.shape[-1] - EDGE_TICKS]
+    cutoff = min(BAND_HZ, 0.4 * rate_hz)
+    if series.shape[-1] <= 6 * BAND_SETTLE_TICKS:
+        return series
+    sos = butter(BAND_ORDER, cutoff, fs=rate_hz, output="sos")
+    return sosfiltfilt(sos, series, axis=-1)[..., BAND_SETTLE_TICKS:-BAND_SETTLE_TICKS]
+
+
 def regression_blocks(log: LogArrays, mid_m: float):
-    """Per log: own features (C, M, 5), the coupling's regressors (M, K) shared by the legs, target (C, M).
+    """Per log: own features (C, M, 5), the coupling's regressors (M, K) shared by the legs, target (C, M), in band.
 
     Regressors, in the order of the estimate's blocks: the legs' accelerations (C), strokes (C), velocity products
-    (C (C + 1) / 2) and acceleration-stroke products (C C), each negated (the pull is subtracted)."""
+    (C (C + 1) / 2) and acceleration-stroke products (C C), each negated (the pull is subtracted). Each column is
+    formed tick by tick from the tick means, then band-limited (in_band)."""
     acc = mean_tick_acceleration(log.pos, log.dt)
     vel = mean_tick_velocity(log.pos, log.dt)
     u = log.applied_u()
-    keep = slice(10, log.n - 10)
-    n_leg, m = log.pos.shape[0], log.n - 20
-    own = np.empty((n_leg, m, N_OWN))
-    for i in range(n_leg):
-        v, cmd = vel[i, keep], u[i, keep]
-        up = (v > MOTION_THRESHOLD_M_PER_S) | ((np.abs(v) <= MOTION_THRESHOLD_M_PER_S) & (cmd >= 0))
-        own[i] = np.column_stack([cmd * up, cmd * ~up, -v * up, -v * ~up, np.ones(m)])
-    stroke = log.pos[:, keep] - mid_m
-    cross = -np.vstack([acc[:, keep], stroke, velocity_products(vel[:, keep]),
-                        acceleration_pose_products(acc[:, keep], stroke)]).T
-    return own, cross, acc[:, keep]
+    up = (vel > MOTION_THRESHOLD_M_PER_S) | ((np.abs(vel) <= MOTION_THRESHOLD_M_PER_S) & (u >= 0))
+    own = np.stack([u * up, u * ~up, -vel * up, -vel * ~up, np.ones_like(u)], axis=-1)  # (C, N, 5)
+    stroke = log.pos - mid_m
+    cross = -np.vstack([acc, stroke, velocity_products(vel), acceleration_pose_products(acc, stroke)])
+    own = np.moveaxis(in_band(np.moveaxis(own, 1, -1), log.rate_hz), -1, 1)
+    return own, in_band(cross, log.rate_hz).T, in_band(acc, log.rate_hz)
 
 
 def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | None = None) -> MatrixEstimate:
@@ -159,7 +178,7 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
     pattern: a coupling from a geometry to hold against the estimate (prior_fit_ratio)."""
     n_leg = prior.rho.shape[0]
     blocks = [regression_blocks(log, prior.mid_stroke_m) for log in logs]
-    pulls = None if pattern is None else np.hstack([pull_series(pattern, log.pos, log.dt)[:, 10:log.n - 10] for log in logs])
+    pulls = None if pattern is None else np.hstack([in_band(pull_series(pattern, log.pos, log.dt), log.rate_hz) for log in logs])
     pattern_ratio = np.ones(n_leg)
     sizes = (n_leg, n_leg, n_leg * (n_leg + 1) // 2, n_leg * n_leg)
     priors = [prior.rho, prior.gravity, prior.velocity, prior.pose_inertia]
@@ -180,7 +199,7 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
         rss_i = float(np.sum((target - own @ own_only) ** 2))
         rss_own += rss_i
         rss_pair = residual_ss(np.hstack([own, cross[:, :2 * n_leg - 1]]), target)
-        explained[i] = 1.0 - rss_pair / max(rss_i, 1e-300)
+        explained[i] = 1.0 - rss_pair / max(chance_residual_ss(own, cross[:, :2 * n_leg - 1], target, n_leg - 1 + i), 1e-300)
         if pulls is not None:
             pattern_ratio[i] = residual_ss(own, target + pulls[i]) / max(rss_pair, 1e-300)
         rss_coupled += rss_c
@@ -191,6 +210,25 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
     rho, gravity, velocity, pose_inertia = np.split(found, np.cumsum(sizes)[:-1], axis=1)
     return MatrixEstimate(rho, gravity, rss_own, rss_coupled, n_total, float(np.median(explained)), separable, own_law, velocity,
                           pose_inertia, float(np.median(pattern_ratio)))
+
+
+CHANCE_SHIFTS_TICKS = (97, 211, 389)  # the other legs' motion shifted in time by these: aligned by chance only
+
+
+def chance_residual_ss(own: np.ndarray, others: np.ndarray, target: np.ndarray, own_stroke: int) -> float:
+    """What the other legs' accelerations and strokes leave of a leg's acceleration when shifted out of step with it.
+
+    An identification signal repeats a few harmonics on every leg, so any ten of its signals fit much of what a
+    leg's own law misses (a delay, an effect: 30-80 % on independent legs), aligned or not. The pull of a platform
+    is there only in step; the smallest residual over a few shifts is the chance level to measure it against.
+    Column own_stroke (the leg's own stroke) stays in step: it is the leg's own position."""
+    moved = [k for k in range(others.shape[1]) if k != own_stroke]
+    best = np.inf
+    for shift in CHANCE_SHIFTS_TICKS:
+        shifted = others.copy()
+        shifted[:, moved] = np.roll(others[:, moved], shift % max(len(target), 1), axis=0)
+        best = min(best, residual_ss(np.hstack([own, shifted]), target))
+    return float(best)
 
 
 def ridge_towards(design: np.ndarray, target: np.ndarray, n_free: int, prior: np.ndarray) -> tuple[np.ndarray, float]:

@@ -12,7 +12,8 @@ from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
 from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit
-from identification.diagnosis.model import CANDIDATES, COUPLING_COLUMN, N_NOM, Candidate, WindowSet, simulate
+from identification.diagnosis.model import (CANDIDATES, COUPLING_COLUMN, N_NOM, NOMINAL_LOWER, NOMINAL_UPPER, Candidate, WindowSet,
+                                            simulate)
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
 from rig.cylinder import TABLE3_KP_V_PER_M, coefficients
 
@@ -105,7 +106,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
         progress(settings, note)
     if nominal is not None:
         nominal = leg_local(nominal, coupling)
-    start = nominal if nominal is not None else leg_local(default_start(ws_fit.n_cyl)[:, :4], coupling)
+    start = nominal if nominal is not None else structure_start(coupling, ws_fit.n_cyl)
     refit = choose_direction_rule(ws_fit, ws_held, start, settings)
     if nominal is None:
         nominal = refit.theta.copy()
@@ -175,7 +176,7 @@ def nominal_refit_rms(logs: list[LogArrays], nominal: np.ndarray | None, couplin
     settings = settings or Settings(progress=False)
     ws = build_windows(logs, max(5, int(round(settings.horizon_s * logs[0].rate_hz))),
                        max(1, int(round(settings.fit_stride_s * logs[0].rate_hz))), coupling)
-    start = leg_local(nominal if nominal is not None else default_start(ws.n_cyl)[:, :4], coupling)
+    start = leg_local(nominal, coupling) if nominal is not None else structure_start(coupling, ws.n_cyl)
     ws.direction_rule = "motion"
     result = fit(ws, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
     return float(np.sqrt(np.mean(result.rms**2)))
@@ -199,6 +200,16 @@ def leg_local(rows: np.ndarray, coupling: Coupling) -> np.ndarray:
     rows = np.asarray(rows, float)[:, :4] * coupling.heave_factor[:, None]
     kappa = np.where(np.any(coupling.rho != 0, axis=1), 1.0, 0.0)
     return np.c_[rows, np.zeros((rows.shape[0], N_NOM - 5)), kappa]
+
+
+def structure_start(coupling: Coupling, n_cyl: int) -> np.ndarray:
+    """The refit's start without a nominal: the own laws the coupling estimate found beside it (already leg-local),
+    else Table 3 made leg-local. From Table 3 the refit of an estimated coupling took more than its iterations."""
+    if coupling.own_law is None:
+        return leg_local(default_start(n_cyl)[:, :4], coupling)
+    rows = np.clip(coupling.own_law, NOMINAL_LOWER[:4], NOMINAL_UPPER[:4])
+    kappa = np.where(np.any(coupling.rho != 0, axis=1), 1.0, 0.0)
+    return np.c_[rows, np.zeros((n_cyl, N_NOM - 5)), kappa]
 
 
 def default_start(n_cyl: int) -> np.ndarray:

@@ -12,8 +12,8 @@ from dataclasses import replace
 import numpy as np
 
 from identification.diagnosis.coupling import Coupling, for_logs
-from identification.diagnosis.coupling_fit import (COUPLED_SHARE, INDEPENDENT_BELOW, PATTERN_AGREES, SEPARABLE_SHARE, estimate_matrix,
-                                                   measure_scale, scaled)
+from identification.diagnosis.coupling_fit import (COUPLED_SHARE, INDEPENDENT_BELOW, PATTERN_AGREES, SEPARABLE_SHARE,
+                                                   MatrixEstimate, estimate_matrix, measure_scale, scaled)
 from identification.diagnosis.data import LogArrays
 from identification.from_log import p_gain_of, record_timing
 from identification.timing import Timing
@@ -85,14 +85,13 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
             timing = coupled_timing(timing, fit_logs, nominal, {0: coupling, 1: coupling})
         return timing, coupling, report
     first = timing.command_delay_ticks if timing else fit_logs[0].command_delay_ticks
-    found = {first: estimated_coupling(timed(fit_logs, timing, first), pattern)}
+    found = {first: coupling_estimate(timed(fit_logs, timing, first), pattern)}
     if timing is None or timing.insisted or not np.any(found[first][0].rho):
-        return timing, *found[first]
+        return timing, *found[first][:2]
     other = 1 - first
-    found[other] = estimated_coupling(timed(fit_logs, timing, other), pattern)
-    # the user's nominal was identified with the uncoupled model: the refits start from Table 3
-    timing = coupled_timing(timing, fit_logs, None, {d: c for d, (c, _) in found.items()})
-    return timing, *found[timing.command_delay_ticks]
+    found[other] = coupling_estimate(timed(fit_logs, timing, other), pattern)
+    timing = equation_error_timing(timing, {d: est for d, (_, _, est) in found.items()}, fit_logs[0].dt)
+    return timing, *found[timing.command_delay_ticks][:2]
 
 
 def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str]:
@@ -101,14 +100,34 @@ def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | N
     if timing is None or timing.insisted or tuple(sorted(ident.cylinders)) != (1, 2, 3, 4, 5, 6):
         return timing, ""
     pattern = for_logs(ident)
-    coupling, report = estimated_coupling(timed([ident], timing, timing.command_delay_ticks), pattern)
+    first = timing.command_delay_ticks
+    coupling, report, est = coupling_estimate(timed([ident], timing, first), pattern)
     if report["source"] != "inferred" or not np.any(coupling.rho):
         return timing, ""
-    other, _ = estimated_coupling(timed([ident], timing, 1 - timing.command_delay_ticks), pattern)
-    couplings = {timing.command_delay_ticks: coupling, 1 - timing.command_delay_ticks: other}
-    decided = coupled_timing(timing, [ident], None, couplings)
+    _, _, other = coupling_estimate(timed([ident], timing, 1 - first), pattern)
+    decided = equation_error_timing(timing, {first: est, 1 - first: other}, ident.dt)
     return decided, (f"the legs are coupled through a platform ({report['note']}): the command timing is decided by "
-                     "the coupled model's refit")
+                     "the coupled model's one-tick prediction error (fit_rms_m_by_delay holds it)")
+
+
+def one_tick_rms_m(est: MatrixEstimate, dt: float) -> float:
+    """The coupled model's one-tick position error, m: its band-limited acceleration residual held over a tick."""
+    return 0.5 * dt * dt * float(np.sqrt(est.rss_coupled / max(est.n_samples, 1)))
+
+
+def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], dt: float) -> Timing:
+    """Decide the convention of a coupled platform by the coupled regression's fit under each (coupling_fit.estimate_matrix).
+
+    The coupled model, each leg's own force law beside every other leg's acceleration, stroke and their products,
+    is fitted tick by tick in the platform's band with the command 0 and 1 tick late; the wrong convention leaves a
+    tick of every command's effect unexplained. The windows' output-error refit cannot tell (its error is that of
+    0.4 s of drift, where a tick is a small part), nor can the uncoupled fits (they see the pull as a lag)."""
+    from identification.timing import decide
+
+    rms = {d: one_tick_rms_m(est, dt) for d, est in estimates.items()}
+    delay, source = decide(rms, min(rms, key=rms.get), timing.stated, timing.insisted)
+    by_delay = {"0": rms[0], "1": rms[1]}  # the coupled model's one-tick error replaces the uncoupled fits
+    return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0)
 
 
 def timed(logs: list[LogArrays], timing: Timing | None, delay: int) -> list[LogArrays]:
@@ -118,7 +137,19 @@ def timed(logs: list[LogArrays], timing: Timing | None, delay: int) -> list[LogA
 
 def estimated_coupling(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling, dict]:
     """The coupling of an unknown rig from its logs: none, the estimated matrix, or (legs moving alike) the paper rig's."""
+    coupling, report, _ = coupling_estimate(logs, paper)
+    return coupling, report
+
+
+def coupling_estimate(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling, dict, MatrixEstimate]:
+    """estimated_coupling with the regression it came from (its residual times the logs' convention)."""
     est = estimate_matrix(logs, Coupling.none(paper.rho.shape[0]), paper)
+    coupling, report = coupling_from_estimate(est, paper)
+    return coupling, report, est
+
+
+def coupling_from_estimate(est: MatrixEstimate, paper: Coupling) -> tuple[Coupling, dict]:
+    """The coupling the estimate supports and the report's `coupling` object."""
     scale = pattern_scale(est.rho, paper.rho)
     report = {"measured_scale": round(scale, 3), "separable_share": round(float(np.min(est.separable)), 3),
               "explained_share": round(est.explained_share, 3)}
@@ -127,8 +158,9 @@ def estimated_coupling(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling
                 f"{paper.source}")
         return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "assumed", **report, "note": note}
     if not est.significant:
-        note = (f"independent legs: the other legs' accelerations and strokes explain {100 * est.explained_share:.0f} % of "
-                f"what each leg's own force law leaves (median; coupled from {100 * COUPLED_SHARE:.0f} %)")
+        note = (f"independent legs: the other legs' accelerations and strokes, in step, explain {100 * est.explained_share:.0f} % "
+                f"of what they leave of each leg's own force law's residual shifted out of step (median; coupled from "
+                f"{100 * COUPLED_SHARE:.0f} %)")
         return replace(Coupling.none(paper.rho.shape[0]), source=note), {"scale": 0.0, "payload_kg": None,
                                                                           "source": "inferred", **report, "note": note}
     report["pattern_fit_ratio"] = round(est.pattern_fit_ratio, 3)
@@ -137,8 +169,9 @@ def estimated_coupling(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling
                 f"% of the estimated one's residual): {paper.source}, used as it is")
         return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "inferred", **report, "note": note}
     coupling = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "", est.gravity, paper.mid_stroke_m, est.velocity,
-                        est.pose_inertia, estimated=True)
-    note = (f"leg-space coupling estimated from the logs ({100 * est.explained_share:.0f} % of what the legs' own laws leave; rho up to {np.abs(est.rho).max():.2f}, heave factors "
+                        est.pose_inertia, estimated=True, own_law=est.own_law[:, :4].copy())
+    note = (f"leg-space coupling estimated from the logs (in step, the others' motion explains {100 * est.explained_share:.0f} % of "
+            f"what it leaves out of step; rho up to {np.abs(est.rho).max():.2f}, heave factors "
             f"{coupling.heave_factor.min():.2f}-{coupling.heave_factor.max():.2f}; the paper rig's pattern fits it at "
             f"scale {scale:.2f})")
     matrix = {"rho": np.round(est.rho, 4).tolist(), "gravity_per_s2": np.round(est.gravity, 3).tolist(),

@@ -1,0 +1,52 @@
+"""The leg-space coupling estimated from logs of a platform of unknown layout (coupling_fit.estimate_matrix): sensor
+noise does not pull it short, independent legs with an own misfit are not taken for a platform, and the coupled
+regression's fit tells the timing convention apart."""
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "standin"))
+import foreign_rig as fr  # noqa: E402
+
+from identification.diagnosis.coupling import Coupling  # noqa: E402
+from identification.diagnosis.coupling_fit import COUPLED_SHARE, estimate_matrix  # noqa: E402
+from identification.diagnosis.data import LogArrays  # noqa: E402
+
+
+def ident_log(rig: fr.StandIn, periods: int = 8, seed: int = 3) -> LogArrays:
+    run = rig.run(fr.periodic_test_signal(periods=periods, seed=seed))
+    return LogArrays("ident", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, rig.convention, "p", fr.KP)
+
+
+def test_sensor_noise_does_not_pull_the_estimated_coupling_short():
+    """Unfiltered, the 20 um LVDT noise in the other legs' accelerations made rho ~20 % short on an identification
+    record (errors in the regressors); in the platform's band the noisy and the noise-free estimates agree."""
+    noisy = estimate_matrix([ident_log(fr.StandIn(convention=0, coupled=True, seed=8))], Coupling.none(6))
+    exact = estimate_matrix([ident_log(fr.StandIn(convention=0, coupled=True, seed=8, noise_m=0.0, adc_bits=24))],
+                            Coupling.none(6))
+    ratio = np.sum(noisy.rho * exact.rho) / np.sum(exact.rho**2)
+    assert abs(ratio - 1.0) < 0.05
+    assert np.abs(noisy.rho - exact.rho).max() < 0.08
+
+
+def test_independent_legs_with_an_own_misfit_are_not_a_platform():
+    """A delay of 6 ms on every leg leaves each own law a residual that the other legs' signals (the same harmonics)
+    fit by chance, aligned or not: only what they explain in step counts."""
+    rig = fr.StandIn(convention=1, seed=11, effects=fr.Effects(transport_delay_s=np.full(6, 0.006)))
+    log = ident_log(rig, periods=6, seed=1)
+    for delay in (0, 1):
+        assert estimate_matrix([replace(log, command_delay_ticks=delay)], Coupling.none(6)).explained_share < 0.4
+    coupled = estimate_matrix([ident_log(fr.StandIn(convention=1, coupled=True, seed=11), periods=6, seed=1)],
+                              Coupling.none(6))
+    assert coupled.explained_share > max(0.9, COUPLED_SHARE)
+
+
+def test_the_coupled_regression_fits_its_own_convention_better():
+    """The coupled model fitted tick by tick with the command 0 and 1 tick late: the rig's own convention leaves the
+    smaller residual on an identification record alone (identify's case), both conventions."""
+    for convention in (0, 1):
+        log = ident_log(fr.StandIn(convention=convention, coupled=True, seed=20 + convention), periods=10, seed=4)
+        rss = {d: estimate_matrix([replace(log, command_delay_ticks=d)], Coupling.none(6)).rss_coupled for d in (0, 1)}
+        assert rss[convention] < 0.9 * rss[1 - convention]
