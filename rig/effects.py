@@ -218,10 +218,14 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "friction", FrictionEffect,
         {"coulomb_n": "FR_FC", "static_n": "FR_FS", "stribeck_velocity_m_per_s": "FR_VS", "viscous_n_s_per_m": "FR_CV"},
         "FR_ON", (),
-        CandidateSpec(("coulomb_m_per_s2", "static_over_coulomb"), (0.0, 1.0), (30.0, 3.0),
-                      ((0.1, 0.3, 0.8, 2.0, 5.0), (1.0, 1.5)),
-                      "l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc (viscous part refit in b)"),
-        (PatchKey("coulomb_n", 0, "times_mass"), PatchKey("static_n", 1, "times:coulomb_n")),
+        # the creep velocity v_c spans true stiction (0) to the smooth zero crossing of a regularised or bristle-like law
+        CandidateSpec(("coulomb_m_per_s2", "static_over_coulomb", "stribeck_velocity_m_per_s", "creep_velocity_m_per_s"),
+                      (0.0, 1.0, 0.001, 0.0), (30.0, 3.0, 0.1, 0.02),
+                      ((0.3, 1.0, 2.5, 5.0), (1.0, 1.5), (0.01,), (0.0, 0.005)),
+                      "l'' = a u - b l' - F, |F| <= Fc [1 + (r - 1) exp(-(l'/v_s)^2)] against the motion; below it the rod "
+                      "sticks, or creeps with F rising linearly to the level over |l'| < v_c (viscous part refit in b)"),
+        (PatchKey("coulomb_n", 0, "times_mass"), PatchKey("static_n", 1, "times:coulomb_n"),
+         PatchKey("stribeck_velocity_m_per_s", 2)),
         _friction_sample,
         hook="stick_slip"),
     EffectSpec(

@@ -64,7 +64,7 @@ def test_every_candidate_reduces_to_the_nominal_at_its_neutral_parameters():
     log = nominal_log(1000)
     ws = build_windows([log], 30, 20)
     nominal = simulate(ws, default_start(1), None)
-    neutral = {"friction": (0.0, 1.0), "deadband": (0.0, 0.0), "valve_dynamics": (1e6, 0.7), "delay": (0.0,),
+    neutral = {"friction": (0.0, 1.0, 0.01, 0.0), "deadband": (0.0, 0.0), "valve_dynamics": (1e6, 0.7), "delay": (0.0,),
                "compressibility": (1e-6, 1.0), "saturation": (10.0, 10.0), "backlash": (0.0,), "load_bias": (0.0,)}
     for name, params in neutral.items():
         theta = np.c_[default_start(1), np.array([params])]
@@ -73,7 +73,7 @@ def test_every_candidate_reduces_to_the_nominal_at_its_neutral_parameters():
 
 def test_patch_for_every_effect_is_valid_sim_config():
     nominal = default_start(2)
-    fitted = {"friction": (2.0, 1.4), "deadband": (0.1, 0.2), "valve_dynamics": (120.0, 0.7), "delay": (0.012,),
+    fitted = {"friction": (2.0, 1.4, 0.01, 0.002), "deadband": (0.1, 0.2), "valve_dynamics": (120.0, 0.7), "delay": (0.012,),
               "compressibility": (0.01, 0.7), "saturation": (0.3, 10.0), "backlash": (0.0008,), "load_bias": (-1.2,)}
     for name in CANDIDATES:
         patch = patch_dict(name, [2, 5], np.c_[nominal, np.tile(fitted[name], (2, 1))])

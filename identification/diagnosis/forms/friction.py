@@ -1,4 +1,4 @@
-"""friction's candidate form: l'' = a u - b l' - Fc sign(l'), sticking until |a u| > Fs = r Fc."""
+"""friction's candidate form: l'' = a u - b l' - F, |F| <= Fc [1 + (r - 1) exp(-(l'/v_s)^2)]: stick, creep or slip."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,21 +6,43 @@ import numpy as np
 from identification.diagnosis.forms.base import Form, linear_step
 
 
-def friction_step(x, v, drive, b, decay, ds, coulomb, breakaway):
-    """Coulomb friction step: stick while the drive cannot break away, stop where velocity crosses zero."""
-    moving = np.abs(v) > 1e-9
-    direction = np.where(moving, np.sign(v), np.sign(drive))
-    stuck = ~moving & (np.abs(drive) <= breakaway)
-    x_new, v_new = linear_step(x, v, drive - coulomb * direction, b, decay, ds)
-    stopped = stuck | (moving & (v_new * direction < 0) & (np.abs(drive) <= breakaway))
-    return np.where(stuck, x, x_new), np.where(stopped, 0.0, v_new)
+def friction_level(v, coulomb, ratio, stribeck_v):
+    """The friction a motion at speed v meets, m/s^2: the breakaway level r Fc at rest, Fc well above v_s (Stribeck)."""
+    return coulomb * (1.0 + (ratio - 1.0) * np.exp(-((v / stribeck_v) ** 2)))
+
+
+def end_speed(free, reach, creep_v):
+    """Speed at the step's end from the speed without friction (`free`) and what friction can take off it (`reach`).
+
+    Beyond creep_v + reach the rod slips: friction takes its whole reach against the motion. Below it the rod sticks
+    (creep_v 0: the friction holds whatever force is below its level) or creeps: inside |l'| < creep_v the friction
+    grows linearly with the speed up to its level (the smooth zero crossing of a regularised or bristle-like law).
+    """
+    slipping = np.abs(free) > creep_v + reach
+    creeping = free * creep_v / np.maximum(creep_v + reach, 1e-30)
+    return np.where(slipping, free - np.sign(free) * reach, creeping)
+
+
+def friction_step(x, v, drive, b, decay, ds, coulomb, ratio, stribeck_v, creep_v):
+    """One substep with the friction solved at its end speed (implicit: no chatter at a stop, any size of Fc).
+
+    The level is taken at the start speed, so a rod at rest must exceed r Fc to break away and then meets less as it
+    speeds up. The friction found is held over the step in the exact linear step, which moves the rod to its end speed
+    (taken as solved, so that a stopped rod is exactly at rest).
+    """
+    gain = (1.0 - decay) / b  # speed gained per unit of constant acceleration over the step
+    free = v * decay + drive * gain
+    reach = friction_level(v, coulomb, ratio, stribeck_v) * gain
+    v_end = end_speed(free, reach, creep_v)
+    x_end, _ = linear_step(x, v, drive - (free - v_end) / gain, b, decay, ds)
+    return x_end, v_end
 
 
 class Friction(Form):
     def step(self, run, state, x, v, drive, b, expanding, h):
-        coulomb = run.params[:, 0][:, None]
+        coulomb, ratio, stribeck_v, creep_v = (run.params[:, j][:, None] for j in range(4))
         decay = np.where(expanding, run.decay_expansion, run.decay_retraction)
-        return friction_step(x, v, drive, b, decay, run.ds, coulomb, coulomb * run.params[:, 1][:, None])
+        return friction_step(x, v, drive, b, decay, run.ds, coulomb, ratio, stribeck_v, creep_v)
 
 
 FORM = Friction()
