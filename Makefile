@@ -17,7 +17,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	sh scripts/ensure_chromium.sh
-	$(BIN)/python -m pytest
+	sh scripts/run_tests.sh $(BIN)/python
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done
