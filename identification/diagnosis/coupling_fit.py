@@ -212,7 +212,7 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
                           pose_inertia, float(np.median(pattern_ratio)))
 
 
-CHANCE_SHIFTS_TICKS = (97, 211, 389)  # the other legs' motion shifted in time by these: aligned by chance only
+CHANCE_SHIFTS_TICKS = (97, 151, 211, 293, 389)  # the other legs' motion shifted in time by these: in step by chance only
 
 
 def chance_residual_ss(own: np.ndarray, others: np.ndarray, target: np.ndarray, own_stroke: int) -> float:
@@ -220,15 +220,17 @@ def chance_residual_ss(own: np.ndarray, others: np.ndarray, target: np.ndarray, 
 
     An identification signal repeats a few harmonics on every leg, so any ten of its signals fit much of what a
     leg's own law misses (a delay, an effect: 30-80 % on independent legs), aligned or not. The pull of a platform
-    is there only in step; the smallest residual over a few shifts is the chance level to measure it against.
+    is there only in step; the smallest residual over a few shifts is the chance level to measure it against. The
+    shifts are primes, so a periodic signal is put back in step by none of them unless its period is one of them
+    in ticks (a few ticks off already leaves a rigid platform's pull far from fitted: 30 ms is 40 deg at 4 Hz).
     Column own_stroke (the leg's own stroke) stays in step: it is the leg's own position."""
     moved = [k for k in range(others.shape[1]) if k != own_stroke]
-    best = np.inf
+    left = []
     for shift in CHANCE_SHIFTS_TICKS:
         shifted = others.copy()
         shifted[:, moved] = np.roll(others[:, moved], shift % max(len(target), 1), axis=0)
-        best = min(best, residual_ss(np.hstack([own, shifted]), target))
-    return float(best)
+        left.append(residual_ss(np.hstack([own, shifted]), target))
+    return float(min(left))
 
 
 def ridge_towards(design: np.ndarray, target: np.ndarray, n_free: int, prior: np.ndarray) -> tuple[np.ndarray, float]:
