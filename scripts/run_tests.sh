@@ -8,7 +8,7 @@ echo "== tests with a live loop or a wire, one at a time =="
 "$python" -m pytest -m realtime "$@"
 first=$?
 echo "== the other tests, on every core =="
-"$python" -m pytest -m "not realtime" -n auto --maxprocesses 4 --dist loadfile "$@"
+"$python" -m pytest -m "not realtime" -n auto --maxprocesses 4 --dist load "$@"
 second=$?
 [ "$first" -ne 0 ] && exit "$first"
 exit "$second"

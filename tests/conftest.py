@@ -1,6 +1,6 @@
 """Marks the tests that run a live loop, a wire or a real-time budget as `realtime`: `make test` runs them alone first.
 
-The rest runs afterwards on every core (pytest-xdist, one file per worker at a time). A live loop beside a CPU-bound
+The rest runs afterwards on every core (pytest-xdist). A live loop beside a CPU-bound
 diagnosis on a two-core machine misses its 10 ms ticks and the boards' 30 ms watchdog, which is a fact about the
 machine, not about the code under test, so the two kinds never share the CPU.
 """
