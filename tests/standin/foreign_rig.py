@@ -10,9 +10,10 @@ minimal CSV interchange file (t, ref_i, pos_i, u_i; no metadata). What it lets a
 - coupling: independent legs (a test stand of single cylinders), or a rigid platform whose inertia and
   weight couple the legs (own joint layout, payload mass and an off-centre centre of mass);
 - sensors: 12-bit LVDT over the stroke with Gaussian noise before the converter;
-- one or more effects per leg: friction (Coulomb with a Stribeck bump), valve dead-band, second-order
-  spool, oil compressibility (a first-order lag of the cylinder force), valve saturation, sensor play
-  and a constant load force.
+- one or more effects per leg: friction (Coulomb with a Stribeck bump; or, by FRICTION_LAWS, Coulomb + viscous
+  with true stiction, a Stribeck law with stiction, a LuGre bristle model, an arctan-regularised law with an
+  exponential Stribeck curve), valve dead-band, second-order spool, oil compressibility (a first-order lag of the
+  cylinder force), valve saturation, sensor play and a constant load force.
 
 Leg law (per direction d, chosen by the rod's velocity, by the effective command while nearly at rest):
 force = K_d u_eff - C_d l' (+ effects). Independent legs: l'' = force / M_d with Table 3's (M_TL, C_TL)
@@ -47,6 +48,16 @@ TABLE3 = (
     ((15.2, 0.7, 95.1), (13.0, 0.8, 93.2)),
 )
 
+# friction laws (Effects.friction_law per leg); 0 is the original smooth law, the others check a friction candidate
+# on laws it was not written from. Forces opposing the motion, v the rod speed:
+#   tanh_stribeck    (Fc + Fe exp(-(v/0.01)^2)) tanh(v/0.004)
+#   coulomb_viscous  Fc sign(v) + c v, true stiction: stuck until the force on the rod exceeds Fc
+#   karnopp          (Fc + Fe exp(-(v/v_s)^2)) sign(v) + c v, stuck until the force exceeds Fc + Fe
+#   lugre            sigma0 z + sigma1 z' + c v, z' = v - sigma0 |v| z / (Fc + Fe exp(-(v/v_s)^2)) (bristles)
+#   atan_exp         (Fc + Fe exp(-|v|/v_s)) (2/pi) atan(v/v_c) + c v
+FRICTION_LAWS = ("tanh_stribeck", "coulomb_viscous", "karnopp", "lugre", "atan_exp")
+STICKING_LAWS = (1, 2)  # the laws with a stuck state (independent legs only)
+
 EFFECT_NAMES = ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash",
                 "load_bias")
 
@@ -65,6 +76,11 @@ class Effects:
     saturation_v: np.ndarray = field(default_factory=lambda: np.full(6, U_MAX_V))
     play_m: np.ndarray = field(default_factory=lambda: np.zeros(6))
     load_n: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    friction_law: np.ndarray = field(default_factory=lambda: np.zeros(6))  # index into FRICTION_LAWS
+    viscous_n_s_per_m: np.ndarray = field(default_factory=lambda: np.zeros(6))  # laws 1-4
+    stribeck_velocity_m_per_s: np.ndarray = field(default_factory=lambda: np.full(6, 0.01))  # laws 2-4
+    creep_velocity_m_per_s: np.ndarray = field(default_factory=lambda: np.full(6, 0.004))  # atan_exp
+    bristle_stiffness_n_per_m: np.ndarray = field(default_factory=lambda: np.zeros(6))  # lugre
 
 
 @dataclass
@@ -139,9 +155,16 @@ class StandIn:
         reference_m = np.ascontiguousarray(reference_m, dtype=np.float64)
         k, c, m = self.leg_laws()
         e = self.effects
+        sticking = np.isin(e.friction_law, STICKING_LAWS) & ((e.coulomb_n > 0) | (e.stribeck_extra_n > 0))
+        if self.coupled and sticking.any():
+            raise ValueError("the friction laws with a stuck state need independent legs")
+        # the LuGre bristles' damping: critical with the leg's own mass, half of it
+        bristle_damping = np.sqrt(e.bristle_stiffness_n_per_m * m[:, 0])
         effect_rows = np.ascontiguousarray(np.vstack([
             e.coulomb_n, e.stribeck_extra_n, e.deadband_v, e.spool_wn_rad_s, e.spool_zeta, e.transport_delay_s,
-            e.force_lag_s, e.saturation_v, e.play_m, e.load_n]), dtype=np.float64)
+            e.force_lag_s, e.saturation_v, e.play_m, e.load_n, e.friction_law, e.viscous_n_s_per_m,
+            e.stribeck_velocity_m_per_s, e.creep_velocity_m_per_s, e.bristle_stiffness_n_per_m, bristle_damping]),
+            dtype=np.float64)
         rng = np.random.default_rng(self.seed)
         noise = rng.normal(0.0, self.noise_m, reference_m.shape)
         base, top = self.platform.joints()
@@ -271,13 +294,33 @@ def _gravity_wrench(mass, com_world):
 
 
 @numba.njit(cache=True)
-def _leg_forces(x_dot, spool, u_cmd, force_state, k, c, fx):
-    """Per leg: the force on the rod, the spool's acceleration, the lagged force's rate and the direction (0 expanding, 1 retracting)."""
+def _other_friction(law, v, applied, bristle, slip_sign, stuck, fx, leg):
+    """Friction force of the laws after the first (FRICTION_LAWS) and the bristles' rate; `applied`: the rest of the force."""
+    fc, fe, viscous, vs = fx[0, leg], fx[1, leg], fx[11, leg], fx[12, leg]
+    if law == 1 or law == 2:  # a stuck rod is held by whatever force it takes (below breakaway: checked per sub-step)
+        if stuck:
+            return -applied, 0.0
+        level = fc if law == 1 else fc + fe * math.exp(-(v / vs) ** 2)
+        return -slip_sign * level - viscous * v, 0.0
+    if law == 3:
+        sigma0, sigma1 = fx[14, leg], fx[15, leg]
+        rate = v - sigma0 * abs(v) * bristle / (fc + fe * math.exp(-(v / vs) ** 2))
+        return -(sigma0 * bristle + sigma1 * rate + viscous * v), rate
+    level = fc + fe * math.exp(-abs(v) / vs)
+    return -level * 2.0 / math.pi * math.atan(v / fx[13, leg]) - viscous * v, 0.0
+
+
+@numba.njit(cache=True)
+def _leg_forces(x_dot, spool, u_cmd, force_state, k, c, fx, bristle, slip_sign, stuck):
+    """Per leg: the force on the rod, the spool's acceleration, the lagged force's rate, the direction (0 expanding,
+    1 retracting), the bristles' rate and the force without friction."""
     coulomb, stribeck, deadband, spool_wn, spool_zeta = fx[0], fx[1], fx[2], fx[3], fx[4]
     lag, sat, load = fx[6], fx[7], fx[9]
     force = np.zeros(6)
     spool_acc = np.zeros(6)
     force_rate = np.zeros(6)
+    bristle_rate = np.zeros(6)
+    applied = np.zeros(6)
     direction = np.zeros(6, np.int64)
     for leg in range(6):
         u_valve = spool[leg] if spool_wn[leg] > 0 else u_cmd[leg]
@@ -293,19 +336,26 @@ def _leg_forces(x_dot, spool, u_cmd, force_state, k, c, fx):
             force_rate[leg] = (drive - force_state[leg]) / lag[leg]
             drive = force_state[leg]
         friction = 0.0
-        if coulomb[leg] > 0 or stribeck[leg] > 0:
+        applied[leg] = drive + load[leg]
+        law = int(fx[10, leg])
+        if (coulomb[leg] > 0 or stribeck[leg] > 0) and law == 0:
             friction = -(coulomb[leg] + stribeck[leg] * math.exp(-(v / 0.01) ** 2)) * math.tanh(v / 0.004)
+        elif coulomb[leg] > 0 or stribeck[leg] > 0:
+            friction, bristle_rate[leg] = _other_friction(law, v, applied[leg], bristle[leg], slip_sign[leg],
+                                                          stuck[leg], fx, leg)
         force[leg] = drive + friction + load[leg]
         if spool_wn[leg] > 0:
             w = spool_wn[leg]
             spool_acc[leg] = w * w * (u_cmd[leg] - spool[leg]) - 2 * spool_zeta[leg] * w * spool[6 + leg]
-    return force, spool_acc, force_rate, direction
+    return force, spool_acc, force_rate, direction, bristle_rate, applied
 
 
 @numba.njit(cache=True)
-def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold):
-    """d/dt of [pos (leg strokes, or pose), vel (leg rates, or pose rates), spool, spool rate, lagged force]."""
-    out = np.zeros(30)
+def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold,
+                slip_sign, stuck):
+    """d/dt of [pos (leg strokes, or pose), vel (leg rates, or pose rates), spool, spool rate, lagged force,
+    friction bristles]."""
+    out = np.zeros(36)
     spool = state[12:24]
     if coupled:
         q, qd = state[0:6], state[6:12]
@@ -315,7 +365,8 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
         x_dot = jac @ qd
     else:
         x_dot = state[6:12]
-    force, spool_acc, force_rate, direction = _leg_forces(x_dot, spool, u_cmd, state[24:30], k, c, fx)
+    force, spool_acc, force_rate, direction, bristle_rate, _ = _leg_forces(x_dot, spool, u_cmd, state[24:30], k, c, fx,
+                                                                           state[30:36], slip_sign, stuck)
     out[0:6] = state[6:12]
     if coupled:
         com_w = r @ com
@@ -323,11 +374,36 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
         out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + euler.T @ _gravity_wrench(mass, com_w))
     else:
         for leg in range(6):
-            out[6 + leg] = force[leg] / m[leg, direction[leg]]
+            out[6 + leg] = 0.0 if stuck[leg] else force[leg] / m[leg, direction[leg]]
     out[12:18] = state[18:24]
     out[18:24] = spool_acc
     out[24:30] = force_rate
+    out[30:36] = bristle_rate
     return out
+
+
+@numba.njit(cache=True)
+def _stick_or_slip(state, u_cmd, k, c, fx, slip_sign, stuck):
+    """After a sub-step, independent legs under a law with a stuck state: a slip that stopped or reversed sticks when
+    the force on the rod is below breakaway (its speed set to 0), a stuck rod breaks away above it."""
+    for leg in range(6):
+        law = int(fx[10, leg])
+        if not (law == 1 or law == 2) or (fx[0, leg] <= 0 and fx[1, leg] <= 0):
+            continue
+        v = state[6 + leg]
+        breakaway = fx[0, leg] + (fx[1, leg] if law == 2 else 0.0)
+        if not stuck[leg] and v * slip_sign[leg] > 0:
+            continue
+        probe = state.copy()
+        probe[6 + leg] = 0.0
+        _, _, _, _, _, applied = _leg_forces(probe[6:12], probe[12:24], u_cmd, probe[24:30], k, c, fx, probe[30:36],
+                                             slip_sign, stuck)
+        if abs(applied[leg]) <= breakaway:
+            stuck[leg] = True
+            state[6 + leg] = 0.0
+        else:
+            stuck[leg] = False
+            slip_sign[leg] = 1.0 if applied[leg] > 0 else -1.0
 
 
 @numba.njit(cache=True)
@@ -338,8 +414,13 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
     delay, play = fx[5], fx[8]
     pos_log = np.empty((n_ticks, 6))
     u_log = np.zeros((n_ticks, 6))
-    state = np.zeros(30)
+    state = np.zeros(36)
     hold = np.zeros(6)
+    slip_sign = np.ones(6)
+    stuck = np.zeros(6, np.bool_)
+    for leg in range(6):  # a leg with a stuck state starts at rest, stuck
+        law = int(fx[10, leg])
+        stuck[leg] = (law == 1 or law == 2) and (fx[0, leg] > 0 or fx[1, leg] > 0)
     l_min = np.zeros(6)
     if coupled:
         lengths, jac, r = _legs(state[0:6], base, top, height)
@@ -360,12 +441,14 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
             for leg in range(6):
                 k_cmd = int(math.floor((t_now - delay[leg]) * RATE_HZ)) - convention
                 u_cmd[leg] = u_log[k_cmd, leg] if 0 <= k_cmd <= tick else 0.0
-            args = (u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold)
+            args = (u_cmd, k, c, m, fx, coupled, base, top, height, mass, com, inertia, leg_mass, hold, slip_sign, stuck)
             k1 = _derivative(state, *args)
             k2 = _derivative(state + 0.5 * dt * k1, *args)
             k3 = _derivative(state + 0.5 * dt * k2, *args)
             k4 = _derivative(state + dt * k3, *args)
             state = state + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if not coupled:
+                _stick_or_slip(state, u_cmd, k, c, fx, slip_sign, stuck)
             if coupled:
                 lengths, jac, r = _legs(state[0:6], base, top, height)
                 x = lengths - l_min
@@ -381,14 +464,18 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
 
 
 # --- hidden effects for tests and benches ------------------------------------------------------------
-def hidden_effect(name: str, rng: np.random.Generator) -> tuple[Effects, list[int]]:
-    """One effect of the diagnosis' vocabulary on one or two random legs, at a size a real rig shows (1-based legs)."""
+def hidden_effect(name: str, rng: np.random.Generator, friction: str = "tanh_stribeck") -> tuple[Effects, list[int]]:
+    """One effect of the diagnosis' vocabulary on one or two random legs, at a size a real rig shows (1-based legs).
+
+    friction: the friction law of FRICTION_LAWS (the first draws exactly as before the others existed)."""
     effects = Effects()
     if name == "none":
         return effects, []
     legs = sorted(rng.choice(6, size=int(rng.integers(1, 3)), replace=False).tolist())
     for leg in legs:
-        if name == "friction":
+        if name == "friction" and friction != "tanh_stribeck":
+            other_friction_law(effects, leg, friction, rng)
+        elif name == "friction":
             effects.coulomb_n[leg] = rng.uniform(200, 400)
             effects.stribeck_extra_n[leg] = rng.uniform(50, 150)
         elif name == "deadband":
@@ -409,6 +496,23 @@ def hidden_effect(name: str, rng: np.random.Generator) -> tuple[Effects, list[in
         else:
             raise ValueError(f"unknown effect {name!r}")
     return effects, [leg + 1 for leg in legs]
+
+
+def other_friction_law(effects: Effects, leg: int, law: str, rng: np.random.Generator) -> None:
+    """Draw one leg's friction under a law other than the first: breakaway/Coulomb ratios of 1 to 3, some viscous part."""
+    effects.friction_law[leg] = FRICTION_LAWS.index(law)
+    coulomb = rng.uniform(150, 400)
+    effects.coulomb_n[leg] = coulomb
+    effects.viscous_n_s_per_m[leg] = rng.uniform(0, 2500)
+    if law == "coulomb_viscous":
+        return
+    ratio = {"karnopp": rng.uniform(1.2, 2.5), "lugre": rng.uniform(1.2, 2.0), "atan_exp": rng.uniform(1.5, 3.0)}[law]
+    effects.stribeck_extra_n[leg] = coulomb * (ratio - 1)
+    effects.stribeck_velocity_m_per_s[leg] = rng.uniform(0.003, 0.02)
+    if law == "lugre":  # a breakaway deflection of the seal of 0.1-0.3 mm
+        effects.bristle_stiffness_n_per_m[leg] = coulomb * ratio / rng.uniform(1e-4, 3e-4)
+    elif law == "atan_exp":
+        effects.creep_velocity_m_per_s[leg] = rng.uniform(0.003, 0.008)
 
 
 def diagnosis_logs(rig: StandIn, seed: int, only: str | None = None) -> dict[str, dict[str, np.ndarray]]:
