@@ -124,6 +124,7 @@ class MatrixEstimate:
     pose_inertia: np.ndarray  # (C, C C) weights of the acceleration-stroke products (coupling.acceleration_pose_products)
     pattern_fit_ratio: float = 1.0  # median over the legs: residual with the given pattern's pull / with the estimated
     # accelerations and strokes terms (1: the pattern fits as well as the estimate)
+    rss_by_leg: np.ndarray | None = None  # (C,) each leg's share of rss_coupled, (m/s^2)^2
 
     @property
     def significant(self) -> bool:
@@ -187,7 +188,7 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
     found = np.zeros((n_leg, sum(sizes)))
     own_law = np.zeros((n_leg, N_OWN))
     rss_own = rss_coupled = 0.0
-    separable, explained = np.zeros(n_leg), np.zeros(n_leg)
+    separable, explained, rss_leg = np.zeros(n_leg), np.zeros(n_leg), np.zeros(n_leg)
     n_total = 0
     cross_all = np.vstack([b[1] for b in blocks])
     for i in range(n_leg):
@@ -203,13 +204,14 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
         if pulls is not None:
             pattern_ratio[i] = residual_ss(own, target + pulls[i]) / max(rss_pair, 1e-300)
         rss_coupled += rss_c
+        rss_leg[i] = rss_c
         own_law[i] = theta[:N_OWN]
         found[i] = np.insert(theta[N_OWN:], i, 0.0)
         separable[i] = unexplained_share(own, cross[:, :n_leg - 1])
         n_total += target.size
     rho, gravity, velocity, pose_inertia = np.split(found, np.cumsum(sizes)[:-1], axis=1)
     return MatrixEstimate(rho, gravity, rss_own, rss_coupled, n_total, float(np.median(explained)), separable, own_law, velocity,
-                          pose_inertia, float(np.median(pattern_ratio)))
+                          pose_inertia, float(np.median(pattern_ratio)), rss_leg)
 
 
 CHANCE_SHIFTS_TICKS = (97, 151, 211, 293, 389)  # the other legs' motion shifted in time by these: in step by chance only

@@ -111,8 +111,11 @@ def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | N
 
 
 def one_tick_rms_m(est: MatrixEstimate, dt: float) -> float:
-    """The coupled model's one-tick position error, m: its band-limited acceleration residual held over a tick."""
-    return 0.5 * dt * dt * float(np.sqrt(est.rss_coupled / max(est.n_samples, 1)))
+    """The coupled model's one-tick position error, m: its band-limited acceleration residual held over a tick, on the
+    median leg (as the uncoupled fits' median RMS: an effect on some legs only, a spool's lag read as a tick, does
+    not move it)."""
+    per_leg = est.n_samples / max(len(est.rss_by_leg), 1)
+    return 0.5 * dt * dt * float(np.sqrt(np.median(est.rss_by_leg) / max(per_leg, 1)))
 
 
 def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], dt: float) -> Timing:
