@@ -230,7 +230,7 @@ def test_stop_now_zeroes_the_valves_in_the_same_tick_through_the_supervisor(runt
 
 
 def _sim_job(config_file, command, write_log=False):
-    """A free-running sim job published for config_file; a console thread sends `command` once RUNNING."""
+    """A live sim job published for config_file; a console thread sends `command` once RUNNING."""
     link = tm.ConsoleLink(config_file)
     link.bind()
     seen = {"states": set()}
@@ -251,7 +251,9 @@ def _sim_job(config_file, command, write_log=False):
     thread.start()
     cfg = load_config(config_file)
     try:
-        result = execute(cfg, configured_reference(cfg), realtime=False, status=False, write_log=write_log, publish=True)
+        # live (100 Hz), as a console meets a job: a free-running job outran a thread that gets the GIL only between
+        # switch intervals, now that the loop makes no system call per tick (rows through shared memory)
+        result = execute(cfg, configured_reference(cfg), realtime=True, status=False, write_log=write_log, publish=True)
     finally:
         thread.join(5)
         link.close()
