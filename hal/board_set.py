@@ -56,6 +56,7 @@ class BoardSetBackend(Backend):
         self.disconnected = [False] * N_BOARDS
         self._send_failures = [0] * N_BOARDS
         self.last_fault: list[dict | None] = [None] * N_BOARDS
+        self.first_fault: list[dict | None] = [None] * N_BOARDS  # the report that latched (a watchdog report may follow it)
         self._latched_reports: dict[int, int] = {}  # board index -> status of a latched FAULT_REPORT in this exchange
         self.awaited: set[int] | tuple[int, ...] = ()  # boards whose reply _receive waits for (the likely source of an undecodable frame)
         self.watchdog_ms = max(1, min(65535, round(cfg.safety.watchdog_timeout_s * 1000)))
@@ -176,6 +177,7 @@ class BoardSetBackend(Backend):
             entry["crc_errors"] = self._crc_errors(i)
             if self.last_fault[i] is not None:
                 entry["last_fault"] = self.last_fault[i]
+                entry["first_fault"] = self.first_fault[i]
             out[f"board{bid}"] = entry
         return out
 
@@ -276,6 +278,8 @@ class BoardSetBackend(Backend):
         cause = FaultCode(code).name.lower() if code in FaultCode._value2member_map_ else f"code {code}"
         status = int(msg.values["status"])
         self.last_fault[i] = {"cause": cause, "status": status}
+        if self.first_fault[i] is None:
+            self.first_fault[i] = self.last_fault[i]
         if status & BoardStatus.FAULT_LATCHED:
             self._latched_reports[i] = status
         log.warning("board_fault", board=self.board_ids[i], cause=cause, status=status)

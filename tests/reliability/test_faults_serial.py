@@ -28,7 +28,8 @@ def test_serial_board_reset_mid_run_latches_board_fault(tmp_path):
     onset = first_tick_where(log, (log.column("link_2") == LinkError.FAULT) | ((status & BoardStatus.FAULT_LATCHED) != 0))
     check_fault_run(run, "BOARD_FAULT", onset, 0)
     assert "board 2" in run.summary["faults"][0]["cause"]
-    assert run.summary["link"]["board2"]["last_fault"]["cause"] == "board_reset"
+    # the board's own report of why it latched (once the host has stopped, its watchdog may report after it)
+    assert run.summary["link"]["board2"]["first_fault"]["cause"] == "board_reset"
     assert_valves_zero_from(log, run.summary["faults"][0]["tick"])
     assert_envelope(log, CFG["serial"])
 
