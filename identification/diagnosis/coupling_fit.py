@@ -101,7 +101,10 @@ def scaled(pattern: Coupling, scale: float, source: str) -> Coupling:
 # kinematics, else none) where the data say little. Velocity and acceleration are tick means of the
 # smoothed positions, so the model holds over each tick as the diagnosis' windows integrate it.
 N_OWN = 5
-PATTERN_AGREES = 1.25  # a geometry's pattern within 25 % of the estimate's residual is kept (the prior holds)
+# A geometry's pattern whose residual is within 2x the free estimate's is kept (the prior holds): band-limited, the
+# free estimate also fits the pose dependence the pattern carries exactly, so the project's own paper-rig sim reads
+# 1.42 (delay case, short logs), while the foreign stand-in's other layout and payload read 40-50.
+PATTERN_AGREES = 2.0
 COUPLED_SHARE = 0.6  # the others' accelerations and strokes, in step, explain this share of what they leave shifted out of
 # step (coupling_fit.chance_residual_ss): coupled (a rigid platform: > 0.98; independent legs with an own misfit: < 0.4)
 PRIOR_WEIGHT = 1e-3  # ridge towards the prior, relative to each coupling column's energy
