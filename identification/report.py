@@ -86,7 +86,7 @@ def timing_paragraph(timing: dict | None) -> str:
     """The command timing used, where it came from, and both conventions' fit RMS (identification.json's timing)."""
     if not timing:
         return ""
-    rms = ", ".join(f"d = {d}: {1e3 * v:.3f} mm" for d, v in timing["fit_rms_m_by_delay"].items())
+    rms = ", ".join(f"d = {d}: {1e6 * v:.3g} um" for d, v in timing["fit_rms_m_by_delay"].items())  # sub-um on a coupled platform
     loud = timing["source"] == "stated, contradicted by the data"
     text = (f"Command timing: {timing['command_delay_ticks']} tick(s), <b>{html.escape(timing['source'])}</b> "
             f"(nominal fit RMS {rms}).")
