@@ -53,8 +53,8 @@ class ControlCore:
         self.segment_name = ""
         self.segment_start = 0
         self.last_u = np.zeros(6)
-        self.error_sq = np.zeros(6)
-        self.error_max = np.zeros(6)
+        self.error_sq = [0.0] * 6  # per cylinder, plain floats (read element by element every tick)
+        self.error_max = [0.0] * 6
         self.error_n = 0
         self.main_started = False
         self.measured = False  # the estimator holds a measured position (not before the first full feedback)
@@ -124,7 +124,8 @@ class ControlCore:
     # -- one tick --------------------------------------------------------
     def step(self, tick: int, fb: Feedback) -> Command:
         sup = self.supervisor
-        fresh = (fb.link == 0)[sup.board_of_cylinder]
+        links = fb.link.tolist()
+        fresh = [links[b] == 0 for b in sup.board_index]
         if sup.state == State.INIT:
             if sup.startup_check(tick, fb):  # every board measured in this tick: the run starts from here
                 self.estimator.reset(fb.position_m)
@@ -144,21 +145,25 @@ class ControlCore:
             seg = self.segment
             k = min(j + self.lookahead, seg.n_ticks - 1)
             if self.lookahead:
-                pos = self.estimator.pos + self.lookahead * self.dt * self.estimator.vel
+                ahead = self.lookahead * self.dt
+                pos = np.array([p + ahead * v for p, v in zip(self.estimator.pos.tolist(), self.estimator.vel.tolist())])
             else:  # P / PID act on the LVDT sample itself (u_k = Kp (ref_k - pos_k)); a missed board holds its estimate
                 pos = np.where(fresh, fb.position_m, self.estimator.pos)
             u, s, _ = self.law.compute(pos, self.estimator.vel, seg.stroke[k], seg.vel[k], seg.acc[k])
             u = sup.clamp(u, self.estimator.pos, self.estimator.vel)
             if self.segment_name == "main":
-                self._track(fb.position_m - seg.stroke[j])
+                self._track(fb.position_m.tolist(), seg.stroke[j].tolist())
         self.last_u = u
         self._record(tick, fb, u, s, j)
         active = sup.state in (State.RUNNING, State.STOPPING)
         return Command(valve_v=u, dio_out=ENABLED if active else DISABLED)
 
-    def _track(self, error: np.ndarray) -> None:
-        self.error_sq += error * error
-        np.maximum(self.error_max, np.abs(error), out=self.error_max)
+    def _track(self, measured: list, reference: list) -> None:
+        for i, (m, r) in enumerate(zip(measured, reference)):
+            error = abs(m - r)
+            self.error_sq[i] += error * error
+            if not error <= self.error_max[i]:  # as np.maximum: a NaN stays
+                self.error_max[i] = error
         self.error_n += 1
 
     def _record(self, tick: int, fb: Feedback, u, s, j: int) -> None:
@@ -191,4 +196,5 @@ class ControlCore:
 
     def tracking_error_mm(self) -> dict:
         n = max(self.error_n, 1)
-        return {"rms": (1000 * np.sqrt(self.error_sq / n)).round(4).tolist(), "max": (1000 * self.error_max).round(4).tolist()}
+        return {"rms": (1000 * np.sqrt(np.array(self.error_sq) / n)).round(4).tolist(),
+                "max": (1000 * np.array(self.error_max)).round(4).tolist()}
