@@ -74,8 +74,8 @@ def live_run(rate_hz: float, seconds: float) -> dict:
 
 
 def _receiver(config_path: str, ready, done, out) -> None:
-    """The console's side in its own process: bind console.sock before the job starts, then drain it every 5 ms
-    (as the console's pump does; a reader asleep in select() would make every send wake it)."""
+    """The console's side in its own process: bind console.sock before the job starts, attach once its job.json is
+    there, then read every 5 ms (the rows from the job's shared ring, the status datagrams from console.sock)."""
     from controller.telemetry import ConsoleLink
 
     link = ConsoleLink(config_path)

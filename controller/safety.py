@@ -18,13 +18,18 @@ _OK, _FAULT = int(LinkError.OK), int(LinkError.FAULT)
 _ESTOP, _POWER_OK, _LATCHED = int(DioIn.ESTOP), int(DioIn.VALVE_POWER_OK), int(BoardStatus.FAULT_LATCHED)
 _LIMIT = int(DioIn.LIMIT_SWITCH)
 _ESTOP_LATCHED = int(BoardStatus.ESTOP_LATCHED)
-# What a board's reply reports about itself, in the order checked: (flag, applies(link_ok, link, dio_in, status)).
+# What a board's reply reports about itself, in the order checked:
+# (flag, applies(link_ok, link, dio_in, status), message(board name, its cylinders, status)).
 # A board that latched the e-stop replies with link FAULT: its reply still names the cause.
 _REPLY_CHECKS = (
-    (FaultFlag.ESTOP, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _ESTOP or status & _ESTOP_LATCHED)),
-    (FaultFlag.LIMIT_SWITCH, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _LIMIT)),
-    (FaultFlag.VALVE_POWER, lambda ok, link, dio, status: ok and not dio & _POWER_OK),
-    (FaultFlag.BOARD_FAULT, lambda ok, link, dio, status: link == _FAULT or (ok and bool(status & _LATCHED))),
+    (FaultFlag.ESTOP, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _ESTOP or status & _ESTOP_LATCHED),
+     lambda name, cyls, status: f"e-stop pressed ({name})"),
+    (FaultFlag.LIMIT_SWITCH, lambda ok, link, dio, status: (ok or link == _FAULT) and bool(dio & _LIMIT),
+     lambda name, cyls, status: f"{name} (cylinders {', '.join(map(str, cyls))}): limit switch hit"),
+    (FaultFlag.VALVE_POWER, lambda ok, link, dio, status: ok and not dio & _POWER_OK,
+     lambda name, cyls, status: f"valve power lost ({name})"),
+    (FaultFlag.BOARD_FAULT, lambda ok, link, dio, status: link == _FAULT or (ok and bool(status & _LATCHED)),
+     lambda name, cyls, status: f"{name} reports a latched fault ({_status_text(status)})"),
 )
 _REPLY_BITS_DIO, _REPLY_BITS_STATUS = _ESTOP | _LIMIT | _POWER_OK, _ESTOP_LATCHED | _LATCHED
 
@@ -189,21 +194,11 @@ class Supervisor:
         links, dios, statuses = fb.link.tolist(), fb.dio_in.tolist(), fb.status.tolist()
         if all(link_ok) and all(_reply_nominal(d, st) for d, st in zip(dios, statuses)):
             return ""  # the usual tick: every board answered and reports nothing
-        for flag, applies in _REPLY_CHECKS:
+        for flag, applies, message in _REPLY_CHECKS:
             for b, ok in enumerate(link_ok):
                 if applies(ok, links[b], dios[b], statuses[b]):
-                    return self._raise(tick, flag, self._reply_message(flag, b, statuses[b]), dry_run)
+                    return self._raise(tick, flag, message(self.board_names[b], self.board_cylinders[b], statuses[b]), dry_run)
         return ""
-
-    def _reply_message(self, flag: FaultFlag, b: int, status: int) -> str:
-        name = self.board_names[b]
-        if flag == FaultFlag.ESTOP:
-            return f"e-stop pressed ({name})"
-        if flag == FaultFlag.LIMIT_SWITCH:
-            return f"{name} (cylinders {', '.join(map(str, self.board_cylinders[b]))}): limit switch hit"
-        if flag == FaultFlag.VALVE_POWER:
-            return f"valve power lost ({name})"
-        return f"{name} reports a latched fault ({_status_text(status)})"
 
     def _first_problem(self, tick, fb: Feedback, last_u, dry_run: bool) -> str:
         """The first fault condition in this feedback (messages built only when something is wrong).

@@ -26,7 +26,6 @@ ROW_TAG, STATUS_TAG = b"R", b"S"
 COMMANDS = ("stop", "stop_now")
 MAX_COMMANDS_PER_TICK = 4
 KEEP_COMMANDS = 100
-RETRY_TICKS = 25  # without a console, status datagrams look for one again after 25 tries
 ROWS_SECONDS = 10.0  # the shared ring holds the last 10 s of rows (a console that attaches late sees them)
 COMMAND_CHECK_TICKS = 10  # the command socket is polled when the doorbell rings, and every 10 ticks regardless
 COMMAND_BYTES = 512  # a command datagram is a small JSON object; a longer one is not a command
