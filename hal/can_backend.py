@@ -5,13 +5,13 @@ import errno
 
 import can
 import cantools
-from can.interfaces.slcan import slcanBus
 
 from hal.backend import N_BOARDS, BackendError, LinkError
 from hal.board_set import BoardSetBackend, log
 from hal.dbc import load_dbc
 from hal.ports_file import wait_for_ports_file
 from hal.protocol import Message, MsgType, can_id, split_can_id
+from hal.slcan_bus import open_slcan
 
 
 SEND_TIMEOUT_S = 0.003
@@ -69,12 +69,10 @@ class CanBackend(BoardSetBackend):
             self.channel = entry.get("channel", self.channel)
             interface = entry.get("interface", interface)
         try:  # no acceptance filter: error frames must come through; other ids are counted as foreign
-            self.bus = can.Bus(
-                interface=interface,
-                channel=self.channel,
-                bitrate=bus_cfg.bitrate,
-                **bus_cfg.options,
-            )
+            if interface == "slcan":  # python-can's own slcan reads one byte per system call
+                self.bus = open_slcan(self.channel, bus_cfg.bitrate, **bus_cfg.options)
+            else:
+                self.bus = can.Bus(interface=interface, channel=self.channel, bitrate=bus_cfg.bitrate, **bus_cfg.options)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
             raise BackendError(f"boards.can: cannot open interface {interface!r} channel {self.channel!r}: {exc}") from None
         if self.raw_log_path:
@@ -148,20 +146,10 @@ class CanBackend(BoardSetBackend):
             return True
         self.undecodable_frames += 1
         self.decode_errors[min(self.awaited, default=0)] += 1  # most likely a reply still awaited (the frame names no board)
-        self._discard_partial_line()
         if not self._recv_failure_logged:  # warn once: the loop does not log per tick
             self._recv_failure_logged = True
             log.warning("can_undecodable_frame", interface=self.boards.can.interface, error=f"{type(exc).__name__}: {exc}")
         return False
-
-    def _discard_partial_line(self) -> None:
-        """python-can's slcan clears its line buffer only after a line decoded as ASCII (4.6, slcanBus._read).
-
-        A line with a non-ASCII byte would stay in it, and every later line would fail behind it; drop it.
-        """
-        buffer = getattr(self.bus, "_buffer", None)
-        if isinstance(self.bus, slcanBus) and isinstance(buffer, bytearray):
-            buffer.clear()
 
     def _decode(self, frame: can.Message) -> tuple[int, Message] | None:
         if frame.is_error_frame:

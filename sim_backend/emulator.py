@@ -28,6 +28,7 @@ QUIET_WAIT_S = 0.005  # longest wait while no watchdog runs (no host, or every b
 CHANNELS = 2
 STALL_S = 0.005  # an iteration this much longer than its planned wait counts as an emulator stall
 DIO_IN_DEFINED = int(DioIn.ESTOP | DioIn.LIMIT_SWITCH | DioIn.VALVE_POWER_OK)
+ESTOP_IN = int(DioIn.ESTOP)  # a plain int: enum arithmetic costs microseconds per reply
 
 
 class EmulatedRig:
@@ -45,8 +46,8 @@ class EmulatedRig:
         self.max_advance_s = 0.0  # longest single plant.advance call (diagnostics of emulator stalls)
         self._dio_steps = -1
         self._adc_steps = -1
-        self._adc = np.zeros(6, dtype=np.int64)
-        self._dio = np.zeros(N_BOARDS, dtype=int)
+        self._adc: list[int] = [0] * 6  # plain ints: a board's reply reads two of them, numpy would cost more than it saves
+        self._dio: list[int] = [0] * N_BOARDS
         plant.set_dac_counts(self.dac_counts)
 
     def warm_up(self, now: float) -> None:
@@ -73,23 +74,24 @@ class EmulatedRig:
 
     def adc(self, cylinders) -> tuple[list[int], bool]:
         """Quantised, range-limited ADC counts of the given cylinders and whether one sits at a rail."""
+        full = self.cal.adc_full_scale
         if self._adc_steps != self.steps:  # the plant only changes at its steps: read it once per step
-            self._adc = np.clip(np.asarray(self.plant.adc_counts(), dtype=np.int64), 0, self.cal.adc_full_scale)
+            self._adc = [min(max(int(c), 0), full) for c in self.plant.adc_counts()]
             self._adc_steps = self.steps
-        counts = self._adc[list(cylinders)]
-        rail = bool(np.any((counts == 0) | (counts == self.cal.adc_full_scale)))
-        return [int(c) for c in counts], rail
+        counts = [self._adc[c] for c in cylinders]
+        return counts, any(c == 0 or c == full for c in counts)
 
     def dio_in(self, index: int) -> int:
         """Digital inputs of board `index`, read from the plant once per integration step."""
         if self._dio_steps != self.steps:
-            self._dio = np.asarray(self.plant.dio_in()).astype(int)
+            self._dio = [int(d) for d in self.plant.dio_in()]
             self._dio_steps = self.steps
-        return (int(self._dio[index]) | self.extra_dio_in) & DIO_IN_DEFINED  # reserved bit 3 is sent as zero
+        return (self._dio[index] | self.extra_dio_in) & DIO_IN_DEFINED  # reserved bit 3 is sent as zero
 
     def apply(self, cylinders, counts) -> None:
-        self.dac_counts[list(cylinders)] = counts
-        self.plant.set_dac_counts(self.dac_counts.copy())
+        for cylinder, count in zip(cylinders, counts):
+            self.dac_counts[cylinder] = count
+        self.plant.set_dac_counts(self.dac_counts.copy())  # the plant keeps what it is given
 
 
 class BoardFirmware:
@@ -180,13 +182,13 @@ class BoardFirmware:
         return out
 
     def _clear_fault(self, v: dict, now: float):
-        if not self.rig.dio_in(self.index) & DioIn.ESTOP:
+        if not self.rig.dio_in(self.index) & ESTOP_IN:
             self.status = BoardStatus(0)
             self.armed = False  # re-armed by the next command
         return [(MsgType.CLEAR_FAULT_ACK, {"seq": v["seq"], "status": int(self.status)})]
 
     def _check_estop(self, now: float):
-        if self.rig.dio_in(self.index) & DioIn.ESTOP and not self.status & BoardStatus.ESTOP_LATCHED:
+        if self.rig.dio_in(self.index) & ESTOP_IN and not self.status & BoardStatus.ESTOP_LATCHED:
             return self._latch(BoardStatus.ESTOP_LATCHED | BoardStatus.FAULT_LATCHED, FaultCode.ESTOP, now)
         return []
 

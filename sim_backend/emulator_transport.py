@@ -155,13 +155,19 @@ class CanBusTransport:
         self.bus.send(can.Message(arbitration_id=can_id(board_id, mtype), data=data, is_extended_id=False))
 
     def encoded(self, board_id: int, mtype: MsgType, values: dict) -> bytes:
-        return self.db.get_message_by_frame_id(can_id(board_id, mtype)).encode(values, scaling=False)
+        return encode_can(self.db, board_id, mtype, values)
 
     def disconnect(self, board_id: int) -> None:
         self.unplugged.add(board_id)  # a node unplugged from the bus: silent, the bus lives on
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+def encode_can(db, board_id: int, mtype: MsgType, values: dict) -> bytes:
+    """A board's frame payload. Not strict: the firmware builds every value inside its field, and cantools'
+    range check of each signal was a third of the emulator's time per reply."""
+    return db.get_message_by_frame_id(can_id(board_id, mtype)).encode(values, scaling=False, strict=False)
 
 
 def decode_can(db, frame_id: int, data: bytes, board_ids: set[int]) -> tuple[int, Message] | None:
@@ -265,7 +271,7 @@ class SlcanTransport:
         self.pty.write(f"t{frame_id:03X}{len(data)}{data.hex().upper()}\r".encode())
 
     def encoded(self, board_id: int, mtype: MsgType, values: dict) -> bytes:
-        return self.db.get_message_by_frame_id(can_id(board_id, mtype)).encode(values, scaling=False)
+        return encode_can(self.db, board_id, mtype, values)
 
     def disconnect(self, board_id: int) -> None:
         self.unplugged.add(board_id)

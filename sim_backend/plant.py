@@ -277,10 +277,8 @@ def kernel_cached(index: Path | None = None, source: Path | None = None) -> bool
 
 def board_inputs(at_end: np.ndarray, board_cylinders, estop: bool) -> np.ndarray:
     """DIO inputs per board: valve power ok, the limit switch of a cylinder at an end stop, the e-stop."""
-    out = np.full(N_BOARDS, int(DioIn.VALVE_POWER_OK), dtype=np.uint8)
-    for board, cylinders in enumerate(board_cylinders[:N_BOARDS]):
-        if any(at_end[c] for c in cylinders):
-            out[board] |= DioIn.LIMIT_SWITCH
-        if estop:
-            out[board] |= DioIn.ESTOP
-    return out
+    ends = at_end.tolist()  # plain bools: the emulator asks once per integration step, numpy scalars cost more
+    common = int(DioIn.VALVE_POWER_OK) | (int(DioIn.ESTOP) if estop else 0)
+    limit = int(DioIn.LIMIT_SWITCH)
+    return np.array([common | (limit if any(ends[c] for c in cylinders) else 0)
+                     for cylinders in board_cylinders[:N_BOARDS]], dtype=np.uint8)
