@@ -15,6 +15,7 @@ import numpy as np
 from identification.diagnosis import forms
 from identification.diagnosis.forms.base import Form, Run, linear_step  # noqa: F401 (linear_step: callers import it here)
 from identification.diagnosis.forms.delay import delayed  # noqa: F401 (callers import it from here)
+from identification.diagnosis.window_kernel import NO_PARTS, READ_PLAY, per_cylinder, windows
 from rig.effects import EFFECTS
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
@@ -128,6 +129,9 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
     run = Run(ws, theta, params, be, br, np.exp(-be * ds), np.exp(-br * ds), ds, pull, candidate, simulate)
     extra_bias = form.bias(params)
     x, v, state = form.start(run, ws.x0.copy(), ws.v0.copy())
+    loop = loop_of(form, run, state)
+    if loop is not None:
+        return _compiled(run, rule, x, v, loop, u_eff, u_parts, (ae, ar, be, br), null0, null_slope, extra_bias, play_offset)
     out = np.empty(ws.x0.shape + (ws.horizon,))
     for h in range(ws.horizon):
         ue = u_eff[:, :, h]
@@ -150,3 +154,27 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
     if play_offset:
         return form.offset(run, state, x), v
     return out
+
+
+def loop_of(form: Form, run: Run, state):
+    """The form's loop for window_kernel, or None: simulate's numpy loop then runs (tests compare the two)."""
+    return form.loop_form(run, state)
+
+
+def _compiled(run: Run, rule: str, x, v, loop, u_eff, u_parts, gains, null0, null_slope, extra_bias, play_offset: bool):
+    """simulate's loop in window_kernel: the same arithmetic, one cylinder-window at a time."""
+    ws, n_cyl = run.ws, run.theta.shape[0]
+    ae, ar, be, br = (per_cylinder(g, n_cyl) for g in gains)
+    parts = NO_PARTS if u_parts is None else np.ascontiguousarray(np.stack(u_parts), dtype=float)
+    out = np.empty(ws.x0.shape + (ws.horizon,))
+    x_end, v_end, shown_end = windows(
+        np.ascontiguousarray(u_eff, dtype=float), parts, ae, ar, be, br, per_cylinder(run.decay_expansion, n_cyl),
+        per_cylinder(run.decay_retraction, n_cyl), per_cylinder(null0, n_cyl), per_cylinder(null_slope, n_cyl),
+        per_cylinder(extra_bias, n_cyl), np.ascontiguousarray(run.pull, dtype=float), np.ascontiguousarray(x, dtype=float),
+        np.ascontiguousarray(v, dtype=float), run.ds, SUBSTEPS, rule == "spool", DIRECTION_SPEED, MID_STROKE_M,
+        *loop.arrays(n_cyl, x.shape[1]), out)
+    if not play_offset:
+        return out
+    if loop.read != READ_PLAY:
+        raise ValueError(f"{run.candidate and run.candidate.name} has no sensor offset (only a sensor form does)")
+    return x_end - shown_end, v_end

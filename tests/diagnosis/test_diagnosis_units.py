@@ -112,3 +112,24 @@ def test_an_effect_that_worsens_the_held_out_gap_is_never_the_answer(monkeypatch
     worse = diag_with(2.3e-4)  # the "fix" nearly doubles the held-out error (the clean-rig miss of issue 15: -91 %)
     engine.decide(worse, settings)
     assert worse.effect == "none" and worse.cylinders == [] and "held-out gap worse" in worse.notes[-1]
+
+
+def test_the_compiled_window_loop_matches_the_numpy_one_for_every_form(monkeypatch):
+    from identification.diagnosis import model
+
+    rng = np.random.default_rng(3)
+    log = nominal_log(1200)
+    ws = build_windows([log, log], 30, 7)
+    for rule in ("spool", "motion"):
+        ws.direction_rule = rule
+        for name in [None, *CANDIDATES]:
+            cand = CANDIDATES[name] if name else None
+            theta = default_start(1)
+            if cand is not None:
+                theta = np.c_[theta, [[lo + (hi - lo) * rng.uniform(0.2, 0.8) for lo, hi in zip(cand.lower, cand.upper)]]]
+            theta[:, 4:6] = [[0.004, 0.05]]  # a null offset and slope, so every term of the drive is exercised
+            fast = simulate(ws, theta, cand)
+            monkeypatch.setattr(model, "loop_of", lambda form, run, state: None)
+            slow = simulate(ws, theta, cand)
+            monkeypatch.undo()
+            assert np.allclose(fast, slow, rtol=0, atol=1e-12), (rule, name, np.max(np.abs(fast - slow)))

@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 
 from identification.diagnosis.forms.base import Form
+from identification.diagnosis.window_kernel import READ_PLAY, LoopForm
 
 
 def play_start(run, width: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -44,6 +45,9 @@ class Backlash(Form):
 
     def offset(self, run, state, x):
         return x - state["shown"]
+
+    def loop_form(self, run, state):
+        return LoopForm(read=READ_PLAY, shown0=state["shown"], half_play=0.5 * state["width"][:, 0])
 
 
 FORM = Backlash()

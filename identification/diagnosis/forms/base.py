@@ -6,6 +6,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from identification.diagnosis.window_kernel import LoopForm
 from rig.cylinder import segment
 
 # the Form points that go with each sim hook (rig.effects.HOOKS): a form acts where its effect acts in the sim
@@ -70,6 +71,11 @@ class Form:
     def reading(self, run: Run, state, x: np.ndarray) -> np.ndarray:
         """What the sensor shows at the end of a tick with the rod at x."""
         return x
+
+    def loop_form(self, run: Run, state) -> LoopForm | None:
+        """The loop points as the compiled window loop runs them (window_kernel), or None where they are not
+        written there (the numpy loop then calls step and reading)."""
+        return None if overridden(self) & {"step", "reading"} else LoopForm()
 
     def offset(self, run: Run, state, x: np.ndarray) -> np.ndarray:
         """The rod minus the reading at the end (a sensor form's burn-in)."""

@@ -5,6 +5,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from identification.diagnosis.forms.base import Form
+from identification.diagnosis.window_kernel import STEP_LAG, LoopForm
 
 
 def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: float) -> list[np.ndarray]:
@@ -41,6 +42,10 @@ class Compressibility(Form):
                             phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
                             phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
         return x, v
+
+    def loop_form(self, run, state):
+        coef = np.array([[row[:, 0] for row in state[side]] for side in ("expansion", "retraction")])  # (2, 15, C)
+        return LoopForm(step=STEP_LAG, lag_w0=state["w"], lag_coef=coef)
 
 
 FORM = Compressibility()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from identification.diagnosis.forms.base import Form, linear_step
+from identification.diagnosis.window_kernel import STEP_FRICTION, LoopForm
 
 
 def friction_level(v, coulomb, ratio, stribeck_v):
@@ -43,6 +44,9 @@ class Friction(Form):
         coulomb, ratio, stribeck_v, creep_v = (run.params[:, j][:, None] for j in range(4))
         decay = np.where(expanding, run.decay_expansion, run.decay_retraction)
         return friction_step(x, v, drive, b, decay, run.ds, coulomb, ratio, stribeck_v, creep_v)
+
+    def loop_form(self, run, state):
+        return LoopForm(step=STEP_FRICTION, friction=run.params[:, :4])
 
 
 FORM = Friction()

@@ -1,0 +1,123 @@
+"""Compiled window simulation: model.simulate's loop for the nominal step and the forms written out here.
+
+The same arithmetic as the numpy loop and the forms' own methods, in the same order and without fast-math, one
+cylinder-window at a time: numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
+array operations per substep, 2 substeps per tick, a few hundred simulations per fit). A form whose loop points
+are not written here runs in numpy (forms.base.Form.loop_form returns None).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+STEP_LINEAR, STEP_FRICTION, STEP_LAG = 0, 1, 2  # the substep: nominal, friction's implicit one, compressibility's lag
+READ_ROD, READ_PLAY = 0, 1  # the reading: the rod itself, or a sensor dragged through backlash play
+
+
+@dataclass
+class LoopForm:
+    """What a form puts inside the loop, as arrays the kernel reads (unused ones empty)."""
+
+    step: int = STEP_LINEAR
+    friction: np.ndarray = None  # (C, 4) coulomb, ratio, stribeck_v, creep_v
+    lag_w0: np.ndarray = None  # (C, M) the oil's force state at the windows' starts
+    lag_coef: np.ndarray = None  # (2, 15, C) exact-step coefficients, expansion and retraction
+    read: int = READ_ROD
+    shown0: np.ndarray = None  # (C, M) the sensor at the windows' starts
+    half_play: np.ndarray = None  # (C,) half the play's width
+
+    def arrays(self, n_cyl: int, n_win: int) -> tuple:
+        empty2, empty3 = np.zeros((n_cyl, 0)), np.zeros((2, 15, 0))
+        return (self.step, _or(self.friction, empty2), _or(self.lag_w0, empty2), _or(self.lag_coef, empty3),
+                self.read, _or(self.shown0, empty2), _or(self.half_play, np.zeros(0)))
+
+
+def _or(value, empty):
+    return empty if value is None else np.ascontiguousarray(value, dtype=float)
+
+
+@njit(cache=True)
+def _friction_substep(x, v, drive, b, decay, ds, coulomb, ratio, stribeck_v, creep_v):
+    """forms/friction.friction_step for one rod."""
+    gain = (1.0 - decay) / b
+    free = v * decay + drive * gain
+    reach = coulomb * (1.0 + (ratio - 1.0) * math.exp(-((v / stribeck_v) ** 2))) * gain
+    if abs(free) > creep_v + reach:
+        v_end = free - (1.0 if free > 0 else -1.0 if free < 0 else 0.0) * reach
+    else:
+        v_end = free * creep_v / max(creep_v + reach, 1e-30)
+    force = drive - (free - v_end) / gain
+    v_inf = force / b
+    return x + (v_inf * ds + (v - v_inf) * (1.0 - decay) / b), v_end
+
+
+@njit(cache=True)
+def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope, bias_c, pull, x0, v0,
+            ds, substeps, spool_rule, direction_speed, mid_stroke, step_kind, friction, lag_w0, lag_coef, read_kind,
+            shown0, half_play, out):
+    """Fill out (C, M, H) with the reading at each tick's end; returns the final rod position, speed and reading.
+
+    u_parts: (S, C, M, H) commands per substep, or shape (0, ...) when the command is held over the tick.
+    ae..decay_r, null0, null_slope, bias_c: (C,) per cylinder; pull (C, M, H).
+    """
+    n_cyl, n_win, horizon = u_eff.shape
+    x_end, v_end, shown_end = np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win))
+    for c in range(n_cyl):
+        for m in range(n_win):
+            x, v = x0[c, m], v0[c, m]
+            w = lag_w0[c, m] if step_kind == STEP_LAG else 0.0
+            shown = shown0[c, m] if read_kind == READ_PLAY else x
+            for h in range(horizon):
+                ue = u_eff[c, m, h]
+                gain = (ae[c] if ue >= 0 else ar[c]) * ue
+                gain_other = (ar[c] if ue >= 0 else ae[c]) * ue
+                bias = bias_c[c] + pull[c, m, h]
+                for part in range(substeps):
+                    if u_parts.shape[0] != 0:
+                        ue = u_parts[part, c, m, h]
+                        gain = (ae[c] if ue >= 0 else ar[c]) * ue
+                        gain_other = (ar[c] if ue >= 0 else ae[c]) * ue
+                    if spool_rule:
+                        expanding = ue >= 0
+                        drive = gain + bias + null0[c] + null_slope[c] * (x - mid_stroke)
+                    else:
+                        expanding = (v > 0) if abs(v) > direction_speed else (ue >= 0)
+                        drive = ((gain if expanding == (ue >= 0) else gain_other) + bias + null0[c]
+                                 + null_slope[c] * (x - mid_stroke))
+                    b = be[c] if expanding else br[c]
+                    decay = decay_e[c] if expanding else decay_r[c]
+                    if step_kind == STEP_FRICTION:
+                        x, v = _friction_substep(x, v, drive, b, decay, ds, friction[c, 0], friction[c, 1],
+                                                 friction[c, 2], friction[c, 3])
+                    elif step_kind == STEP_LAG:
+                        k = 0 if expanding else 1
+                        phi = lag_coef[k, :, c]
+                        direct = pull[c, m, h]
+                        lagged = drive - direct
+                        x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * lagged + phi[12] * direct,
+                                   phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
+                                   phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
+                    else:
+                        v_inf = drive / b
+                        dv = v - v_inf
+                        v_new = v_inf + dv * decay
+                        x = x + (v_inf * ds + dv * (1.0 - decay) / b)
+                        v = v_new
+                if read_kind == READ_PLAY:
+                    shown = min(max(shown, x - half_play[c]), x + half_play[c])
+                else:
+                    shown = x
+                out[c, m, h] = shown
+            x_end[c, m], v_end[c, m], shown_end[c, m] = x, v, shown
+    return x_end, v_end, shown_end
+
+
+def per_cylinder(value, n_cyl: int) -> np.ndarray:
+    """A (C, 1) column, a (C,) row or a scalar as a contiguous (C,) float array."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(value, float).reshape(-1), (n_cyl,)))
+
+
+NO_PARTS = np.zeros((0, 1, 1, 1))  # u_parts when the command is held over each tick
