@@ -11,7 +11,7 @@ from hal.board_set import BoardSetBackend, log
 from hal.dbc import load_dbc
 from hal.ports_file import wait_for_ports_file
 from hal.protocol import Message, MsgType, can_id, split_can_id
-from hal.slcan_bus import open_slcan
+from hal.slcan_bus import BulkReadSlcanBus
 
 
 SEND_TIMEOUT_S = 0.003
@@ -70,7 +70,7 @@ class CanBackend(BoardSetBackend):
             interface = entry.get("interface", interface)
         try:  # no acceptance filter: error frames must come through; other ids are counted as foreign
             if interface == "slcan":  # python-can's own slcan reads one byte per system call
-                self.bus = open_slcan(self.channel, bus_cfg.bitrate, **bus_cfg.options)
+                self.bus = BulkReadSlcanBus(channel=self.channel, bitrate=bus_cfg.bitrate, **bus_cfg.options)
             else:
                 self.bus = can.Bus(interface=interface, channel=self.channel, bitrate=bus_cfg.bitrate, **bus_cfg.options)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:

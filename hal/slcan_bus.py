@@ -47,7 +47,3 @@ class BulkReadSlcanBus(slcanBus):
         except UnicodeDecodeError:
             raise can.CanOperationError(f"slcan: a line that is not ASCII was dropped: {raw[:40]!r}") from None
 
-
-def open_slcan(channel: str, bitrate: int | None, **options) -> BulkReadSlcanBus:
-    """The slcan bus on `channel` (a serial port or pyserial URL), with python-can's own options."""
-    return BulkReadSlcanBus(channel=channel, bitrate=bitrate, **options)

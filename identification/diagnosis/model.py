@@ -172,9 +172,9 @@ def _compiled(run: Run, rule: str, x, v, loop, u_eff, u_parts, gains, null0, nul
         per_cylinder(run.decay_retraction, n_cyl), per_cylinder(null0, n_cyl), per_cylinder(null_slope, n_cyl),
         per_cylinder(extra_bias, n_cyl), np.ascontiguousarray(run.pull, dtype=float), np.ascontiguousarray(x, dtype=float),
         np.ascontiguousarray(v, dtype=float), run.ds, SUBSTEPS, rule == "spool", DIRECTION_SPEED, MID_STROKE_M,
-        *loop.arrays(n_cyl, x.shape[1]), out)
+        *loop.arrays(n_cyl), out)
     if not play_offset:
         return out
     if loop.read != READ_PLAY:
-        raise ValueError(f"{run.candidate and run.candidate.name} has no sensor offset (only a sensor form does)")
+        return form_of(run.candidate).offset(run, None, x_end), v_end  # raises: only a sensor form has an offset
     return x_end - shown_end, v_end

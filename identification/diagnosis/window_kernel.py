@@ -13,6 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from rig.cylinder import segment
+
+exact_step = njit(cache=True)(segment)  # a rod's exact step under a constant drive, as the numpy loop's
+
 STEP_LINEAR, STEP_FRICTION, STEP_LAG = 0, 1, 2  # the substep: nominal, friction's implicit one, compressibility's lag
 READ_ROD, READ_PLAY = 0, 1  # the reading: the rod itself, or a sensor dragged through backlash play
 
@@ -29,7 +33,7 @@ class LoopForm:
     shown0: np.ndarray = None  # (C, M) the sensor at the windows' starts
     half_play: np.ndarray = None  # (C,) half the play's width
 
-    def arrays(self, n_cyl: int, n_win: int) -> tuple:
+    def arrays(self, n_cyl: int) -> tuple:
         empty2, empty3 = np.zeros((n_cyl, 0)), np.zeros((2, 15, 0))
         return (self.step, _or(self.friction, empty2), _or(self.lag_w0, empty2), _or(self.lag_coef, empty3),
                 self.read, _or(self.shown0, empty2), _or(self.half_play, np.zeros(0)))
@@ -49,9 +53,8 @@ def _friction_substep(x, v, drive, b, decay, ds, coulomb, ratio, stribeck_v, cre
         v_end = free - (1.0 if free > 0 else -1.0 if free < 0 else 0.0) * reach
     else:
         v_end = free * creep_v / max(creep_v + reach, 1e-30)
-    force = drive - (free - v_end) / gain
-    v_inf = force / b
-    return x + (v_inf * ds + (v - v_inf) * (1.0 - decay) / b), v_end
+    _, moved = exact_step(v, drive - (free - v_end) / gain, b, decay, ds)
+    return x + moved, v_end
 
 
 @njit(cache=True)
@@ -101,11 +104,8 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
                                    phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
                                    phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
                     else:
-                        v_inf = drive / b
-                        dv = v - v_inf
-                        v_new = v_inf + dv * decay
-                        x = x + (v_inf * ds + dv * (1.0 - decay) / b)
-                        v = v_new
+                        v, moved = exact_step(v, drive, b, decay, ds)
+                        x = x + moved
                 if read_kind == READ_PLAY:
                     shown = min(max(shown, x - half_play[c]), x + half_play[c])
                 else:

@@ -8,7 +8,7 @@ import tty
 import can
 import pytest
 
-from hal.slcan_bus import BulkReadSlcanBus, open_slcan
+from hal.slcan_bus import BulkReadSlcanBus
 
 
 @pytest.fixture()
@@ -16,7 +16,7 @@ def adapter():
     """A pty whose master end plays the adapter; the bus under test opens the slave end."""
     master, slave = os.openpty()
     tty.setraw(slave)
-    bus = open_slcan(os.ttyname(slave), None, sleep_after_open=0)
+    bus = BulkReadSlcanBus(channel=os.ttyname(slave), bitrate=None, sleep_after_open=0)
     os.read(master, 4096)  # what the bus said when it opened (close/open commands)
     yield master, bus
     bus.shutdown()
@@ -31,10 +31,6 @@ def frames(bus: can.BusABC, count: int, timeout_s: float = 0.5) -> list[can.Mess
         if frame is not None:
             out.append(frame)
     return out
-
-
-def test_open_slcan_gives_the_bulk_reader(adapter):
-    assert isinstance(adapter[1], BulkReadSlcanBus)
 
 
 def test_several_lines_in_one_write_come_out_as_frames_in_order(adapter):
