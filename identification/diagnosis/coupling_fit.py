@@ -159,29 +159,58 @@ def in_band(series: np.ndarray, rate_hz: float) -> np.ndarray:
     return sosfiltfilt(sos, series, axis=-1)[..., BAND_SETTLE_TICKS:-BAND_SETTLE_TICKS]
 
 
-def regression_blocks(log: LogArrays, mid_m: float):
-    """Per log: own features (C, M, 5), the coupling's regressors (M, K) shared by the legs, target (C, M), in band.
+def regression_blocks(log: LogArrays, mid_m: float, own_effects: bool = False):
+    """Per log: own features (C, M, 5, more with own_effects), the coupling's regressors (M, K) shared by the legs,
+    target (C, M), in band.
 
     Regressors, in the order of the estimate's blocks: the legs' accelerations (C), strokes (C), velocity products
     (C (C + 1) / 2) and acceleration-stroke products (C C), each negated (the pull is subtracted). Each column is
-    formed tick by tick from the tick means, then band-limited (in_band)."""
+    formed tick by tick from the tick means, then band-limited (in_band). own_effects: the leg's own features get
+    the shapes of its own effects (own_effect_features)."""
     acc = mean_tick_acceleration(log.pos, log.dt)
     vel = mean_tick_velocity(log.pos, log.dt)
     u = log.applied_u()
     up = (vel > MOTION_THRESHOLD_M_PER_S) | ((np.abs(vel) <= MOTION_THRESHOLD_M_PER_S) & (u >= 0))
-    own = np.stack([u * up, u * ~up, -vel * up, -vel * ~up, np.ones_like(u)], axis=-1)  # (C, N, 5)
+    extra = own_effect_features(u, vel) if own_effects else []
+    own = np.stack([u * up, u * ~up, -vel * up, -vel * ~up, np.ones_like(u)] + extra, axis=-1)
     stroke = log.pos - mid_m
     cross = -np.vstack([acc, stroke, velocity_products(vel), acceleration_pose_products(acc, stroke)])
     own = np.moveaxis(in_band(np.moveaxis(own, 1, -1), log.rate_hz), -1, 1)
     return own, in_band(cross, log.rate_hz).T, in_band(acc, log.rate_hz)
 
 
-def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | None = None) -> MatrixEstimate:
+OWN_LAG_TICKS = 4  # a leg's own command this far back (40 ms: the spools, oil lags and delays of the vocabulary)
+COULOMB_VELOCITY_M_PER_S = 0.005  # the smooth sign of the velocity that stands for a leg's friction
+DEADBAND_COMMAND_V = 0.02  # the smooth sign of the command that stands for a valve's dead-band
+
+
+def own_effect_features(u: np.ndarray, vel: np.ndarray) -> list[np.ndarray]:
+    """The shapes of a leg's own effects, linear in their size: the command 1..OWN_LAG_TICKS ticks back (the first
+    sample held at each log's start), a Coulomb force and a dead-band's step.
+
+    An effect on one leg is then that leg's own law's, not the pull's: without them the leg's regression row took
+    the effect into its coupling terms (the others follow similar references, so their motion stands in for the
+    leg's own) and the candidates were left to fight a pull fitted around it (a spool or a delay on one leg of a
+    platform shrank by 20-30 %, read as compressibility). Not the velocity's past: its difference with the present
+    is the acceleration, the regression's target."""
+    columns = []
+    for lag in range(1, OWN_LAG_TICKS + 1):
+        late = np.empty_like(u)
+        late[:, lag:], late[:, :lag] = u[:, :-lag], u[:, :1]
+        columns.append(late)
+    return columns + [-np.tanh(vel / COULOMB_VELOCITY_M_PER_S), np.tanh(u / DEADBAND_COMMAND_V)]
+
+
+def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | None = None,
+                    own_effects: bool = False) -> MatrixEstimate:
     """The coupling terms per leg by least squares, ridge-pulled towards the prior's (zero where it has none).
 
-    pattern: a coupling from a geometry to hold against the estimate (prior_fit_ratio)."""
+    pattern: a coupling from a geometry to hold against the estimate (prior_fit_ratio). own_effects: the legs' own
+    effect shapes beside their laws (own_effect_features); not where the regression decides the command timing,
+    which a lagged command would absorb."""
     n_leg = prior.rho.shape[0]
-    blocks = [regression_blocks(log, prior.mid_stroke_m) for log in logs]
+    blocks = [regression_blocks(log, prior.mid_stroke_m, own_effects) for log in logs]
+    n_own = blocks[0][0].shape[-1]
     pulls = None if pattern is None else np.hstack([in_band(pull_series(pattern, log.pos, log.dt), log.rate_hz) for log in logs])
     pattern_ratio = np.ones(n_leg)
     sizes = (n_leg, n_leg, n_leg * (n_leg + 1) // 2, n_leg * n_leg)
@@ -198,7 +227,7 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
         own = np.vstack([b[0][i] for b in blocks])
         cross = np.delete(cross_all, i, axis=1)  # the leg's own acceleration is the target
         target = np.concatenate([b[2][i] for b in blocks])
-        theta, rss_c = ridge_towards(np.hstack([own, cross]), target, N_OWN, np.delete(prior_all[i], i))
+        theta, rss_c = ridge_towards(np.hstack([own, cross]), target, n_own, np.delete(prior_all[i], i))
         own_only, *_ = np.linalg.lstsq(own, target, rcond=None)
         rss_i = float(np.sum((target - own @ own_only) ** 2))
         rss_own += rss_i
@@ -208,13 +237,20 @@ def estimate_matrix(logs: list[LogArrays], prior: Coupling, pattern: Coupling | 
             pattern_ratio[i] = residual_ss(own, target + pulls[i]) / max(rss_pair, 1e-300)
         rss_coupled += rss_c
         rss_leg[i] = rss_c
-        own_law[i] = theta[:N_OWN]
-        found[i] = np.insert(theta[N_OWN:], i, 0.0)
+        own_law[i] = own_law_of(theta[:n_own])
+        found[i] = np.insert(theta[n_own:], i, 0.0)
         separable[i] = unexplained_share(own, cross[:, :n_leg - 1])
         n_total += target.size
     rho, gravity, velocity, pose_inertia = np.split(found, np.cumsum(sizes)[:-1], axis=1)
     return MatrixEstimate(rho, gravity, rss_own, rss_coupled, n_total, float(np.median(explained)), separable, own_law, velocity,
                           pose_inertia, float(np.median(pattern_ratio)), rss_leg)
+
+
+def own_law_of(coefficients: np.ndarray) -> np.ndarray:
+    """a_e, a_r, b_e, b_r, c of a leg's own features: the lagged command terms added at their steady gain."""
+    law = coefficients[:N_OWN].copy()
+    law[:2] += coefficients[N_OWN:N_OWN + OWN_LAG_TICKS].sum()
+    return law
 
 
 CHANCE_SHIFTS_TICKS = (97, 151, 211, 293, 389)  # the other legs' motion shifted in time by these: in step by chance only

@@ -86,12 +86,14 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
         return timing, coupling, report
     first = timing.command_delay_ticks if timing else fit_logs[0].command_delay_ticks
     found = {first: coupling_estimate(timed(fit_logs, timing, first), pattern)}
-    if timing is None or timing.insisted or not np.any(found[first][0].rho):
+    if not np.any(found[first][0].rho):
         return timing, *found[first][:2]
-    other = 1 - first
-    found[other] = coupling_estimate(timed(fit_logs, timing, other), pattern)
-    timing = equation_error_timing(timing, {d: est for d, (_, _, est) in found.items()}, fit_logs[0].dt)
-    return timing, *found[timing.command_delay_ticks][:2]
+    if timing is not None and not timing.insisted:
+        other = 1 - first
+        found[other] = coupling_estimate(timed(fit_logs, timing, other), pattern)
+        timing = equation_error_timing(timing, {d: est for d, (_, _, est) in found.items()}, fit_logs[0].dt)
+    delay = timing.command_delay_ticks if timing else first
+    return timing, *coupling_estimate(timed(fit_logs, timing, delay), pattern, own_effects=True)[:2]
 
 
 def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str]:
@@ -144,9 +146,9 @@ def estimated_coupling(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling
     return coupling, report
 
 
-def coupling_estimate(logs: list[LogArrays], paper: Coupling) -> tuple[Coupling, dict, MatrixEstimate]:
+def coupling_estimate(logs: list[LogArrays], paper: Coupling, own_effects: bool = False) -> tuple[Coupling, dict, MatrixEstimate]:
     """estimated_coupling with the regression it came from (its residual times the logs' convention)."""
-    est = estimate_matrix(logs, Coupling.none(paper.rho.shape[0]), paper)
+    est = estimate_matrix(logs, Coupling.none(paper.rho.shape[0]), paper, own_effects)
     coupling, report = coupling_from_estimate(est, paper)
     return coupling, report, est
 

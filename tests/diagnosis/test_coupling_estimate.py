@@ -50,3 +50,17 @@ def test_the_coupled_regression_fits_its_own_convention_better():
         log = ident_log(fr.StandIn(convention=convention, coupled=True, seed=20 + convention), periods=10, seed=4)
         rss = {d: estimate_matrix([replace(log, command_delay_ticks=d)], Coupling.none(6)).rss_coupled for d in (0, 1)}
         assert rss[convention] < 0.9 * rss[1 - convention]
+
+
+def test_a_lag_on_one_leg_stays_that_legs_own_with_its_own_effect_shapes():
+    """A 20 ms transport delay on leg 2 of a platform: without its own past commands that leg's regression row takes
+    the lag into its coupling terms, and the candidates fight a pull fitted around it. With them (the diagnosis'
+    estimate, own_effects) the row stays near the clean platform's."""
+    def leg_two_row(effects: fr.Effects, own_effects: bool) -> np.ndarray:
+        log = ident_log(fr.StandIn(convention=1, coupled=True, seed=8, effects=effects), periods=6, seed=2)
+        return estimate_matrix([log], Coupling.none(6), own_effects=own_effects).rho[1]
+
+    delayed = fr.Effects(transport_delay_s=np.array([0, 0.02, 0, 0, 0, 0]))
+    moved = {own: np.abs(leg_two_row(delayed, own) - leg_two_row(fr.Effects(), own)).max() for own in (False, True)}
+    assert moved[False] > 0.15  # measured 0.22 of rho's up to 0.6
+    assert moved[True] < 0.3 * moved[False]  # measured 0.025
