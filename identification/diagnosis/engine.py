@@ -12,6 +12,7 @@ from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
 from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit
+from identification.parallel import map_fits, worker_count
 from identification.diagnosis.model import (CANDIDATES, COUPLING_COLUMN, N_NOM, NOMINAL_LOWER, NOMINAL_UPPER, Candidate, WindowSet,
                                             simulate)
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
@@ -112,14 +113,17 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
         nominal = refit.theta.copy()
     sigma = measurement_sigma(fit_logs)
     floor = window_floor(sigma, refit.theta[:, 2:4].mean(axis=1), horizon, ident.dt, coupling.rho)
-    fits = {}
     default_local = leg_local(default_start(ws_fit.n_cyl)[:, :4], coupling)
-    for name, candidate in CANDIDATES.items():
-        progress(settings, f"fitting {name} with the nominal parameters")
+
+    def fit_candidate(name: str) -> FitResult:
         # every nominal parameter starts from the model before the refit (which has absorbed part of the effect,
         # its null terms too) and is refit with the effect
-        fits[name] = fit(ws_fit, start, candidate, settings.iterations, held=HELD_ALWAYS,
-                         also_from=(refit.theta, default_local))
+        return fit(ws_fit, start, CANDIDATES[name], settings.iterations, held=HELD_ALWAYS,
+                   also_from=(refit.theta, default_local))
+
+    progress(settings, f"fitting {len(CANDIDATES)} candidates with the nominal parameters "
+                       f"({min(worker_count(), len(CANDIDATES))} at a time)")
+    fits = map_fits(fit_candidate, list(CANDIDATES), lambda name: progress(settings, f"fitted {name}"))
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
@@ -184,10 +188,11 @@ def nominal_refit_rms(logs: list[LogArrays], nominal: np.ndarray | None, couplin
 
 def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarray, settings: Settings) -> FitResult:
     """Refit the nominal under both direction rules and keep the one that fits better (sets both window sets)."""
-    results = {}
-    for rule in ("motion", "spool"):  # a short fit decides, the chosen rule's fit then continues
+    def fit_rule(rule: str) -> FitResult:  # a short fit decides, the chosen rule's fit then continues
         ws_fit.direction_rule = rule
-        results[rule] = fit(ws_fit, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
+        return fit(ws_fit, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
+
+    results = map_fits(fit_rule, ["motion", "spool"], lambda rule: None)
     best = min(results, key=lambda r: float(np.sum(results[r].rms**2)))
     ws_fit.direction_rule = ws_held.direction_rule = best
     results[best] = fit(ws_fit, results[best].theta, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
