@@ -1,12 +1,14 @@
 """Cylinder control laws sharing one interface: sliding mode (Eqs. 22-24), P (Eq. 19) and a PID baseline.
 
-All laws are vectorised over the six cylinders and allocate only small arrays per call.
+All laws work on the six cylinders at once and allocate only small arrays per call.
 compute(pos, vel, ref_pos, ref_vel, ref_acc) -> (u_V, s, direction) with direction +1 for the
-expansion gain set and -1 for retraction.
+expansion gain set and -1 for retraction. What runs every tick (the SMC law, the velocity estimator)
+is compiled (numba, no fast-math): docs/timing.md, "What a tick costs".
 """
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from rig import portable
 from rig.config import RigConfig
@@ -43,68 +45,68 @@ class SlidingMode:
             d: {g: np.array([[getattr(getattr(c, d), g)[i] for c in cyl] for i in (0, 1)]) for g in ("alpha", "beta", "gamma")}
             for d in ("expansion", "retraction")
         }
-        self.phi = smc.boundary_layer_m_per_s
-        self.band = smc.direction_hysteresis_m_per_s
+        self.phi = float(smc.boundary_layer_m_per_s)
+        self.band = float(smc.direction_hysteresis_m_per_s)
         self.friction_v = smc.friction_comp_v
         self.friction_speed = smc.friction_comp_velocity_m_per_s
         self.direction = np.ones(N)
-        # what compute() reads per cylinder, as plain floats
-        self.blended = self._blended_gains()
-        self.c_list, self.m1_list, self.m2_list = self.c.tolist(), self.m1.tolist(), self.m2.tolist()
+        self.table = self._gain_table()
 
     def reset(self, pos, vel) -> None:
         self.direction = np.ones(N)
 
-    def _blended_gains(self) -> dict:
-        """Per gain set and name: (mean, half-difference) of Eq. (24)'s two values, per cylinder, as lists."""
-        out = {}
-        for d, gains in self.gains.items():
-            out[d] = {g: ((0.5 * (v[0] + v[1])).tolist(), (0.5 * (v[0] - v[1])).tolist()) for g, v in gains.items()}
-        return out
+    def _gain_table(self) -> np.ndarray:
+        """(set, gain, part, cylinder): set 0/1 expansion/retraction, gain alpha/beta/gamma, part 0/1 the mean and
+        half-difference of Eq. (24)'s two values."""
+        table = np.empty((2, 3, 2, N))
+        for a, d in enumerate(("expansion", "retraction")):
+            for b, g in enumerate(("alpha", "beta", "gamma")):
+                v = self.gains[d][g]
+                table[a, b, 0], table[a, b, 1] = 0.5 * (v[0] + v[1]), 0.5 * (v[0] - v[1])
+        return table
 
     def compute(self, pos, vel, ref_pos, ref_vel, ref_acc):
         """psi x with psi = value 1 if s x > 0 else value 2, written as mean x + half-difference |x| sign(s).
 
         With sign(s) this is exactly Eq. (24); with the boundary layer, sat(s / phi) replaces sign(s)
-        in every switching term, so the whole law is continuous inside the layer. Written per cylinder in
-        plain Python floats (the same IEEE operations in the same order as the vectorised form, so logs
-        replay bit for bit): on six values numpy's per-call overhead was most of the law's cost.
+        in every switching term, so the whole law is continuous inside the layer. direction is the law's
+        own array, updated in place.
         """
-        blended, c, m1, m2 = self.blended, self.c_list, self.m1_list, self.m2_list
-        band, phi = self.band, self.phi
-        previous, rv_all = self.direction.tolist(), ref_vel.tolist()
-        pos, vel, ref_pos, ref_acc = pos.tolist(), vel.tolist(), ref_pos.tolist(), ref_acc.tolist()
-        u, s, direction = [0.0] * N, [0.0] * N, previous
-        for i in range(N):
-            rv = rv_all[i]
-            if rv > band:
-                direction[i] = 1.0
-            if rv < -band:
-                direction[i] = -1.0
-            gains = blended["expansion" if direction[i] > 0 else "retraction"]
-            e = pos[i] - ref_pos[i]
-            s[i] = (vel[i] - rv) + c[i] * e
-            sw = min(max(s[i] / phi, -1.0), 1.0) if phi > 0 else _sign(s[i])
-            u[i] = (_switched(gains["alpha"], i, e, sw) + (m1[i] + m2[i] * abs(e)) * sw
-                    + _switched(gains["beta"], i, rv, sw) + _switched(gains["gamma"], i, ref_acc[i], sw))
-        self.direction = np.array(direction)
-        u = np.array(u)
+        u, s = np.empty(N), np.empty(N)
+        smc_law(pos, vel, ref_pos, ref_vel, ref_acc, self.table, self.c, self.m1, self.m2, self.band, self.phi, self.direction, u, s)
         if self.friction_v:
             # Known seal friction (e.g. from `platformd diagnose`) as feedforward: psi_f alone leaves an error of
             # about F_c / (K Ksv |alpha_1|) wherever the platform moves.
             u = u + self.friction_v * portable.tanh(ref_vel / self.friction_speed)
-        return u, np.array(s), self.direction
+        return u, s, self.direction
 
 
-def _switched(gain: tuple, i: int, x: float, switching: float) -> float:
+@njit(cache=True)
+def smc_law(pos, vel, ref_pos, ref_vel, ref_acc, table, c, m1, m2, band, phi, direction, u, s):
+    """SlidingMode.compute per cylinder: direction (in: the previous one) updated, u and s filled."""
+    for i in range(u.shape[0]):
+        rv = ref_vel[i]
+        if rv > band:
+            direction[i] = 1.0
+        if rv < -band:
+            direction[i] = -1.0
+        g = table[0 if direction[i] > 0 else 1]
+        e = pos[i] - ref_pos[i]
+        s[i] = (vel[i] - rv) + c[i] * e
+        if phi > 0:
+            sw = s[i] / phi
+            sw = -1.0 if -1.0 > sw else sw  # min(max(s / phi, -1.0), 1.0), NaN kept
+            sw = 1.0 if 1.0 < sw else sw
+        else:  # np.sign (NaN stays NaN)
+            sw = 1.0 if s[i] > 0 else -1.0 if s[i] < 0 else 0.0 if s[i] == s[i] else s[i]
+        u[i] = (_switched(g[0], i, e, sw) + (m1[i] + m2[i] * abs(e)) * sw
+                + _switched(g[1], i, rv, sw) + _switched(g[2], i, ref_acc[i], sw))
+
+
+@njit(cache=True)
+def _switched(gain, i, x, switching):
     """One switching term of Eq. (24) for cylinder i: mean x + half-difference |x| switching."""
-    mean, half = gain
-    return mean[i] * x + half[i] * abs(x) * switching
-
-
-def _sign(x: float) -> float:
-    """np.sign for one float (NaN stays NaN)."""
-    return 1.0 if x > 0 else -1.0 if x < 0 else 0.0 if x == x else x
+    return gain[0, i] * x + gain[1, i] * abs(x) * switching
 
 
 class Proportional:
@@ -172,11 +174,24 @@ class VelocityEstimator:
 
     def update(self, measured, valid) -> None:
         """One predict-correct step; a cylinder without a valid sample coasts on its prediction."""
-        dt, alpha, gain = self.dt, self.alpha, self.beta / self.dt
-        pos, vel = self.pos.tolist(), self.vel.tolist()
-        for i, (ok, m) in enumerate(zip(np.asarray(valid).tolist(), np.asarray(measured).tolist())):
-            predicted = pos[i] + vel[i] * dt
-            residual = m - predicted if ok else 0.0
-            pos[i] = predicted + alpha * residual
-            vel[i] = vel[i] + gain * residual
-        self.pos, self.vel = np.array(pos), np.array(vel)
+        alpha_beta(self.pos, self.vel, measured, valid, self.dt, self.alpha, self.beta / self.dt)
+
+
+@njit(cache=True)
+def alpha_beta(pos, vel, measured, valid, dt, alpha, gain):
+    for i in range(pos.shape[0]):
+        predicted = pos[i] + vel[i] * dt
+        residual = measured[i] - predicted if valid[i] else 0.0
+        pos[i] = predicted + alpha * residual
+        vel[i] = vel[i] + gain * residual
+
+
+KERNELS = (smc_law, _switched, alpha_beta)
+
+
+def warm_up(law) -> None:
+    """Load (or compile) the kernels a tick calls with the types it passes, on scratch arrays (law: the tick's law)."""
+    z = np.zeros(N)
+    alpha_beta(z.copy(), z.copy(), z, np.zeros(N, dtype=np.bool_), 0.01, 0.5, 15.0)
+    if isinstance(law, SlidingMode):
+        smc_law(z, z, z, z, z, law.table, law.c, law.m1, law.m2, 0.0, 0.0, z.copy(), z.copy(), z.copy())

@@ -1,12 +1,20 @@
 """ControlCore: one deterministic tick (supervise -> reference -> law -> clamp -> record) shared by live, offline and replay runs."""
 from __future__ import annotations
 
-import numpy as np
+import dataclasses
+import time
+from pathlib import Path
 
+import numpy as np
+import structlog
+from numba import njit
+
+from controller import laws, safety
 from controller.laws import VelocityEstimator, make_law
 from controller.safety import State, Supervisor
 from controller.trajectory import Reference, move_between
 from hal.backend import Command, DioOut, Feedback
+from rig import calibration as calibration_module
 from rig.calibration import Calibration
 from rig.config import RigConfig
 from runlog.schema import COLUMN_INDEX, SEGMENTS, TICK_COLUMNS
@@ -26,6 +34,15 @@ POSE = slice(COLUMN_INDEX["pose_d_u"], COLUMN_INDEX["pose_d_u"] + 6)
 LINK = slice(COLUMN_INDEX["link_1"], COLUMN_INDEX["link_1"] + 3)
 DIO = slice(COLUMN_INDEX["dio_in_1"], COLUMN_INDEX["dio_in_1"] + 3)
 STATUS = slice(COLUMN_INDEX["status_1"], COLUMN_INDEX["status_1"] + 3)
+# where _fill_row writes each of its arguments (a column or the first of a span), passed in: numba would freeze the
+# schema's module constants into its cached build and not see them change
+ROW_AT = np.array([COL["t"], COL["tick"], COL["state"], COL["fault_flags"], COLUMN_INDEX["segment"],
+                   *(SPAN[n].start for n in ("ref", "ref_vel", "ref_acc")), POSE.start,
+                   *(SPAN[n].start for n in ("pos", "adc", "u", "dir", "s")), LINK.start, DIO.start, STATUS.start])
+ACTIVE = (State.RUNNING, State.STOPPING)
+STILL, NOT_A_POSE = np.zeros(6), np.full(6, np.nan)  # a row's reference velocity, acceleration and pose when not moving
+log = structlog.get_logger("controller.tick")
+UNANNOUNCED_COMPILE_S = 2.0  # loading the kernels from numba's cache takes tens of ms; longer means they compiled
 
 
 class ControlCore:
@@ -45,6 +62,7 @@ class ControlCore:
         self.lookahead = 1 if self.law.name == "smc" else 0
         self.dt = cfg.period_s
         self.supervisor = Supervisor(cfg, [b.cylinders for b in cfg.boards.board])
+        self.sample = self.supervisor.sample()
         self.estimator = VelocityEstimator(self.dt)
         self.calibration = Calibration(cfg.cylinders)
         self.home = np.full(6, 0.5 * cfg.cylinders.stroke_m)
@@ -53,11 +71,12 @@ class ControlCore:
         self.segment_name = ""
         self.segment_start = 0
         self.last_u = np.zeros(6)
-        self.error_sq = [0.0] * 6  # per cylinder, plain floats (read element by element every tick)
-        self.error_max = [0.0] * 6
+        self.error_sq = np.zeros(6)  # per cylinder
+        self.error_max = np.zeros(6)
         self.error_n = 0
         self.main_started = False
         self.measured = False  # the estimator holds a measured position (not before the first full feedback)
+        load_kernels(self)
 
     @property
     def state(self) -> State:
@@ -65,7 +84,7 @@ class ControlCore:
 
     # -- segments --------------------------------------------------------
     def _enter(self, name: str, segment: Reference, tick: int) -> None:
-        self.segment, self.segment_name, self.segment_start = segment, name, tick
+        self.segment, self.segment_name, self.segment_start = _float_rows(segment), name, tick
 
     def _begin(self, tick: int) -> None:
         start = self.estimator.pos
@@ -95,7 +114,7 @@ class ControlCore:
 
     def reset_fault(self, tick: int, fb: Feedback) -> bool:
         """Explicit recovery after the cause is gone: READY, restart bumpless from the measured positions."""
-        if not self.supervisor.reset(tick, fb):
+        if not self.supervisor.reset(tick, self.sample.take(fb)):
             return False
         self.estimator.reset(fb.position_m)
         self.measured = True
@@ -123,78 +142,128 @@ class ControlCore:
 
     # -- one tick --------------------------------------------------------
     def step(self, tick: int, fb: Feedback) -> Command:
-        sup = self.supervisor
-        links = fb.link.tolist()
-        fresh = [links[b] == 0 for b in sup.board_index]
+        sup, estimator, sample = self.supervisor, self.estimator, self.sample.take(fb)
         if sup.state == State.INIT:
-            if sup.startup_check(tick, fb):  # every board measured in this tick: the run starts from here
-                self.estimator.reset(fb.position_m)
+            if sup.startup_check(tick, sample):  # every board measured in this tick: the run starts from here
+                estimator.reset(sample.pos)
                 self.measured = True
                 sup.to(State.READY, tick, "every board answered with fresh feedback")
         else:
-            self.estimator.update(fb.position_m, fresh)
-        sup.check(tick, fb, self.last_u)
+            estimator.update(sample.pos, sample.fresh)
+        sup.check(tick, sample, self.last_u)
         if sup.state == State.READY:
             self._begin(tick)
-        u = np.zeros(6)
-        s = np.zeros(6)
-        j = -1
-        if sup.state in (State.RUNNING, State.STOPPING):
-            j = self._advance_segment(tick)
-        if j >= 0 and sup.state in (State.RUNNING, State.STOPPING):
-            seg = self.segment
-            k = min(j + self.lookahead, seg.n_ticks - 1)
-            if self.lookahead:
-                ahead = self.lookahead * self.dt
-                pos = np.array([p + ahead * v for p, v in zip(self.estimator.pos.tolist(), self.estimator.vel.tolist())])
-            else:  # P / PID act on the LVDT sample itself (u_k = Kp (ref_k - pos_k)); a missed board holds its estimate
-                pos = np.where(fresh, fb.position_m, self.estimator.pos)
-            u, s, _ = self.law.compute(pos, self.estimator.vel, seg.stroke[k], seg.vel[k], seg.acc[k])
-            u = sup.clamp(u, self.estimator.pos, self.estimator.vel)
-            if self.segment_name == "main":
-                self._track(fb.position_m.tolist(), seg.stroke[j].tolist())
+        j = self._advance_segment(tick) if sup.state in ACTIVE else -1
+        if j >= 0 and sup.state in ACTIVE:
+            u = self._act(tick, j, sample)
+        else:
+            u = np.zeros(6)
+            self._record(tick, sample, u, STILL, j)
         self.last_u = u
-        self._record(tick, fb, u, s, j)
-        active = sup.state in (State.RUNNING, State.STOPPING)
-        return Command(valve_v=u, dio_out=ENABLED if active else DISABLED)
+        return Command(valve_v=u, dio_out=ENABLED if sup.state in ACTIVE else DISABLED)
 
-    def _track(self, measured: list, reference: list) -> None:
-        for i, (m, r) in enumerate(zip(measured, reference)):
-            error = abs(m - r)
-            self.error_sq[i] += error * error
-            if not error <= self.error_max[i]:  # as np.maximum: a NaN stays
-                self.error_max[i] = error
-        self.error_n += 1
+    def _act(self, tick: int, j: int, sample) -> np.ndarray:
+        """The clamped command for index j of the current segment, recorded in this tick's row."""
+        seg, estimator = self.segment, self.estimator
+        k = min(j + self.lookahead, seg.n_ticks - 1)
+        if self.lookahead:
+            pos = estimator.pos + (self.lookahead * self.dt) * estimator.vel
+        else:  # P / PID act on the LVDT sample itself (u_k = Kp (ref_k - pos_k)); a missed board holds its estimate
+            pos = np.where(sample.fresh, sample.pos, estimator.pos)
+        u, s, _ = self.law.compute(pos, estimator.vel, seg.stroke[k], seg.vel[k], seg.acc[k])
+        u = self.supervisor.clamp(u, estimator.pos, estimator.vel)
+        if self.segment_name == "main":
+            _track(sample.pos, seg.stroke[j], self.error_sq, self.error_max)
+            self.error_n += 1
+        self._record(tick, sample, u, s, j)
+        return u
 
-    def _record(self, tick: int, fb: Feedback, u, s, j: int) -> None:
-        row = self.row
-        row[COL["t"]] = tick * self.dt
-        row[COL["tick"]] = tick
-        row[COL["state"]] = int(self.supervisor.state)
-        row[COL["fault_flags"]] = int(self.supervisor.flags)
+    def _record(self, tick: int, sample, u, s, j: int) -> None:
+        sup = self.supervisor
         if j >= 0 and self.segment is not None:
             seg = self.segment
-            row[SPAN["ref"]] = seg.stroke[j]
-            row[SPAN["ref_vel"]] = seg.vel[j]
-            row[SPAN["ref_acc"]] = seg.acc[j]
-            row[POSE] = seg.pose[j]
+            reference = (seg.stroke[j], seg.vel[j], seg.acc[j], seg.pose[j])
+            segment = SEGMENTS.get(self.segment_name, 0)
         else:  # not moving: the reference column holds the estimate (in INIT, before one exists, the feedback as reported)
-            row[SPAN["ref"]] = self.estimator.pos if self.measured else fb.position_m
-            row[SPAN["ref_vel"]] = 0.0
-            row[SPAN["ref_acc"]] = 0.0
-            row[POSE] = np.nan
-        row[SPAN["pos"]] = fb.position_m
-        row[SPAN["adc"]] = fb.adc_counts
-        row[SPAN["u"]] = u
-        row[SPAN["dac"]] = self.calibration.volts_to_counts(u)
-        row[SPAN["dir"]] = self.law.direction
-        row[SPAN["s"]] = s
-        row[LINK] = fb.link
-        row[DIO] = fb.dio_in
-        row[STATUS] = fb.status
-        row[COLUMN_INDEX["segment"]] = SEGMENTS.get(self.segment_name, 0) if j >= 0 else 0
+            reference = (self.estimator.pos if self.measured else sample.pos, STILL, STILL, NOT_A_POSE)
+            segment = 0
+        _fill_row(self.row, ROW_AT, tick, self.dt, int(sup.state), int(sup.flags), segment, *reference, sample.pos,
+                  sample.counts, u, self.law.direction, s, sample.link, sample.dio, sample.status)
+        self.calibration.volts_to_counts_into(u, self.row[SPAN["dac"]])
 
     def tracking_error_mm(self) -> dict:
         n = max(self.error_n, 1)
-        return {"rms": (1000 * np.sqrt(np.array(self.error_sq) / n)).round(4).tolist(),
-                "max": (1000 * np.array(self.error_max)).round(4).tolist()}
+        return {"rms": (1000 * np.sqrt(self.error_sq / n)).round(4).tolist(), "max": (1000 * self.error_max).round(4).tolist()}
+
+
+def _float_rows(ref: Reference) -> Reference:
+    """The reference with C-ordered float arrays (the same one if it has them): the compiled law and row take its rows,
+    built for that type of array once (another type would compile in the middle of a run)."""
+    arrays = {f: np.ascontiguousarray(getattr(ref, f), dtype=float) for f in ("stroke", "vel", "acc", "pose")}
+    if all(a is getattr(ref, f) for f, a in arrays.items()):
+        return ref
+    return dataclasses.replace(ref, **arrays)
+
+
+@njit(cache=True)
+def _track(measured, reference, error_sq, error_max):
+    """The tracking-error sums of one tick of the main segment."""
+    for i in range(measured.shape[0]):
+        error = abs(measured[i] - reference[i])
+        error_sq[i] += error * error
+        if not error <= error_max[i]:  # as np.maximum: a NaN stays
+            error_max[i] = error
+
+
+@njit(cache=True)
+def _fill_row(row, at, tick, dt, state, flags, segment, ref, ref_vel, ref_acc, pose, pos, adc, u, direction, s,
+              link, dio, status):
+    """The run-log row of one tick but its DAC counts (at: ROW_AT)."""
+    row[at[0]], row[at[1]], row[at[2]], row[at[3]], row[at[4]] = tick * dt, tick, state, flags, segment
+    for n, values in enumerate((ref, ref_vel, ref_acc, pose, pos, adc, u, direction, s)):
+        for i in range(values.shape[0]):
+            row[at[5 + n] + i] = values[i]
+    for n, codes in enumerate((link, dio, status)):
+        for i in range(codes.shape[0]):
+            row[at[14 + n] + i] = codes[i]
+
+
+KERNELS = (_track, _fill_row)
+
+
+def load_kernels(core: ControlCore) -> None:
+    """Load the tick's compiled kernels now, before any clock starts (tens of ms from numba's cache, once per process).
+
+    Without a cache (the first run, or after a kernel's module changed) numba compiles for some seconds: said before and after.
+    """
+    compiling = not all(_cached(k) for k in (*laws.KERNELS, *safety.KERNELS, *calibration_module.KERNELS, *KERNELS))
+    if compiling:
+        log.info("compiling the control kernels (first run only, cached afterwards) ...")
+    start = time.perf_counter()
+    laws.warm_up(core.law)
+    safety.warm_up(core.supervisor)
+    core.calibration.warm_up()
+    _warm_up(core)
+    seconds = time.perf_counter() - start
+    if compiling:
+        log.info(f"compiled in {seconds:.1f} s", seconds=round(seconds, 2))
+    elif seconds > UNANNOUNCED_COMPILE_S:  # an index was there but did not match
+        log.info(f"compiled the control kernels in {seconds:.1f} s (numba's cache did not match this code; cached now)",
+                 seconds=round(seconds, 2))
+
+
+def _warm_up(core: ControlCore) -> None:
+    """This module's kernels on scratch copies of the core's arrays (the types of a tick's call)."""
+    z, sample, row = np.zeros(6), core.sample, core.row.copy()
+    _track(z, z, z.copy(), z.copy())
+    _fill_row(row, ROW_AT, 0, 0.01, 0, 0, 0, z, z, z, z, sample.pos, sample.counts, z, z, z, sample.link, sample.dio,
+              sample.status)
+
+
+def _cached(kernel) -> bool:
+    """True when numba's cache index for a kernel exists and is not older than its source file."""
+    try:
+        index = Path(kernel._cache._cache_file._index_path)
+        return index.stat().st_mtime >= Path(kernel.py_func.__code__.co_filename).stat().st_mtime
+    except (AttributeError, OSError):
+        return False
