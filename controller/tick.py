@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import time
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import structlog
 from numba import njit
 
 from controller import laws, safety
-from controller.laws import VelocityEstimator, make_law
+from controller.laws import SlidingMode, VelocityEstimator, make_law
 from controller.safety import State, Supervisor
 from controller.trajectory import Reference, move_between
 from hal.backend import Command, DioOut, Feedback
@@ -34,11 +35,12 @@ POSE = slice(COLUMN_INDEX["pose_d_u"], COLUMN_INDEX["pose_d_u"] + 6)
 LINK = slice(COLUMN_INDEX["link_1"], COLUMN_INDEX["link_1"] + 3)
 DIO = slice(COLUMN_INDEX["dio_in_1"], COLUMN_INDEX["dio_in_1"] + 3)
 STATUS = slice(COLUMN_INDEX["status_1"], COLUMN_INDEX["status_1"] + 3)
-# where _fill_row writes each of its arguments (a column or the first of a span), passed in: numba would freeze the
-# schema's module constants into its cached build and not see them change
+# where _fill_row writes each of its arguments (a column or the first of a span), then the DAC counts' span, passed in:
+# numba would freeze the schema's module constants into its cached build and not see them change
 ROW_AT = np.array([COL["t"], COL["tick"], COL["state"], COL["fault_flags"], COLUMN_INDEX["segment"],
                    *(SPAN[n].start for n in ("ref", "ref_vel", "ref_acc")), POSE.start,
-                   *(SPAN[n].start for n in ("pos", "adc", "u", "dir", "s")), LINK.start, DIO.start, STATUS.start])
+                   *(SPAN[n].start for n in ("pos", "adc", "u", "dir", "s")), LINK.start, DIO.start, STATUS.start,
+                   SPAN["dac"].start])
 ACTIVE = (State.RUNNING, State.STOPPING)
 STILL, NOT_A_POSE = np.zeros(6), np.full(6, np.nan)  # a row's reference velocity, acceleration and pose when not moving
 log = structlog.get_logger("controller.tick")
@@ -67,6 +69,9 @@ class ControlCore:
         self.calibration = Calibration(cfg.cylinders)
         self.home = np.full(6, 0.5 * cfg.cylinders.stroke_m)
         self.row = np.zeros(len(TICK_COLUMNS))
+        self.s = np.zeros(6)  # the compiled SMC tick's sliding variable (the row keeps a copy)
+        # SMC without friction feedforward (libm's tanh stays in Python) acts in one compiled call (_smc_tick)
+        self.fused = isinstance(self.law, SlidingMode) and not self.law.friction_v
         self.segment: Reference | None = None
         self.segment_name = ""
         self.segment_start = 0
@@ -155,7 +160,7 @@ class ControlCore:
             self._begin(tick)
         j = self._advance_segment(tick) if sup.state in ACTIVE else -1
         if j >= 0 and sup.state in ACTIVE:
-            u = self._act(tick, j, sample)
+            u = self._act_fused(tick, j, sample) if self.fused else self._act(tick, j, sample)
         else:
             u = np.zeros(6)
             self._record(tick, sample, u, STILL, j)
@@ -176,6 +181,24 @@ class ControlCore:
             _track(sample.pos, seg.stroke[j], self.error_sq, self.error_max)
             self.error_n += 1
         self._record(tick, sample, u, s, j)
+        return u
+
+    def _act_fused(self, tick: int, j: int, sample) -> np.ndarray:
+        """_act for the SMC law in one compiled call: numpy's and numba's per-call overhead was most of the tick."""
+        seg, estimator, law, sup = self.segment, self.estimator, self.law, self.supervisor
+        u, track = np.empty(6), self.segment_name == "main"
+        soft, fast, violations, counted = _smc_tick(
+            self.row, ROW_AT, tick, self.dt, int(sup.state), int(sup.flags), SEGMENTS.get(self.segment_name, 0),
+            seg.stroke, seg.vel, seg.acc, seg.pose, j, min(j + self.lookahead, seg.n_ticks - 1), self.lookahead * self.dt,
+            estimator.pos, estimator.vel, sample.pos, sample.counts, sample.link, sample.dio, sample.status,
+            law.table, law.c, law.m1, law.m2, law.band, law.phi, law.direction, u, self.s, *sup.clamp_limits,
+            track, self.error_sq, self.error_max, *self.calibration.dac_scale)
+        if soft or fast or violations:
+            sup.clamped(soft, fast, violations)
+            self.row[COL["fault_flags"]] = int(sup.flags)
+        if not counted:  # a NaN command
+            self.row[SPAN["dac"]] = self.calibration.volts_to_counts(u)
+        self.error_n += track
         return u
 
     def _record(self, tick: int, sample, u, s, j: int) -> None:
@@ -228,7 +251,43 @@ def _fill_row(row, at, tick, dt, state, flags, segment, ref, ref_vel, ref_acc, p
             row[at[14 + n] + i] = codes[i]
 
 
-KERNELS = (_track, _fill_row)
+def _sources_key(*modules) -> int:
+    """A hash of the modules' sources, as a number numba takes for a constant."""
+    return int.from_bytes(hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).digest()[:7], "little")
+
+
+# _smc_tick calls the law's, the supervisor's and the calibration's kernels. numba's cache stamps tick.py alone and
+# would keep their old machine code after a change there, so the kernel closes over a hash of their sources, which
+# numba's cache key holds: one cached build per version of them (as sim_backend.jit.keyed does for the sim kernel).
+CALLED = (laws, safety, calibration_module)
+
+
+def _make_smc_tick(called_key: int):
+    @njit(cache=True)
+    def smc_tick(row, at, tick, dt, state, flags, segment, stroke, vel, acc, pose, j, k, ahead, est_pos, est_vel,
+                 pos, counts, link, dio, status, table, c, m1, m2, band, phi, direction, u, s, limit, lo, hi, vel_limit,
+                 track, error_sq, error_max, v_at_zero, v_per_count, dac_full_scale):
+        """ControlCore._act for the SMC law: predicted position, law, clamp, tracking sums, row.
+
+        Returns clamp_commands()'s (soft, fast, violations) and whether the DAC counts were written (not at a NaN).
+        """
+        called_key  # noqa: B018 (numba's cache key, above)
+        predicted = np.empty(est_pos.shape[0])
+        for i in range(predicted.shape[0]):
+            predicted[i] = est_pos[i] + ahead * est_vel[i]
+        laws.smc_law(predicted, est_vel, stroke[k], vel[k], acc[k], table, c, m1, m2, band, phi, direction, u, s)
+        soft, fast, violations = safety.clamp_commands(u, est_pos, est_vel, limit, lo, hi, vel_limit)
+        if track:
+            _track(pos, stroke[j], error_sq, error_max)
+        _fill_row(row, at, tick, dt, state, flags, segment, stroke[j], vel[j], acc[j], pose[j], pos, counts, u, direction,
+                  s, link, dio, status)
+        dac = row[at[17]: at[17] + u.shape[0]]
+        return soft, fast, violations, calibration_module.counts_into(u, v_at_zero, v_per_count, dac_full_scale, dac)
+    return smc_tick
+
+
+_smc_tick = _make_smc_tick(_sources_key(*CALLED))
+KERNELS = (_track, _fill_row, _smc_tick)
 
 
 def load_kernels(core: ControlCore) -> None:
@@ -258,10 +317,18 @@ def _warm_up(core: ControlCore) -> None:
     _track(z, z, z.copy(), z.copy())
     _fill_row(row, ROW_AT, 0, 0.01, 0, 0, 0, z, z, z, z, sample.pos, sample.counts, z, z, z, sample.link, sample.dio,
               sample.status)
+    if core.fused:
+        rows, law = np.zeros((1, 6)), core.law
+        _smc_tick(row, ROW_AT, 0, 0.01, 0, 0, 0, rows, rows, rows, rows, 0, 0, 0.01, z, z, sample.pos, sample.counts,
+                  sample.link, sample.dio, sample.status, law.table, law.c, law.m1, law.m2, law.band, law.phi, z.copy(),
+                  z.copy(), z.copy(), *core.supervisor.clamp_limits, True, z.copy(), z.copy(), *core.calibration.dac_scale)
 
 
 def _cached(kernel) -> bool:
-    """True when numba's cache index for a kernel exists and is not older than its source file."""
+    """True when numba's cache index for a kernel exists and is not older than its source file.
+
+    (_smc_tick's build also depends on the modules it calls; a change there shows in their own kernels' indexes.)
+    """
     try:
         index = Path(kernel._cache._cache_file._index_path)
         return index.stat().st_mtime >= Path(kernel.py_func.__code__.co_filename).stat().st_mtime

@@ -1,4 +1,4 @@
-"""The tick's compiled kernels: the same bits as the forms they replaced, nothing compiles once a core is built."""
+"""The tick's compiled kernels: the fused SMC act gives the step-by-step path's bits, nothing compiles once a core is built."""
 import copy
 import sys
 from pathlib import Path
@@ -10,17 +10,62 @@ sys.path.insert(0, str(Path(__file__).parent))
 from mock_backend import MockBackend  # noqa: E402
 
 from controller import laws, safety, tick  # noqa: E402
-from controller.safety import State  # noqa: E402
+from controller.safety import FaultFlag, State  # noqa: E402
 from controller.tick import ControlCore  # noqa: E402
 from controller.trajectory import configured_reference  # noqa: E402
-from hal.backend import Command  # noqa: E402
+from hal.backend import Command, DioIn, LinkError  # noqa: E402
 from rig import calibration  # noqa: E402
 from rig.calibration import Calibration  # noqa: E402
 from rig.config import parse_config  # noqa: E402
 
+# velocity and soft-limit cuts (the clamp's rare branches) and a missed board now and then (a coasting estimate)
+CUTS = ("[safety]\nvelocity_limit_m_per_s = 0.05\nstroke_margin_m = 0.12\n"
+        "[trajectory]\nkind = 'sine'\namplitude = [0.02, 0, 0.08, 0, 0, 0]\nduration_s = 4\n")
+
 
 def bits(a) -> np.ndarray:
     return np.asarray(a, dtype=float).view(np.uint64)  # NaN payloads and -0.0 included
+
+
+def drive(cfg_text: str, hook=None, ticks: int = 1200):
+    """A fused and a step-by-step SMC core on the same feedback (the fused one's commands drive the plant)."""
+    cfg = parse_config(cfg_text)
+    fast, slow = ControlCore(cfg, configured_reference(cfg), "smc"), ControlCore(cfg, configured_reference(cfg), "smc")
+    assert fast.fused
+    slow.fused = False
+    backend, pending, states = MockBackend(cfg), Command.safe(), set()
+    for k in range(ticks):
+        fb = backend.exchange(pending)
+        if hook:
+            hook(k, fb)
+        pending, other = fast.step(k, copy.deepcopy(fb)), slow.step(k, copy.deepcopy(fb))
+        assert np.array_equal(bits(fast.row), bits(slow.row)), f"tick {k}: rows differ"
+        assert np.array_equal(bits(pending.valve_v), bits(other.valve_v)) and np.array_equal(pending.dio_out, other.dio_out)
+        states.add(fast.state)
+        if fast.state in (State.SAFE, State.FAULT):
+            break
+    assert fast.supervisor.transitions == slow.supervisor.transitions
+    assert fast.supervisor.flags == slow.supervisor.flags
+    assert fast.supervisor.stroke_violations == slow.supervisor.stroke_violations
+    assert np.array_equal(bits(fast.error_sq), bits(slow.error_sq)) and fast.error_n == slow.error_n
+    return fast, states
+
+
+def test_the_fused_smc_act_gives_the_step_by_step_bits():
+    def miss(k, fb):
+        if k % 37 == 0:
+            fb.link[k % 3] = LinkError.MISS
+    core, states = drive(CUTS, miss)
+    assert core.supervisor.flags & FaultFlag.VELOCITY_LIMIT and core.supervisor.flags & FaultFlag.SOFT_LIMIT
+    assert core.supervisor.stroke_violations > 0 and {State.RUNNING, State.STOPPING, State.SAFE} <= states
+
+
+def test_the_fused_smc_act_gives_the_step_by_step_bits_up_to_a_fault():
+    def press(k, fb):
+        if k >= 300:
+            fb.dio_in[2] |= DioIn.ESTOP
+    core, _ = drive("", press)
+    assert core.state == State.FAULT and core.supervisor.faults[0].tick == 300
 
 
 @pytest.mark.parametrize("n", [1, 6, 8])
@@ -48,6 +93,7 @@ def test_nothing_compiles_once_the_core_is_built(law, extra):
     """Every kernel a tick calls is loaded by ControlCore() with the types a tick passes, whatever the backend's dtypes."""
     cfg = parse_config("[trajectory]\nduration_s = 2\n" + extra)
     core = ControlCore(cfg, configured_reference(cfg), law)
+    assert core.fused == (law == "smc" and not extra)  # friction feedforward: the law's own compute, step by step
     before = compiled_kernels()
     backend, pending = MockBackend(cfg), Command.safe()
     for k in range(400):
@@ -75,3 +121,9 @@ def test_a_deep_copied_core_steps_as_the_original():
         fb = backend.exchange(pending)
         pending, other = core.step(k, copy.deepcopy(fb)), probe.step(k, copy.deepcopy(fb))
         assert np.array_equal(bits(core.row), bits(probe.row)) and np.array_equal(pending.valve_v, other.valve_v)
+
+
+def test_the_fused_smc_act_is_cached_per_version_of_the_kernels_it_calls():
+    """numba's cache stamps tick.py alone: a change in laws.py, safety.py or rig/calibration.py must not load stale code."""
+    assert [c.cell_contents for c in tick._smc_tick.py_func.__closure__] == [tick._sources_key(*tick.CALLED)]
+    assert {m.__name__ for m in tick.CALLED} == {"controller.laws", "controller.safety", "rig.calibration"}
