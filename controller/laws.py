@@ -165,6 +165,7 @@ class VelocityEstimator:
 
     def __init__(self, dt: float, alpha: float = 0.5, beta: float = 0.15):
         self.dt, self.alpha, self.beta = dt, alpha, beta
+        self.gain = beta / dt  # the velocity's correction per metre of residual
         self.pos = np.zeros(N)
         self.vel = np.zeros(N)
 
@@ -174,7 +175,7 @@ class VelocityEstimator:
 
     def update(self, measured, valid) -> None:
         """One predict-correct step; a cylinder without a valid sample coasts on its prediction."""
-        alpha_beta(self.pos, self.vel, measured, valid, self.dt, self.alpha, self.beta / self.dt)
+        alpha_beta(self.pos, self.vel, measured, valid, self.dt, self.alpha, self.gain)
 
 
 @njit(cache=True)

@@ -68,12 +68,16 @@ class Sample:
         self.fresh = np.zeros(len(board_of_cylinder), dtype=np.bool_)  # per cylinder: its board answered in this tick
 
     def take(self, fb: Feedback) -> "Sample":
+        fresh(self.fill(fb).link, self.board_of_cylinder, CODES, self.fresh)
+        return self
+
+    def fill(self, fb: Feedback) -> "Sample":
+        """take() but fresh, which the caller's kernel works out."""
         self.pos[:] = fb.position_m
         self.counts[:] = fb.adc_counts
         self.link[:] = fb.link
         self.dio[:] = fb.dio_in
         self.status[:] = fb.status
-        _fresh(self.link, self.board_of_cylinder, CODES, self.fresh)
         return self
 
 
@@ -103,12 +107,13 @@ class Supervisor:
         self.board_cylinders = [tuple(cyls) for cyls in board_cylinders]
         self.startup_misses = 0
         self.ever_answered = np.zeros(len(board_cylinders), dtype=bool)
-        # per-board and per-cylinder history of the checks (the compiled checks update them in place)
+        # per-board and per-cylinder history of the checks: the compiled checks update it in place (never rebound)
         self.misses = np.zeros(len(board_cylinders), dtype=np.int64)
         self.last_counts = np.full(6, -1.0)
+        self.last_pos = np.full(6, np.nan)
         self.frozen_ticks = np.zeros(6, dtype=np.int64)
         self.frozen_travel = np.zeros(6)
-        self.last_pos = np.full(6, np.nan)
+        self.history = (self.misses, self.last_counts, self.last_pos, self.frozen_ticks, self.frozen_travel)  # problem()'s
         self.clamp_limits = (self.valve_limit, self.lo, self.hi, self.vel_limit)  # clamp_commands()'s limits
         # the checks' limits, in problem()'s argument order
         self.limits = (int(sf.comms_miss_limit), float(self.adc_max), float(sf.lvdt_jump_m), 0.05 * self.valve_limit,
@@ -215,8 +220,11 @@ class Supervisor:
     def _first_problem(self, tick, sample: Sample, last_u: np.ndarray, dry_run: bool) -> str:
         """The first fault condition in this feedback, raised (unless dry_run) and described; "" when there is none."""
         found, index = problem(sample.link, sample.dio, sample.status, sample.counts, sample.pos, sample.fresh, last_u,
-                                self.misses, self.last_counts, self.last_pos, self.frozen_ticks, self.frozen_travel,
-                                CODES, *self.limits, dry_run)
+                               self.history, CODES, self.limits, dry_run)
+        return self.found(tick, found, index, sample, last_u, dry_run)
+
+    def found(self, tick, found: int, index: int, sample: Sample, last_u: np.ndarray, dry_run: bool = False) -> str:
+        """What problem() found (with self.history and self.limits) raised, unless dry_run, and described; "" for NONE."""
         if found == NONE:
             return ""
         if found < COMMS:
@@ -267,7 +275,8 @@ class Supervisor:
 # -- compiled per-tick work: plain loops over the boards and cylinders (numba without fast-math: the IEEE operations
 # as written, in order, so committed logs replay bit for bit) --
 @njit(cache=True)
-def _fresh(link, board_of_cylinder, codes, out):
+def fresh(link, board_of_cylinder, codes, out):
+    """Per cylinder: its board's reply came in this tick."""
     for c in range(out.shape[0]):
         out[c] = link[board_of_cylinder[c]] == codes[0]
 
@@ -294,16 +303,18 @@ def reply_problem(link, dio, status, codes):
 
 
 @njit(cache=True)
-def problem(link, dio, status, counts, pos, fresh, last_u, misses, last_counts, last_pos, frozen_ticks, frozen_travel,
-            codes, comms_miss_limit, adc_max, jump_m, hard_v, breakaway_v, speed_per_volt, dt, frozen_ticks_limit,
-            frozen_travel_limit, dry_run):
+def problem(link, dio, status, counts, pos, fresh, last_u, history, codes, limits, dry_run):
     """(finding, board or cylinder) of the first fault condition in this feedback, or (NONE, 0).
 
     Order: what a reply reports, a silent board, then per cylinder the ADC rail, a jump, a frozen reading. The
     miss counts always move on; the frozen counters only without a dry run, the previous samples only without a finding.
     Frozen: two counters per cylinder, ticks of an unchanged reading while commanded hard, and the travel the commands
     above the breakaway level imply (speed_per_volt per volt); dips of the command do not reset them, a changed reading does.
+    history, limits: Supervisor.history and Supervisor.limits.
     """
+    misses, last_counts, last_pos, frozen_ticks, frozen_travel = history
+    (comms_miss_limit, adc_max, jump_m, hard_v, breakaway_v, speed_per_volt, dt, frozen_ticks_limit,
+     frozen_travel_limit) = limits
     for b in range(link.shape[0]):
         misses[b] = 0 if link[b] == codes[0] else misses[b] + 1
     found, b = reply_problem(link, dio, status, codes)
@@ -361,15 +372,16 @@ def clamp_commands(u, pos, vel, limit, lo, hi, vel_limit):
     return soft, fast, violations
 
 
-KERNELS = (_fresh, reply_problem, problem, clamp_commands)
+KERNELS = (fresh, reply_problem, problem, clamp_commands)
 
 
 def warm_up(supervisor: Supervisor) -> None:
     """Load (or compile) this module's kernels with the types a tick passes, on scratch arrays."""
     sample = supervisor.sample()
-    _fresh(sample.link, sample.board_of_cylinder, CODES, sample.fresh)
+    fresh(sample.link, sample.board_of_cylinder, CODES, sample.fresh)
     reply_problem(sample.link, sample.dio, sample.status, CODES)
     z = np.zeros(6)
-    problem(sample.link, sample.dio, sample.status, sample.counts, sample.pos, sample.fresh, z, supervisor.misses.copy(),
-            z.copy(), z.copy(), supervisor.frozen_ticks.copy(), z.copy(), CODES, *supervisor.limits, False)
+    history = tuple(a.copy() for a in supervisor.history)
+    problem(sample.link, sample.dio, sample.status, sample.counts, sample.pos, sample.fresh, z, history, CODES,
+            supervisor.limits, False)
     clamp_commands(z.copy(), z, z, *supervisor.clamp_limits)

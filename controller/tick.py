@@ -69,8 +69,8 @@ class ControlCore:
         self.calibration = Calibration(cfg.cylinders)
         self.home = np.full(6, 0.5 * cfg.cylinders.stroke_m)
         self.row = np.zeros(len(TICK_COLUMNS))
-        self.s = np.zeros(6)  # the compiled SMC tick's sliding variable (the row keeps a copy)
-        # SMC without friction feedforward (libm's tanh stays in Python) acts in one compiled call (_smc_tick)
+        self.s = np.zeros(6)  # _usual's sliding variable (the row keeps a copy)
+        # SMC without friction feedforward (libm's tanh stays in Python): its usual tick is one compiled call (_usual)
         self.fused = isinstance(self.law, SlidingMode) and not self.law.friction_v
         self.segment: Reference | None = None
         self.segment_name = ""
@@ -147,7 +147,17 @@ class ControlCore:
 
     # -- one tick --------------------------------------------------------
     def step(self, tick: int, fb: Feedback) -> Command:
-        sup, estimator, sample = self.supervisor, self.estimator, self.sample.take(fb)
+        sup = self.supervisor
+        if self.fused and sup.state in ACTIVE and tick - self.segment_start < self.segment.n_ticks:
+            u = self._usual_tick(tick, self.sample.fill(fb))
+        else:
+            u = self._tick(tick, self.sample.take(fb))
+        self.last_u = u
+        return Command(valve_v=u, dio_out=ENABLED if sup.state in ACTIVE else DISABLED)
+
+    def _tick(self, tick: int, sample) -> np.ndarray:
+        """One tick step by step: estimate, supervise, segments, act, record; returns the command."""
+        sup, estimator = self.supervisor, self.estimator
         if sup.state == State.INIT:
             if sup.startup_check(tick, sample):  # every board measured in this tick: the run starts from here
                 estimator.reset(sample.pos)
@@ -160,12 +170,10 @@ class ControlCore:
             self._begin(tick)
         j = self._advance_segment(tick) if sup.state in ACTIVE else -1
         if j >= 0 and sup.state in ACTIVE:
-            u = self._act_fused(tick, j, sample) if self.fused else self._act(tick, j, sample)
-        else:
-            u = np.zeros(6)
-            self._record(tick, sample, u, STILL, j)
-        self.last_u = u
-        return Command(valve_v=u, dio_out=ENABLED if sup.state in ACTIVE else DISABLED)
+            return self._act(tick, j, sample)
+        u = np.zeros(6)
+        self._record(tick, sample, u, STILL, j)
+        return u
 
     def _act(self, tick: int, j: int, sample) -> np.ndarray:
         """The clamped command for index j of the current segment, recorded in this tick's row."""
@@ -183,16 +191,26 @@ class ControlCore:
         self._record(tick, sample, u, s, j)
         return u
 
-    def _act_fused(self, tick: int, j: int, sample) -> np.ndarray:
-        """_act for the SMC law in one compiled call: numpy's and numba's per-call overhead was most of the tick."""
+    def _usual_tick(self, tick: int, sample) -> np.ndarray:
+        """_tick for the SMC law running inside a segment, in one compiled call (numpy's and numba's per-call overhead
+        was most of the tick): estimate, checks, then, without a finding, act and record."""
         seg, estimator, law, sup = self.segment, self.estimator, self.law, self.supervisor
+        j = tick - self.segment_start
         u, track = np.empty(6), self.segment_name == "main"
-        soft, fast, violations, counted = _smc_tick(
-            self.row, ROW_AT, tick, self.dt, int(sup.state), int(sup.flags), SEGMENTS.get(self.segment_name, 0),
+        found, index, soft, fast, violations, counted = _usual(
+            sample.pos, sample.counts, sample.link, sample.dio, sample.status, sample.fresh, sup.board_of_cylinder,
+            estimator.pos, estimator.vel, estimator.dt, estimator.alpha, estimator.gain,
+            self.last_u, sup.history, safety.CODES, sup.limits, sup.clamp_limits,
+            law.table, law.c, law.m1, law.m2, law.band, law.phi, law.direction, u, self.s,
             seg.stroke, seg.vel, seg.acc, seg.pose, j, min(j + self.lookahead, seg.n_ticks - 1), self.lookahead * self.dt,
-            estimator.pos, estimator.vel, sample.pos, sample.counts, sample.link, sample.dio, sample.status,
-            law.table, law.c, law.m1, law.m2, law.band, law.phi, law.direction, u, self.s, *sup.clamp_limits,
-            track, self.error_sq, self.error_max, *self.calibration.dac_scale)
+            track, self.error_sq, self.error_max,
+            self.row, ROW_AT, tick, self.dt, int(sup.state), int(sup.flags), SEGMENTS.get(self.segment_name, 0),
+            self.calibration.dac_scale)
+        if found:  # a FAULT: no command, the row of a tick at rest
+            sup.found(tick, found, index, sample, self.last_u)
+            u = np.zeros(6)
+            self._record(tick, sample, u, STILL, -1)
+            return u
         if soft or fast or violations:
             sup.clamped(soft, fast, violations)
             self.row[COL["fault_flags"]] = int(sup.flags)
@@ -202,6 +220,7 @@ class ControlCore:
         return u
 
     def _record(self, tick: int, sample, u, s, j: int) -> None:
+        """This tick's run-log row (j: the index into the current segment, -1 when not moving)."""
         sup = self.supervisor
         if j >= 0 and self.segment is not None:
             seg = self.segment
@@ -256,38 +275,47 @@ def _sources_key(*modules) -> int:
     return int.from_bytes(hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).digest()[:7], "little")
 
 
-# _smc_tick calls the law's, the supervisor's and the calibration's kernels. numba's cache stamps tick.py alone and
+# _usual calls the laws', the supervisor's and the calibration's kernels. numba's cache stamps tick.py alone and
 # would keep their old machine code after a change there, so the kernel closes over a hash of their sources, which
 # numba's cache key holds: one cached build per version of them (as sim_backend.jit.keyed does for the sim kernel).
 CALLED = (laws, safety, calibration_module)
 
 
-def _make_smc_tick(called_key: int):
+def _make_usual(called_key: int):
     @njit(cache=True)
-    def smc_tick(row, at, tick, dt, state, flags, segment, stroke, vel, acc, pose, j, k, ahead, est_pos, est_vel,
-                 pos, counts, link, dio, status, table, c, m1, m2, band, phi, direction, u, s, limit, lo, hi, vel_limit,
-                 track, error_sq, error_max, v_at_zero, v_per_count, dac_full_scale):
-        """ControlCore._act for the SMC law: predicted position, law, clamp, tracking sums, row.
+    def usual(pos, counts, link, dio, status, fresh, board_of_cylinder, est_pos, est_vel, est_dt, alpha, gain,
+              last_u, history, codes, limits, clamp_limits, table, c, m1, m2, band, phi, direction, u, s,
+              stroke, vel, acc, pose, j, k, ahead, track, error_sq, error_max, row, at, tick, dt, state, flags, segment,
+              dac_scale):
+        """ControlCore._tick for the SMC law inside a segment: what the kernels of _tick, _act and _record do, in order.
 
-        Returns clamp_commands()'s (soft, fast, violations) and whether the DAC counts were written (not at a NaN).
+        Returns problem()'s (finding, index) and, when there is none and it acted, clamp_commands()'s (soft, fast,
+        violations) and whether the DAC counts were written (not at a NaN).
         """
         called_key  # noqa: B018 (numba's cache key, above)
+        safety.fresh(link, board_of_cylinder, codes, fresh)
+        laws.alpha_beta(est_pos, est_vel, pos, fresh, est_dt, alpha, gain)
+        found, index = safety.problem(link, dio, status, counts, pos, fresh, last_u, history, codes, limits, False)
+        if found != safety.NONE:
+            return found, index, False, False, 0, True
         predicted = np.empty(est_pos.shape[0])
         for i in range(predicted.shape[0]):
             predicted[i] = est_pos[i] + ahead * est_vel[i]
         laws.smc_law(predicted, est_vel, stroke[k], vel[k], acc[k], table, c, m1, m2, band, phi, direction, u, s)
+        limit, lo, hi, vel_limit = clamp_limits
         soft, fast, violations = safety.clamp_commands(u, est_pos, est_vel, limit, lo, hi, vel_limit)
         if track:
             _track(pos, stroke[j], error_sq, error_max)
         _fill_row(row, at, tick, dt, state, flags, segment, stroke[j], vel[j], acc[j], pose[j], pos, counts, u, direction,
                   s, link, dio, status)
-        dac = row[at[17]: at[17] + u.shape[0]]
-        return soft, fast, violations, calibration_module.counts_into(u, v_at_zero, v_per_count, dac_full_scale, dac)
-    return smc_tick
+        v_at_zero, v_per_count, dac_full_scale = dac_scale
+        counted = calibration_module.counts_into(u, v_at_zero, v_per_count, dac_full_scale, row[at[17]: at[17] + u.shape[0]])
+        return found, index, soft, fast, violations, counted
+    return usual
 
 
-_smc_tick = _make_smc_tick(_sources_key(*CALLED))
-KERNELS = (_track, _fill_row, _smc_tick)
+_usual = _make_usual(_sources_key(*CALLED))
+KERNELS = (_track, _fill_row, _usual)
 
 
 def load_kernels(core: ControlCore) -> None:
@@ -318,16 +346,18 @@ def _warm_up(core: ControlCore) -> None:
     _fill_row(row, ROW_AT, 0, 0.01, 0, 0, 0, z, z, z, z, sample.pos, sample.counts, z, z, z, sample.link, sample.dio,
               sample.status)
     if core.fused:
-        rows, law = np.zeros((1, 6)), core.law
-        _smc_tick(row, ROW_AT, 0, 0.01, 0, 0, 0, rows, rows, rows, rows, 0, 0, 0.01, z, z, sample.pos, sample.counts,
-                  sample.link, sample.dio, sample.status, law.table, law.c, law.m1, law.m2, law.band, law.phi, z.copy(),
-                  z.copy(), z.copy(), *core.supervisor.clamp_limits, True, z.copy(), z.copy(), *core.calibration.dac_scale)
+        rows, law, sup, est = np.zeros((1, 6)), core.law, core.supervisor, core.estimator
+        _usual(sample.pos, sample.counts, sample.link, sample.dio, sample.status, sample.fresh, sup.board_of_cylinder,
+               z.copy(), z.copy(), est.dt, est.alpha, est.gain, z, tuple(a.copy() for a in sup.history), safety.CODES,
+               sup.limits, sup.clamp_limits, law.table, law.c, law.m1, law.m2, law.band, law.phi, z.copy(), z.copy(),
+               z.copy(), rows, rows, rows, rows, 0, 0, 0.01, True, z.copy(), z.copy(), row, ROW_AT, 0, 0.01, 0, 0, 0,
+               core.calibration.dac_scale)
 
 
 def _cached(kernel) -> bool:
     """True when numba's cache index for a kernel exists and is not older than its source file.
 
-    (_smc_tick's build also depends on the modules it calls; a change there shows in their own kernels' indexes.)
+    (_usual's build also depends on the modules it calls; a change there shows in their own kernels' indexes.)
     """
     try:
         index = Path(kernel._cache._cache_file._index_path)

@@ -1,4 +1,4 @@
-"""The tick's compiled kernels: the fused SMC act gives the step-by-step path's bits, nothing compiles once a core is built."""
+"""The tick's compiled kernels: the fused SMC tick gives the step-by-step path's bits, nothing compiles once a core is built."""
 import copy
 import sys
 from pathlib import Path
@@ -51,7 +51,7 @@ def drive(cfg_text: str, hook=None, ticks: int = 1200):
     return fast, states
 
 
-def test_the_fused_smc_act_gives_the_step_by_step_bits():
+def test_the_fused_smc_tick_gives_the_step_by_step_bits():
     def miss(k, fb):
         if k % 37 == 0:
             fb.link[k % 3] = LinkError.MISS
@@ -60,12 +60,21 @@ def test_the_fused_smc_act_gives_the_step_by_step_bits():
     assert core.supervisor.stroke_violations > 0 and {State.RUNNING, State.STOPPING, State.SAFE} <= states
 
 
-def test_the_fused_smc_act_gives_the_step_by_step_bits_up_to_a_fault():
-    def press(k, fb):
+FAULTS = {  # from tick 300 on, in the main segment (each found by the compiled checks inside the fused tick)
+    FaultFlag.ESTOP: lambda fb: fb.dio_in.__setitem__(2, fb.dio_in[2] | DioIn.ESTOP),
+    FaultFlag.LVDT_RAIL: lambda fb: fb.adc_counts.__setitem__(4, 0),
+    FaultFlag.LVDT_JUMP: lambda fb: fb.position_m.__setitem__(0, fb.position_m[0] + 0.05),
+    FaultFlag.COMMS: lambda fb: fb.link.__setitem__(1, LinkError.MISS),
+}
+
+
+@pytest.mark.parametrize("flag", list(FAULTS))
+def test_the_fused_smc_tick_gives_the_step_by_step_bits_up_to_a_fault(flag):
+    def inject(k, fb):
         if k >= 300:
-            fb.dio_in[2] |= DioIn.ESTOP
-    core, _ = drive("", press)
-    assert core.state == State.FAULT and core.supervisor.faults[0].tick == 300
+            FAULTS[flag](fb)
+    core, _ = drive("", inject)
+    assert core.state == State.FAULT and core.supervisor.faults[0].flag == flag and core.supervisor.faults[0].tick >= 300
 
 
 @pytest.mark.parametrize("n", [1, 6, 8])
@@ -123,7 +132,7 @@ def test_a_deep_copied_core_steps_as_the_original():
         assert np.array_equal(bits(core.row), bits(probe.row)) and np.array_equal(pending.valve_v, other.valve_v)
 
 
-def test_the_fused_smc_act_is_cached_per_version_of_the_kernels_it_calls():
+def test_the_fused_smc_tick_is_cached_per_version_of_the_kernels_it_calls():
     """numba's cache stamps tick.py alone: a change in laws.py, safety.py or rig/calibration.py must not load stale code."""
-    assert [c.cell_contents for c in tick._smc_tick.py_func.__closure__] == [tick._sources_key(*tick.CALLED)]
+    assert [c.cell_contents for c in tick._usual.py_func.__closure__] == [tick._sources_key(*tick.CALLED)]
     assert {m.__name__ for m in tick.CALLED} == {"controller.laws", "controller.safety", "rig.calibration"}
