@@ -148,7 +148,7 @@ class ControlCore:
     # -- one tick --------------------------------------------------------
     def step(self, tick: int, fb: Feedback) -> Command:
         sup = self.supervisor
-        if self.fused and sup.state in ACTIVE and tick - self.segment_start < self.segment.n_ticks:
+        if self.fused and sup.state in ACTIVE and 0 <= tick - self.segment_start < self.segment.n_ticks:
             u = self._usual_tick(tick, self.sample.fill(fb))
         else:
             u = self._tick(tick, self.sample.take(fb))

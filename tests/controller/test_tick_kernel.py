@@ -27,14 +27,14 @@ def bits(a) -> np.ndarray:
     return np.asarray(a, dtype=float).view(np.uint64)  # NaN payloads and -0.0 included
 
 
-def drive(cfg_text: str, hook=None, ticks: int = 1200):
+def drive(cfg_text: str, hook=None, ticks=range(1200), start_stroke=None):
     """A fused and a step-by-step SMC core on the same feedback (the fused one's commands drive the plant)."""
     cfg = parse_config(cfg_text)
     fast, slow = ControlCore(cfg, configured_reference(cfg), "smc"), ControlCore(cfg, configured_reference(cfg), "smc")
     assert fast.fused
     slow.fused = False
-    backend, pending, states = MockBackend(cfg), Command.safe(), set()
-    for k in range(ticks):
+    backend, pending, states = MockBackend(cfg, start_stroke), Command.safe(), set()
+    for k in ticks:
         fb = backend.exchange(pending)
         if hook:
             hook(k, fb)
@@ -58,6 +58,12 @@ def test_the_fused_smc_tick_gives_the_step_by_step_bits():
     core, states = drive(CUTS, miss)
     assert core.supervisor.flags & FaultFlag.VELOCITY_LIMIT and core.supervisor.flags & FaultFlag.SOFT_LIMIT
     assert core.supervisor.stroke_violations > 0 and {State.RUNNING, State.STOPPING, State.SAFE} <= states
+
+
+def test_ticks_before_the_segment_start_give_the_step_by_step_bits():
+    """bench/loop_timing.py steps a core round the reference again: tick numbers that go back before the segment began."""
+    core, _ = drive("", ticks=[*range(300), *range(100, 150)], start_stroke=np.full(6, 0.1))
+    assert core.segment_name == "main" and core.segment_start > 150 and not core.row[tick.SPAN["u"]].any()
 
 
 FAULTS = {  # from tick 300 on, in the main segment (each found by the compiled checks inside the fused tick)
