@@ -8,7 +8,8 @@ echo "== tests with a live loop or a wire, one at a time =="
 "$python" -m pytest -m realtime "$@"
 first=$?
 echo "== the other tests, on every core =="
-"$python" -m pytest -m "not realtime" -n auto --maxprocesses 4 --dist load "$@"
+# the tests already fill the cores: a diagnosis in a test fits its candidates in line (identification/parallel.py)
+PLATFORMD_DIAGNOSE_WORKERS=1 "$python" -m pytest -m "not realtime" -n auto --maxprocesses 4 --dist load "$@"
 second=$?
 [ "$first" -ne 0 ] && exit "$first"
 exit "$second"
