@@ -61,11 +61,11 @@ def _visible_lines(text: str) -> list[str]:
 
 
 def test_a_log_event_clears_the_status_line_and_the_line_comes_back(monkeypatch, restore_logging):
+    cfg = parse_config("")
+    core = ControlCore(cfg, configured_reference(cfg))  # first, so a first run's compile notice is not on this terminal
     tty = FakeTty()
     monkeypatch.setattr(sys, "stderr", tty)
     configure_logging("info", "console")
-    cfg = parse_config("")
-    core = ControlCore(cfg, configured_reference(cfg))
     status = StatusLine(True, stream=tty)
     stats = LoopStats(10)
     status.maybe(core, 5, stats, 0)
