@@ -20,12 +20,13 @@ def worker_count() -> int:
     return max(1, int(wanted)) if wanted and wanted.isdigit() else available
 
 
-def map_fits(job: Callable[[str], object], names: list[str], done: Callable[[str], None]) -> dict[str, object]:
+def map_fits(job: Callable[[str], object], names: list, done: Callable[[str], None] | None = None) -> dict:
     """{name: job(name)} for every name, in forked worker processes where there is more than one core.
 
     Each fit is the same computation in a worker as in line (the worker is a copy of this process), so the
     results do not depend on the number of workers. done(name) is called as each finishes."""
     global _JOB
+    done = done or (lambda name: None)
     workers = min(worker_count(), len(names))
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         out = {}

@@ -68,7 +68,7 @@ def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int |
     (still checked against the data and reported). fractional: the function takes fractional delays
     (a log with commands); else only whole ticks are tried.
     """
-    rms = {d: float(r) for d, r in map_fits(fit_rms_m, list(PROBED_DELAYS), lambda d: None).items()}
+    rms = {d: float(r) for d, r in map_fits(fit_rms_m, list(PROBED_DELAYS)).items()}
     best_ticks = best_delay_ticks(fit_rms_m, rms) if fractional else float(min(rms, key=rms.get))
     data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))
     delay, source = decide(rms, data_says, insisted if insisted is not None else stated, insisted is not None)

@@ -192,7 +192,7 @@ def choose_direction_rule(ws_fit: WindowSet, ws_held: WindowSet, start: np.ndarr
         ws_fit.direction_rule = rule
         return fit(ws_fit, start, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
 
-    results = map_fits(fit_rule, ["motion", "spool"], lambda rule: None)
+    results = map_fits(fit_rule, ["motion", "spool"])
     best = min(results, key=lambda r: float(np.sum(results[r].rms**2)))
     ws_fit.direction_rule = ws_held.direction_rule = best
     results[best] = fit(ws_fit, results[best].theta, None, max(3, settings.iterations // 2), held=HELD_ALWAYS)
