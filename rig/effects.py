@@ -239,7 +239,7 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
     EffectSpec(
         "valve_dynamics", ValveDynamicsEffect, {"natural_frequency_rad_s": "VD_WN", "damping_ratio": "VD_Z"}, "VD_ON", (),
         CandidateSpec(("natural_frequency_rad_s", "damping_ratio"), (30.0, 0.3), (3000.0, 2.0),
-                      ((60.0, 120.0, 300.0), (0.6, 1.2)),
+                      ((40.0, 60.0, 120.0, 300.0), (0.6, 1.2)),
                       "u_eff'' + 2 zeta wn u_eff' + wn^2 u_eff = wn^2 u (second-order spool)"),
         (PatchKey("natural_frequency_rad_s", 0), PatchKey("damping_ratio", 1)),
         lambda rng: {"natural_frequency_rad_s": 2 * np.pi * rng.uniform(6, 15), "damping_ratio": rng.uniform(0.5, 0.9)},

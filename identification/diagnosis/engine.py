@@ -11,9 +11,9 @@ import structlog
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
 from identification.diagnosis.coupling import Coupling
-from identification.diagnosis.fit import FitResult, fit
+from identification.diagnosis.fit import FitResult, fit, refine
 from identification.parallel import map_fits, worker_count
-from identification.diagnosis.model import (CANDIDATES, COUPLING_COLUMN, N_NOM, NOMINAL_LOWER, NOMINAL_UPPER, Candidate, WindowSet,
+from identification.diagnosis.model import (CANDIDATES, COUPLING_COLUMN, FORMS, N_NOM, NOMINAL_LOWER, NOMINAL_UPPER, Candidate, WindowSet,
                                             simulate)
 from identification.diagnosis.windows import build_windows, measurement_sigma, window_floor
 from rig.cylinder import TABLE3_KP_V_PER_M, coefficients
@@ -27,6 +27,10 @@ GAP_FACTOR = 1.5  # a nominal gap above 1.5x the noise floor is real (clean full
 MIN_SHRINK = 0.2  # the chosen effect must remove this share of a cylinder's gap above its floor
 HOLDOUT_SPLIT = 0.7
 MIN_REMOVED_SHARE = 0.1  # a located cylinder loses at least this share of the excess error the best one loses
+# candidates scoring within this share of the best are fitted on to convergence before the choice: the lags (delay,
+# spool, oil) explain a gap almost alike, and the budget's fits stop at different distances from their minima
+POLISH_BAND = 0.2
+POLISH_ITERATIONS = 25
 # the coupling scale stays at the kinematics' value: in heave the pull is collinear with the leg's own
 # acceleration, so a free scale trades against a and b and lets one leg's effect leak into its pull
 HELD_ALWAYS = (COUPLING_COLUMN,)
@@ -124,6 +128,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     progress(settings, f"fitting {len(CANDIDATES)} candidates with the nominal parameters "
                        f"({min(worker_count(), len(CANDIDATES))} at a time)")
     fits = map_fits(fit_candidate, list(CANDIDATES), lambda name: progress(settings, f"fitted {name}"))
+    fits = polish_close(ws_fit, fits, refit, refit.rms > settings.gap_factor * floor, settings)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
@@ -246,11 +251,47 @@ def rms(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None) -> np.nda
     return np.sqrt(np.mean(err.reshape(err.shape[0], -1) ** 2, axis=1))
 
 
+def polish_close(ws_fit: WindowSet, fits: dict[str, FitResult], refit: FitResult, gappy: np.ndarray,
+                 settings: Settings) -> dict[str, FitResult]:
+    """The candidates within POLISH_BAND of the best score, fitted on until they converge (the rest as they are).
+
+    A lag's form also starts from the lag each other close lag found: their fits reach the same low-frequency lag
+    by different paths, and the spool's two parameters stall in a curved valley a delay's one parameter does not."""
+    if not gappy.any():
+        return fits
+    scores = {name: gain_score(result, refit, gappy) for name, result in fits.items()}
+    top = max(scores.values())
+    close = [name for name, s in scores.items() if top > 0 and s >= (1 - POLISH_BAND) * top]
+    if len(close) < 2:
+        return fits
+    progress(settings, f"fitting {', '.join(close)} on to convergence (within {100 * POLISH_BAND:.0f} % of the best)")
+    rows = np.flatnonzero(gappy)
+    polished = map_fits(lambda name: refine(ws_fit, fits[name], POLISH_ITERATIONS, HELD_ALWAYS, rows,
+                                            same_lag_starts(fits, close, name)), close)
+    return {**fits, **polished}
+
+
+def same_lag_starts(fits: dict[str, FitResult], close: list[str], name: str) -> tuple[np.ndarray, ...]:
+    """Start points of a lag candidate at the low-frequency lag of each other close lag candidate (its nominal too)."""
+    form = FORMS[name]
+    if form.lag_s(fits[name].theta[:, N_NOM:]) is None:
+        return ()
+    starts = []
+    for other in close:
+        lag = FORMS[other].lag_s(fits[other].theta[:, N_NOM:])
+        if other != name and lag is not None:
+            starts.append(np.c_[fits[other].theta[:, :N_NOM], form.with_lag(lag)])
+    return tuple(starts)
+
+
 def score(diag: Diagnosis, name: str, cyl_mask: np.ndarray) -> float:
     """BIC-like gain of a candidate over the refit nominal on the fit data, summed over the masked cylinders."""
-    result = diag.fits[name]
+    return gain_score(diag.fits[name], diag.refit, cyl_mask)
+
+
+def gain_score(result: FitResult, refit: FitResult, cyl_mask: np.ndarray) -> float:
     n_eff = result.n_points / 10.0  # residuals along one window are strongly correlated
-    gain = n_eff * np.log(diag.refit.rms**2 / np.maximum(result.rms**2, 1e-30))
+    gain = n_eff * np.log(refit.rms**2 / np.maximum(result.rms**2, 1e-30))
     return float(np.sum((gain - result.candidate.k * np.log(n_eff))[cyl_mask]))
 
 

@@ -55,6 +55,26 @@ def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterati
     return FitResult(candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
 
 
+def refine(ws: WindowSet, result: FitResult, iterations: int, held: tuple[int, ...] = (),
+           rows: np.ndarray | None = None, also_from: tuple[np.ndarray, ...] = ()) -> FitResult:
+    """Continue a fit's Levenberg-Marquardt from where it stopped (its iteration budget, not convergence), and from
+    each parameter set of `also_from` ((C, N) like its theta), on the cylinders `rows` only (all by default); per
+    cylinder the best of these fits, the other cylinders as they were."""
+    rows = np.arange(result.theta.shape[0]) if rows is None else np.asarray(rows)
+    part = ws.of_cylinders(rows)
+    lower, upper, scale = bounds(result.candidate, rows.size)
+    free = [j for j in range(result.theta.shape[1]) if j not in held]
+    theta, rms = result.theta.copy(), result.rms.copy()
+    best_cost = np.full(rows.size, np.inf)
+    for start in (result.theta, *also_from):
+        trial = levenberg_marquardt(part, np.clip(start[rows], lower, upper), result.candidate, lower, upper, scale,
+                                    iterations, free)
+        cost = np.mean(residuals(part, trial, result.candidate) ** 2, axis=1)
+        better = cost < best_cost
+        theta[rows[better]], rms[rows[better]], best_cost[better] = trial[better], np.sqrt(cost[better]), cost[better]
+    return FitResult(result.candidate, theta, rms, result.n_points)
+
+
 def grid_start(ws: WindowSet, bases: tuple[np.ndarray, ...], candidate: Candidate) -> np.ndarray:
     """Best start per cylinder over the candidate's grid on each base (nominal held): non-smooth effects need one."""
     best_cost = np.full(bases[0].shape[0], np.inf)

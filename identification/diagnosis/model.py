@@ -8,7 +8,7 @@ logged commands, so the prediction does not depend on the controller that produc
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -95,6 +95,13 @@ class WindowSet:
     @property
     def n_cyl(self) -> int:
         return self.u_applied.shape[0]
+
+    def of_cylinders(self, rows: np.ndarray) -> "WindowSet":
+        """The same windows on some cylinders only (rows: their indices); every per-cylinder array cut to them."""
+        per_cylinder = ("u_applied", "x0", "v0", "a0", "y", "velocity", "v_series", "pull", "last_direction",
+                        "burn_x0", "burn_v0", "burn_ahead")
+        cut = {name: getattr(self, name)[rows] for name in per_cylinder if getattr(self, name) is not None}
+        return replace(self, **cut)
 
 
 def form_of(candidate: Candidate | None) -> Form:

@@ -77,6 +77,14 @@ class Form:
         written there (the numpy loop then calls step and reading)."""
         return None if overridden(self) & {"step", "reading"} else LoopForm()
 
+    def lag_s(self, params: np.ndarray) -> np.ndarray | None:
+        """For a form that lags the drive: its low-frequency lag per cylinder, s ((C, k) params -> (C,)); else None."""
+        return None
+
+    def with_lag(self, lag_s: np.ndarray) -> np.ndarray | None:
+        """For a form that lags the drive: parameters (C, k) with the low-frequency lag lag_s ((C,) s); else None."""
+        return None
+
     def offset(self, run: Run, state, x: np.ndarray) -> np.ndarray:
         """The rod minus the reading at the end (a sensor form's burn-in)."""
         raise ValueError(f"{type(self).__name__} has no sensor offset (only a sensor form does)")

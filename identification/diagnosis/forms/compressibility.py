@@ -47,5 +47,12 @@ class Compressibility(Form):
         coef = np.array([[row[:, 0] for row in state[side]] for side in ("expansion", "retraction")])  # (2, 15, C)
         return LoopForm(step=STEP_LAG, lag_w0=state["w"], lag_coef=coef)
 
+    def lag_s(self, params):
+        return params[:, 0]
+
+    def with_lag(self, lag_s, share: float = 1.0):  # the oil lags the orifice damping too (a chamber's physics)
+        lag = np.asarray(lag_s, float)
+        return np.c_[lag, np.full(lag.shape, share)]
+
 
 FORM = Compressibility()

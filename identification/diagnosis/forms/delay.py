@@ -38,5 +38,11 @@ class Delay(Form):
         return [delayed_average(ws.u_applied, params[:, 0] / ws.dt, s / substeps, (s + 1) / substeps,
                                 ws.segment_start)[:, ws.index] for s in range(substeps)]
 
+    def lag_s(self, params):
+        return params[:, 0]
+
+    def with_lag(self, lag_s):
+        return np.asarray(lag_s, float)[:, None]
+
 
 FORM = Delay()

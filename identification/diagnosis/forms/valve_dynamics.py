@@ -29,5 +29,12 @@ class ValveDynamics(Form):
     def command(self, ws, params, u):
         return spool(u, params[:, 0], params[:, 1], ws.dt, ws.segment_start)
 
+    def lag_s(self, params):
+        return 2 * params[:, 1] / params[:, 0]  # the phase lag 2 zeta / wn of the spool well below wn
+
+    def with_lag(self, lag_s, zeta: float = 0.75):
+        lag = np.maximum(np.asarray(lag_s, float), 1e-4)
+        return np.c_[2 * zeta / lag, np.full(lag.shape, zeta)]
+
 
 FORM = ValveDynamics()
