@@ -75,8 +75,8 @@ def foreign_split(effects: list[str], seeds: list[int]) -> dict:
     print("\nforeign rig stand-in (bare CSVs, timing and coupling not stated; tests/standin/foreign_rig.py):")
     for name, f in split.items():
         print(f"  {name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
-              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  "
-              f"{f['median_diagnosis_s']:.1f} s")
+              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  not shown -> none "
+              f"{f['not_shown_none']}  {f['median_diagnosis_s']:.1f} s")
     return {"all": foreign_rigs.figures(cases), **split}
 
 

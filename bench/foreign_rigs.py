@@ -5,7 +5,9 @@ with its own layout and an off-centre payload, each clean or with one hidden eff
 the files. Per convention and coupling: the inferred timing right, identification error (independent legs:
 Table 3 is the truth), diagnosis effect and exact cylinders, median held-out shrink, `none` on clean rigs,
 time per diagnosis. Goals (issue 15): 0.5 % wn, 1 % zeta, >= 90 %, >= 90 %, >= 70 %, every clean rig
-`none`, the delay right on every case, <= 30 s. The last line is one JSON object.
+`none`, the delay right on every case, <= 30 s. Each case is scored against what its logs show: a drawn effect
+that moves no reading by more than 2x the sensor noise (against the same rig without it) expects `none` there
+(effect_pct_as_drawn and cylinders_pct_as_drawn score against the drawn effect and legs). The last line is one JSON object.
 
     python bench/foreign_rigs.py [--effects friction,delay,...] [--seeds 3,4] [--coupling both|independent|coupled]
                                 [--conventions 0,1]
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import sys
@@ -30,6 +33,9 @@ sys.path[0:0] = [str(ROOT), str(ROOT / "tests" / "standin")]
 import foreign_rig as fr  # noqa: E402
 from controller.cli import main as platformd  # noqa: E402
 
+# a hidden effect is shown by the logs on a leg when it moves that leg's reading by more than this many times the
+# sensor noise (RMS, against the same rig without it: same references, same noise) in one log at least
+SHOWN_FACTOR = 2.0
 ALL = ("none", "friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
 
 
@@ -42,9 +48,11 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     effects, legs = fr.hidden_effect(effect, rng)
     rig = fr.StandIn(convention=convention, coupled=coupled, effects=effects, seed=seed)
+    runs = fr.diagnosis_logs(rig, seed)
+    shown, footprint = shown_legs(rig, runs, seed, legs)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for name, run in fr.diagnosis_logs(rig, seed).items():
+        for name, run in runs.items():
             fr.write_csv(tmp / f"{name}.csv", run)
         assert quiet_platformd(["identify", "--from-log", str(tmp / "ident.csv"), "--out", str(tmp / "ident")]) == 0
         ident = json.loads((tmp / "ident" / "identification.json").read_text())
@@ -54,10 +62,23 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
         seconds = time.perf_counter() - started
         diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
     return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
+            "expected": effect if shown or effect == "none" else "none", "expected_legs": shown,
+            "footprint_um": footprint,
             "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
             "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],
             "coupling": diag["coupling"]["scale"], "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
             "seconds": seconds}
+
+
+def shown_legs(rig, runs: dict, seed: int, legs: list[int]) -> tuple[list[int], list[float]]:
+    """The hidden legs whose effect the logs show (SHOWN_FACTOR), and each hidden leg's largest footprint over the
+    logs (um RMS): a saturation limit the commands never reach, say, leaves the readings as they were."""
+    if not legs:
+        return [], []
+    twin = fr.diagnosis_logs(dataclasses.replace(rig, effects=fr.Effects()), seed)
+    footprint = [max(float(np.sqrt(np.mean((runs[name]["pos"][:, leg - 1] - twin[name]["pos"][:, leg - 1]) ** 2)))
+                     for name in runs) for leg in legs]
+    return [leg for leg, f in zip(legs, footprint) if f > SHOWN_FACTOR * rig.noise_m], [round(1e6 * f, 1) for f in footprint]
 
 
 def identify_case(convention: int, coupled: bool, seed: int) -> dict:
@@ -100,16 +121,23 @@ def ident_error(doc: dict) -> dict:
 
 
 def figures(cases: list[dict]) -> dict:
-    effect = [c for c in cases if c["hidden"] != "none"]
+    """The issue's figures, each case scored against what its logs show (an effect they do not show: `none`); the
+    effect scored against the drawn one beside them."""
+    drawn = [c for c in cases if c["hidden"] != "none"]
+    effect = [c for c in drawn if c["expected"] != "none"]
+    not_shown = [c for c in drawn if c["expected"] == "none"]
     clean = [c for c in cases if c["hidden"] == "none"]
-    right = [c for c in effect if c["found"] == c["hidden"]]
+    right = [c for c in effect if c["found"] == c["expected"]]
     errors = [c["ident_err"] for c in cases if c["ident_err"]]
     return {"cases": len(cases),
             "delay_right": f"{sum(c['ident_delay'] == c['convention'] and c['diag_delay'] == c['convention'] for c in cases)}/{len(cases)}",
             "effect_pct": 100 * len(right) / max(1, len(effect)),
-            "cylinders_pct": 100 * sum(sorted(c["cylinders"]) == c["legs"] for c in effect) / max(1, len(effect)),
+            "cylinders_pct": 100 * sum(sorted(c["cylinders"]) == c["expected_legs"] for c in effect) / max(1, len(effect)),
             "median_shrink_pct": float(np.median([c["shrink_pct"] for c in right])) if right else None,
             "clean_none": f"{sum(c['found'] == 'none' for c in clean)}/{len(clean)}",
+            "not_shown_none": f"{sum(c['found'] == 'none' for c in not_shown)}/{len(not_shown)}",
+            "effect_pct_as_drawn": 100 * sum(c["found"] == c["hidden"] for c in drawn) / max(1, len(drawn)),
+            "cylinders_pct_as_drawn": 100 * sum(sorted(c["cylinders"]) == c["legs"] for c in drawn) / max(1, len(drawn)),
             "ident_worst_err_pct": {k: max(e[k] for e in errors) for k in ("wn", "zeta")} if errors else None,
             "median_diagnosis_s": float(np.median([c["seconds"] for c in cases]))}
 
@@ -130,7 +158,8 @@ def main() -> int:
              if any(c["coupled"] == coupled and c["convention"] == conv for c in cases)}
     for name, f in split.items():
         print(f"{name:<28} delay right {f['delay_right']:<6} effect {f['effect_pct']:5.1f} %  cylinders "
-              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  ident {f['ident_worst_err_pct']}")
+              f"{f['cylinders_pct']:5.1f} %  shrink {f['median_shrink_pct']}  clean {f['clean_none']}  not shown -> none "
+              f"{f['not_shown_none']}  ident {f['ident_worst_err_pct']}")
     print(json.dumps({"bench": "foreign_rigs", "seeds": seeds, "effects": effects, "all": figures(cases), **split}))
     return 0
 
@@ -143,11 +172,13 @@ def run_plan(effects: list[str], seeds: list[int], coupling: str = "both", conve
     for i, (seed, conv, coupled, effect) in enumerate(plan):
         case = run_case(conv, coupled, effect, seed * 1000 + i)
         cases.append(case)
-        ok = case["found"] == effect and sorted(case["cylinders"]) == case["legs"]
+        ok = case["found"] == case["expected"] and sorted(case["cylinders"]) == case["expected_legs"]
+        unseen = [leg for leg in case["legs"] if leg not in case["expected_legs"]]
         print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
               f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
               f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling']:.2f} {'ok' if ok else 'MISS'} "
-              f"({case['seconds']:.1f} s)", file=sys.stderr, flush=True)
+              f"({case['seconds']:.1f} s)" + (f"; not shown by the logs on legs {unseen} (footprint "
+                                               f"{case['footprint_um']} um)" if unseen else ""), file=sys.stderr, flush=True)
     return cases
 
 
