@@ -69,10 +69,11 @@ def run(args) -> int:
         rows, note = None, ""
     if undecided(timing):
         say("the uncoupled fits cannot tell the timing: refitting the coupled model with the command 0 and 1 tick late")
+    uncoupled_timing = timing
     timing, coupling, coupling_report = resolve_structure(ident, [ident, real], timing, rows, cfg, args.config or "")
     ident, real, holdout = with_timing([ident, real, holdout], timing)
-    if timing is not None:
-        say(timing.describe())
+    if timing is not None and timing != uncoupled_timing:  # the coupled model decided it
+        say(f"with the platform's coupling: {timing.describe()}")
     if not note and coupling.estimated:
         note = (f"nominal: the coupled model refit on the fit data (a per-cylinder identification of {ident.name} "
                 "has no platform in it)")

@@ -25,6 +25,7 @@ def test_independent_legs_same_sample_timing_inferred_and_the_leg_found(tmp_path
     assert doc["location"]["cylinders"] == [2] and doc["shrink_pct"] >= 50
     err = capsys.readouterr().err
     assert "inferred Kp = 25" in err and "independent legs" in err
+    assert err.count("command delay 0 tick(s), inferred") == 1  # said once: the coupling did not change it
 
 
 def standin_logs(rig, names=("ident", "real")):
