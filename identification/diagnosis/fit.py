@@ -56,22 +56,28 @@ def fit(ws: WindowSet, nominal: np.ndarray, candidate: Candidate | None, iterati
 
 
 def refine(ws: WindowSet, result: FitResult, iterations: int, held: tuple[int, ...] = (),
-           rows: np.ndarray | None = None, also_from: tuple[np.ndarray, ...] = ()) -> FitResult:
-    """Continue a fit's Levenberg-Marquardt from where it stopped (its iteration budget, not convergence), and from
-    each parameter set of `also_from` ((C, N) like its theta), on the cylinders `rows` only (all by default); per
-    cylinder the best of these fits, the other cylinders as they were."""
+           rows: np.ndarray | None = None, also_from: tuple[np.ndarray, ...] = (), trial_iterations: int = 8) -> FitResult:
+    """Continue a fit's Levenberg-Marquardt from where it stopped (its iteration budget, not convergence), on the
+    cylinders `rows` only (all by default; the others keep their fit). With other start points (`also_from`, (C, N)
+    like its theta) each start first gets trial_iterations, and per cylinder the best of them goes on."""
     rows = np.arange(result.theta.shape[0]) if rows is None else np.asarray(rows)
     part = ws.of_cylinders(rows)
     lower, upper, scale = bounds(result.candidate, rows.size)
     free = [j for j in range(result.theta.shape[1]) if j not in held]
+
+    def run(theta: np.ndarray, budget: int) -> tuple[np.ndarray, np.ndarray]:
+        theta = levenberg_marquardt(part, np.clip(theta, lower, upper), result.candidate, lower, upper, scale, budget, free)
+        return theta, np.mean(residuals(part, theta, result.candidate) ** 2, axis=1)
+
+    best, best_cost = result.theta[rows].copy(), np.full(rows.size, np.inf)
+    if also_from:
+        for start in (result.theta, *also_from):
+            trial, cost = run(start[rows], trial_iterations)
+            better = cost < best_cost
+            best[better], best_cost[better] = trial[better], cost[better]
+    best, cost = run(best, iterations)
     theta, rms = result.theta.copy(), result.rms.copy()
-    best_cost = np.full(rows.size, np.inf)
-    for start in (result.theta, *also_from):
-        trial = levenberg_marquardt(part, np.clip(start[rows], lower, upper), result.candidate, lower, upper, scale,
-                                    iterations, free)
-        cost = np.mean(residuals(part, trial, result.candidate) ** 2, axis=1)
-        better = cost < best_cost
-        theta[rows[better]], rms[rows[better]], best_cost[better] = trial[better], np.sqrt(cost[better]), cost[better]
+    theta[rows], rms[rows] = best, np.sqrt(cost)
     return FitResult(result.candidate, theta, rms, result.n_points)
 
 
