@@ -20,6 +20,7 @@ from identification.parallel import map_fits
 CONVENTIONS = (0, 1)
 PROBED_DELAYS = (0, 1, 2, 3)
 CLEARLY_BETTER = 0.8  # the other convention fits with less than 80 % of the stated one's RMS: the data contradict the log
+BARELY_APART = 1.02  # the two conventions' fits within 2 % of each other: the data can hardly tell them apart
 CONVENTION_SLACK_TICKS = 0.15  # a best delay within 0.15 tick below a convention is that convention (fit noise)
 EXCESS_MIN_TICKS = 0.15  # a best delay this far beyond the convention is a delay of the rig (1.5 ms at 100 Hz)
 STATED, INFERRED, CONTRADICTED = "stated", "inferred", "stated, contradicted by the data"
@@ -46,6 +47,13 @@ class Timing:
     def contradicted(self) -> bool:
         return self.source == CONTRADICTED
 
+    @property
+    def barely_apart(self) -> bool:
+        rms = self.fit_rms_m_by_delay
+        if "0" not in rms or "1" not in rms or min(rms["0"], rms["1"]) <= 0:
+            return False
+        return max(rms["0"], rms["1"]) < BARELY_APART * min(rms["0"], rms["1"])
+
     def describe(self) -> str:
         """One line for stderr and the report."""
         rms = ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in self.fit_rms_m_by_delay.items())
@@ -54,6 +62,9 @@ class Timing:
             other = 1 - self.command_delay_ticks if not self.insisted else 1 - self.stated
             line += (f"; the log states {self.stated}, the data fit {other} clearly better"
                      + (": kept as you insisted" if self.insisted else f": using {self.command_delay_ticks}"))
+        if self.source == "inferred" and self.barely_apart:
+            line += ("; the two conventions fit within 2 % of each other, so the data can hardly tell them apart: "
+                     "state the logging loop's convention (--command-delay-ticks) if you know it")
         if self.excess_delay_s > 0:
             line += (f"; the nominal model fits best with {1e3 * self.excess_delay_s:.1f} ms more (a delay of the rig, or a "
                      "lag the second-order model lacks: spool, oil; `platformd diagnose` tells which)")

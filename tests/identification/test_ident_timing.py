@@ -86,3 +86,13 @@ def test_coupled_platform_timed_by_the_coupled_model(tmp_path, convention, capsy
     rms = doc["timing"]["fit_rms_m_by_delay"]
     assert rms[str(convention)] < rms[str(1 - convention)]
     assert "coupled through a platform" in capsys.readouterr().err
+
+
+def test_a_near_tie_of_the_two_conventions_is_said_to_be_one():
+    from identification.timing import Timing
+
+    tie = Timing(0, "inferred", {"0": 1.115e-6, "1": 1.118e-6}, 0.0)  # a coupled platform's ident record, measured
+    clear = Timing(1, "inferred", {"0": 235e-6, "1": 30.2e-6}, 0.0)
+    assert tie.barely_apart and "hardly tell" in tie.describe() and "--command-delay-ticks" in tie.describe()
+    assert not clear.barely_apart and "hardly tell" not in clear.describe()
+    assert "hardly tell" not in Timing(1, "stated", {"0": 1.115e-6, "1": 1.118e-6}, 0.0, stated=1).describe()
