@@ -62,7 +62,7 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
         seconds = time.perf_counter() - started
         diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
     return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
-            "expected": effect if shown or effect == "none" else "none", "expected_legs": shown,
+            "expected": effect if shown else "none", "expected_legs": shown,
             "footprint_um": footprint,
             "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
             "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],

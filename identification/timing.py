@@ -47,12 +47,16 @@ class Timing:
     def contradicted(self) -> bool:
         return self.source == CONTRADICTED
 
+    def conventions_within(self, ratio: float) -> bool:
+        """The fits of the two conventions lie within `ratio` of each other (False when either is missing)."""
+        rms = self.fit_rms_m_by_delay
+        if "0" not in rms or "1" not in rms:
+            return False
+        return max(rms["0"], rms["1"]) < ratio * min(rms["0"], rms["1"])
+
     @property
     def barely_apart(self) -> bool:
-        rms = self.fit_rms_m_by_delay
-        if "0" not in rms or "1" not in rms or min(rms["0"], rms["1"]) <= 0:
-            return False
-        return max(rms["0"], rms["1"]) < BARELY_APART * min(rms["0"], rms["1"])
+        return self.conventions_within(BARELY_APART)
 
     def describe(self) -> str:
         """One line for stderr and the report."""

@@ -35,8 +35,7 @@ UNDECIDED_RATIO = 1.1  # oe fits of both conventions within 10 %: the uncoupled 
 
 
 def undecided(timing: Timing | None) -> bool:
-    rms = timing.fit_rms_m_by_delay if timing is not None else {}
-    return timing is not None and max(rms["0"], rms["1"]) < UNDECIDED_RATIO * min(rms["0"], rms["1"])
+    return timing is not None and timing.conventions_within(UNDECIDED_RATIO)
 
 
 def coupled_timing(timing: Timing, logs: list[LogArrays], nominal, couplings: dict[int, Coupling]) -> Timing:
