@@ -277,7 +277,7 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         hook="sensor"),
     EffectSpec(
         "load_bias", LoadBiasEffect, {"force_n": "LB_F"}, None, (),
-        CandidateSpec(("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-1.0, -0.3, 0.3, 1.0),),
+        CandidateSpec(("acceleration_m_per_s2",), (-20.0,), (20.0,), ((-3.0, -2.0, -1.0, -0.3, 0.3, 1.0, 2.0, 3.0),),
                       "l'' = a u - b l' + g (constant load force / moving mass)"),
         (PatchKey("force_n", 0, "times_mass"),),
         lambda rng: {"force_n": float(rng.choice([-1, 1]) * rng.uniform(60, 200))},
