@@ -34,6 +34,10 @@ POLISH_ITERATIONS = 25
 # the coupling scale stays at the kinematics' value: in heave the pull is collinear with the leg's own
 # acceleration, so a free scale trades against a and b and lets one leg's effect leak into its pull
 HELD_ALWAYS = (COUPLING_COLUMN,)
+# an estimated coupling whose own limit (what the best candidate leaves on the median cylinder) exceeds this many
+# noise floors does not fit the rig: a gap it hides is not `none` (clean stand-in platforms: 1.5-1.6x; 1.4 mm of sensor
+# play on two legs, which corrupts every leg's pull and the estimate itself: 8.8x)
+STRUCTURE_FITS_WITHIN = 4.0
 
 
 @dataclass
@@ -81,6 +85,8 @@ class Diagnosis:
     timings: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     coupling: Coupling | None = None
+    noise_floor: np.ndarray | None = None  # (C,) the window noise floor before any structure limit raised it, m
+    structure_ratio: float = 0.0  # the estimated coupling's own limit over the median noise floor (0: not raised)
 
 
 def progress(settings: Settings, message: str) -> None:
@@ -160,6 +166,8 @@ def structure_floor(diag: Diagnosis, settings: Settings) -> None:
     fit_limit, held_limit = float(np.median(fit_left)), float(np.median(held_left))
     if fit_limit <= float(np.median(diag.floor)):
         return
+    diag.noise_floor = diag.floor.copy()
+    diag.structure_ratio = fit_limit / float(np.median(diag.floor))
     diag.floor = np.maximum(diag.floor, fit_limit)
     diag.floor_holdout = np.maximum(diag.floor_holdout, held_limit)
     note = (f"the estimated coupling's own limit: every cylinder's floor raised to what the best candidate leaves on "
@@ -321,6 +329,11 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
         diag.notes.append(f"{best} fits the fit logs but makes the held-out gap worse on cylinders "
                           f"{[int(c) for c in np.array(diag.cylinder_ids)[mask]]}: not taken")
         diag.effect, mask = ("unexplained", gappy & held_gappy) if (gappy & held_gappy).any() else ("none", np.zeros_like(gappy))
+    if diag.effect == "none" and diag.structure_ratio > STRUCTURE_FITS_WITHIN:
+        diag.effect, mask = "unexplained", diag.fit_gap > settings.gap_factor * diag.noise_floor
+        diag.notes.append(f"the estimated coupling leaves {diag.structure_ratio:.1f}x the noise floor on the median "
+                          f"cylinder with every candidate (a fitting coupled model: under {STRUCTURE_FITS_WITHIN:g}x): the "
+                          "platform's structure is not understood, so the gap it hides is unexplained, not `none`")
     diag.located_mask = mask
     diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[mask]]
     diag.ranking = ranking(diag, order, scores, mask if mask.any() else np.ones_like(mask))
