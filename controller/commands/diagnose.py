@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 import time
 
+from dataclasses import replace
 from pathlib import Path
 
 from identification.diagnosis import nominal_rows as nominal_source
@@ -77,7 +78,8 @@ def run(args) -> int:
     if not note and coupling.estimated:
         note = (f"nominal: the coupled model refit on the fit data (a per-cylinder identification of {ident.name} "
                 "has no platform in it)")
-    elif not note:  # an unknown rig of independent legs: the nominal is identified under the timing found
+    rows_from_ident = not note and not coupling.estimated
+    if rows_from_ident:  # an unknown rig of independent legs: the nominal is identified under the timing found
         rows, note = nominal_source.from_ident_log(ident)
     if not args.quiet:
         print(f"diagnose: {note}", file=sys.stderr)
@@ -90,6 +92,11 @@ def run(args) -> int:
     diag.summary["timing"] = timing.as_dict() if timing is not None else {
         "command_delay_ticks": ident.command_delay_ticks, "source": "stated", "fit_rms_m_by_delay": {}, "excess_delay_s": 0.0}
     diag.summary["coupling"] = coupling_report
+    runner_up = runner_up_timing([ident, real, holdout], timing, rows, rows_from_ident, cfg, args.config or "", say)
+    if runner_up is not None:
+        diag.summary["runner_up_structure"] = runner_up
+        diag.notes.append(runner_up["note"])
+        print(f"diagnose: {runner_up['note']}", file=sys.stderr, flush=True)
     with staged_directory(args.out, "diagnosis.json") as stage:  # all files of this run land together, or none
         write_outputs(diag, stage, k_ksv)
     out = Path(args.out)
@@ -100,6 +107,28 @@ def run(args) -> int:
           f"({s['shrink_pct']:.0f}% shrink, floor {1e6 * s['noise_floor_rms_m']:.0f} um) in {time.perf_counter() - started:.1f} s")
     print(f"wrote {paths['json']}, {paths['html']}, {paths['patch']}")
     return 0
+
+
+def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: str, say) -> dict | None:
+    """The verdict with the other timing convention when the data can hardly tell the two apart (issue 15: the report
+    shows what the verdict would be under the runner-up structure when it is close); None otherwise."""
+    if timing is None or timing.insisted or timing.source != "inferred" or not timing.barely_apart:
+        return None
+    other = replace(timing, command_delay_ticks=1 - timing.command_delay_ticks, insisted=True)
+    say(f"the two timing conventions are a near tie: diagnosing again with the command {other.command_delay_ticks} "
+        "tick(s) late")
+    ident, real, holdout = with_timing(list(logs), other)
+    if rows_from_ident:
+        rows, _ = nominal_source.from_ident_log(ident)
+    _, coupling, _ = resolve_structure(ident, [ident, real], other, rows, cfg, cfg_name)
+    s = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=False), coupling=coupling).summary
+    verdict = {"timing": {"command_delay_ticks": other.command_delay_ticks}, "effect": s["effect"],
+               "cylinders": s["location"]["cylinders"], "shrink_pct": s["shrink_pct"]}
+    located = s["effect"] not in ("none", "unexplained")
+    verdict["note"] = (f"with the runner-up timing (the command {other.command_delay_ticks} tick(s) late) the verdict "
+                       f"would be {s['effect']}" + (f" on cylinders {s['location']['cylinders']} ({s['shrink_pct']:.0f} % "
+                                                    "held-out shrink)" if located else ""))
+    return verdict
 
 
 def check_identification_run(ident, path: str) -> None:

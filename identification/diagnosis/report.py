@@ -164,6 +164,28 @@ def plot_ranking(diag, plt, path):
     plt.close(fig)
 
 
+def structure_section(summary: dict) -> list[str]:
+    """The timing and coupling the diagnosis ran on, and the verdict under the runner-up timing when it was close."""
+    e = html.escape
+    timing, coupling = summary.get("timing"), summary.get("coupling")
+    if timing is None and coupling is None:
+        return []
+    parts = ["<h2>Structure the diagnosis ran on</h2>"]
+    if timing is not None:
+        fits = ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in timing["fit_rms_m_by_delay"].items()) or "not checked"
+        parts.append(f"<p>Command timing: the command acts <b>{timing['command_delay_ticks']} tick(s)</b> after its sample, "
+                     f"{e(timing['source'])} (fit RMS {e(fits)}; delay beyond the convention "
+                     f"{1e3 * timing['excess_delay_s']:.1f} ms).</p>")
+    if coupling is not None:
+        payload = "" if coupling.get("payload_kg") is None else f", payload {coupling['payload_kg']:g} kg"
+        parts.append(f"<p>Leg coupling: scale <b>{coupling['scale']:g}</b>{payload}, {e(coupling['source'])}: "
+                     f"{e(coupling.get('note', ''))}.</p>")
+    runner_up = summary.get("runner_up_structure")
+    if runner_up is not None:
+        parts.append(f"<p><b>Near tie of the timing conventions:</b> {e(runner_up['note'])}.</p>")
+    return parts
+
+
 def html_report(diag: Diagnosis, details: dict, figures) -> str:
     s = diag.summary
     loc = s["location"]
@@ -181,6 +203,7 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
              f"(noise floor {1e6 * s['noise_floor_rms_m']:.1f} um).</p>"]
     if diag.holdout_is_split:
         parts.append("<p><b>No --holdout log was given: the held-out data is the last 30% of the run log (a time split).</b></p>")
+    parts += structure_section(s)
     skipped = [note for note in diag.notes if note.startswith("skipped:")]
     if skipped:  # what a short or unsuitable log could not give (also on stderr and in diagnosis_details.json)
         parts.append("<p><b>Not used:</b></p><ul>" + "".join(f"<li>{e(note)}</li>" for note in skipped) + "</ul>")
@@ -207,6 +230,9 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
     parts.append("<h2>Candidate forms</h2><ul>")
     for cand in CANDIDATES.values():
         parts.append(f"<li><code>{cand.name}</code>: {e(cand.form)}</li>")
+    others = [note for note in diag.notes if note and not note.startswith("skipped:")]
+    if others:
+        parts.append("</ul><h2>Notes</h2><ul>" + "".join(f"<li>{e(note)}</li>" for note in others))
     parts.append(f"</ul><p>Direction rule of the nominal model: {e(details['direction_rule'])}. "
                  "See docs/diagnosis.md for the method and how to read this report.</p></body></html>")
     return "\n".join(parts)

@@ -77,3 +77,24 @@ def test_independent_legs_show_no_coupling_and_a_heave_run_cannot_tell():
     log = LogArrays("heave", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP)
     _, report = estimated_coupling([log], for_logs(log))
     assert report["source"] == "assumed" and "cannot tell" in report["note"]
+
+
+def test_a_near_tie_of_the_timing_conventions_reports_the_verdict_under_the_runner_up(tmp_path, capsys, monkeypatch):
+    import identification.timing
+
+    monkeypatch.setattr(identification.timing, "BARELY_APART", 1e6)  # every inferred timing a near tie
+    rig = fr.StandIn(convention=0, coupled=False, seed=22, effects=fr.Effects(coulomb_n=np.array([0, 250.0, 0, 0, 0, 0])))
+    logs = {"ident": fr.periodic_test_signal(periods=8), "real": fr.motion_run(30, seed=5), "hold": fr.motion_run(30, seed=6)}
+    for name, reference in logs.items():
+        fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
+    assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
+                 "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
+    doc = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    assert doc["timing"]["command_delay_ticks"] == 0 and doc["location"]["cylinders"] == [2]
+    runner_up = doc["runner_up_structure"]
+    assert runner_up["timing"] == {"command_delay_ticks": 1}
+    assert runner_up["effect"] in ("friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation",
+                                   "backlash", "load_bias", "none", "unexplained")
+    assert "runner-up timing" in capsys.readouterr().err
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert "Near tie of the timing conventions" in page and "Command timing" in page and "Leg coupling" in page
