@@ -12,14 +12,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "standin"))
 import foreign_rig as fr  # noqa: E402
 
 
-def test_independent_legs_same_sample_timing_inferred_and_the_leg_found(tmp_path, capsys):
-    rig = fr.StandIn(convention=0, coupled=False, seed=21, effects=fr.Effects(coulomb_n=np.array([0, 250.0, 0, 0, 0, 0])))
-    logs = {"ident": fr.periodic_test_signal(periods=10), "real": fr.motion_run(60, seed=5), "hold": fr.motion_run(60, seed=6)}
+def diagnose_friction_on_leg_2(tmp_path, seed: int, periods: int, run_s: float) -> dict:
+    """diagnose on bare CSVs of independent legs, convention 0, 250 N of friction on leg 2; diagnosis.json."""
+    rig = fr.StandIn(convention=0, coupled=False, seed=seed, effects=fr.Effects(coulomb_n=np.array([0, 250.0, 0, 0, 0, 0])))
+    logs = {"ident": fr.periodic_test_signal(periods=periods), "real": fr.motion_run(run_s, seed=5),
+            "hold": fr.motion_run(run_s, seed=6)}
     for name, reference in logs.items():
         fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
     assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
                  "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
-    doc = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    return json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+
+
+def test_independent_legs_same_sample_timing_inferred_and_the_leg_found(tmp_path, capsys):
+    doc = diagnose_friction_on_leg_2(tmp_path, seed=21, periods=10, run_s=60)
     assert doc["timing"]["command_delay_ticks"] == 0 and doc["timing"]["source"] == "inferred"
     assert doc["coupling"]["source"] == "inferred" and doc["coupling"]["scale"] == 0.0 and doc["coupling"]["payload_kg"] is None
     assert doc["location"]["cylinders"] == [2] and doc["shrink_pct"] >= 50
@@ -83,13 +89,7 @@ def test_a_near_tie_of_the_timing_conventions_reports_the_verdict_under_the_runn
     import identification.timing
 
     monkeypatch.setattr(identification.timing, "BARELY_APART", 1e6)  # every inferred timing a near tie
-    rig = fr.StandIn(convention=0, coupled=False, seed=22, effects=fr.Effects(coulomb_n=np.array([0, 250.0, 0, 0, 0, 0])))
-    logs = {"ident": fr.periodic_test_signal(periods=8), "real": fr.motion_run(30, seed=5), "hold": fr.motion_run(30, seed=6)}
-    for name, reference in logs.items():
-        fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
-    assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
-                 "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
-    doc = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    doc = diagnose_friction_on_leg_2(tmp_path, seed=22, periods=8, run_s=30)
     assert doc["timing"]["command_delay_ticks"] == 0 and doc["location"]["cylinders"] == [2]
     runner_up = doc["runner_up_structure"]
     assert runner_up["timing"] == {"command_delay_ticks": 1}

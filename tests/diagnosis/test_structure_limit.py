@@ -31,20 +31,23 @@ def no_windows(monkeypatch):
     monkeypatch.setattr(engine, "per_cylinder_gaps", lambda diag: [])
 
 
-def test_a_coupled_model_ten_noise_floors_off_on_every_cylinder_is_unexplained_not_none():
-    diag = diagnosis_where_every_candidate_leaves(1e-3)
+def decided(left_m: float) -> engine.Diagnosis:
+    """The choice of diagnosis_where_every_candidate_leaves(left_m), its floor raised to the structure's limit first."""
+    diag = diagnosis_where_every_candidate_leaves(left_m)
     settings = engine.Settings(progress=False)
     engine.structure_floor(diag, settings)
     engine.decide(diag, settings)
+    return diag
+
+
+def test_a_coupled_model_ten_noise_floors_off_on_every_cylinder_is_unexplained_not_none():
+    diag = decided(1e-3)
     assert diag.structure_ratio == pytest.approx(10.0)
     assert diag.effect == "unexplained" and diag.cylinders == [1, 2, 3, 4, 5, 6]
     assert any("not understood" in note for note in diag.notes)
 
 
 def test_a_coupled_model_near_its_noise_floor_still_answers_none():
-    diag = diagnosis_where_every_candidate_leaves(1.5e-4)
-    settings = engine.Settings(progress=False)
-    engine.structure_floor(diag, settings)
-    engine.decide(diag, settings)
+    diag = decided(1.5e-4)
     assert diag.structure_ratio == pytest.approx(1.5)
     assert diag.effect == "none" and diag.cylinders == []
