@@ -66,7 +66,7 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
             "footprint_um": footprint,
             "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
             "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],
-            "coupling": diag["coupling"]["scale"], "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
+            "coupling": diag["coupling"]["scale"], "runner_up": diag.get("runner_up_structure"), "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
             "seconds": seconds}
 
 
@@ -177,8 +177,9 @@ def run_plan(effects: list[str], seeds: list[int], coupling: str = "both", conve
         print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
               f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
               f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling']:.2f} {'ok' if ok else 'MISS'} "
-              f"({case['seconds']:.1f} s)" + (f"; not shown by the logs on legs {unseen} (footprint "
-                                               f"{case['footprint_um']} um)" if unseen else ""), file=sys.stderr, flush=True)
+              f"({case['seconds']:.1f} s)" + (f"; timing near tie: {case['runner_up']['note']}" if case["runner_up"] else "")
+              + (f"; not shown by the logs on legs {unseen} (footprint {case['footprint_um']} um)" if unseen else ""),
+              file=sys.stderr, flush=True)
     return cases
 
 
