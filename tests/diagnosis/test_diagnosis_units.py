@@ -103,7 +103,8 @@ def test_an_effect_that_worsens_the_held_out_gap_is_never_the_answer(monkeypatch
     def diag_with(held_backlash):
         holdout["backlash"] = np.r_[held_backlash, held_backlash, np.full(n - 2, 1.2e-4)]
         return SimpleNamespace(fit_gap=fit_gap, floor=floor, fits=fits, holdout=dict(holdout), floor_holdout=np.full(n, 1e-4),
-                               cylinder_ids=(1, 2, 3, 4, 5, 6), notes=[], refit=SimpleNamespace(rms=fit_gap.copy()))
+                               cylinder_ids=(1, 2, 3, 4, 5, 6), notes=[], refit=SimpleNamespace(rms=fit_gap.copy()),
+                               structure_ratio=0.0, noise_floor=None)
 
     settings = engine.Settings(gap_factor=1.3)
     helps = diag_with(0.9e-4)
