@@ -60,7 +60,7 @@ class Timing:
 
     def describe(self) -> str:
         """One line for stderr and the report."""
-        rms = ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in self.fit_rms_m_by_delay.items())
+        rms = fits_text(self.fit_rms_m_by_delay)
         line = f"command delay {self.command_delay_ticks} tick(s), {self.source} (nominal fit RMS {rms})"
         if self.contradicted:
             other = 1 - self.command_delay_ticks if not self.insisted else 1 - self.stated
@@ -73,6 +73,11 @@ class Timing:
             line += (f"; the nominal model fits best with {1e3 * self.excess_delay_s:.1f} ms more (a delay of the rig, or a "
                      "lag the second-order model lacks: spool, oil; `platformd diagnose` tells which)")
         return line
+
+
+def fits_text(fit_rms_m_by_delay: dict[str, float]) -> str:
+    """Each convention's fit RMS as the timing line and the report say it: 'd = 0: 29.9 um, d = 1: 144 um'."""
+    return ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in fit_rms_m_by_delay.items())
 
 
 def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int | None = None,

@@ -10,6 +10,7 @@ import numpy as np
 from identification.diagnosis.engine import Diagnosis
 from identification.diagnosis.model import CANDIDATES, simulate
 from identification.diagnosis.patch import patch_dict, to_toml
+from identification.timing import fits_text
 
 AMBIGUOUS = {
     frozenset(("delay", "valve_dynamics")): "a valve-command sine sweep up to the Nyquist rate with the rod held by a "
@@ -172,7 +173,7 @@ def structure_section(summary: dict) -> list[str]:
         return []
     parts = ["<h2>Structure the diagnosis ran on</h2>"]
     if timing is not None:
-        fits = ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in timing["fit_rms_m_by_delay"].items()) or "not checked"
+        fits = fits_text(timing["fit_rms_m_by_delay"]) or "not checked"
         parts.append(f"<p>Command timing: the command acts <b>{timing['command_delay_ticks']} tick(s)</b> after its sample, "
                      f"{e(timing['source'])} (fit RMS {e(fits)}; delay beyond the convention "
                      f"{1e3 * timing['excess_delay_s']:.1f} ms).</p>")
