@@ -155,8 +155,10 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
 def structure_floor(diag: Diagnosis, settings: Settings) -> None:
     """With a coupling estimated from the logs, the coupled model's own limit joins the noise floor.
 
-    An estimated leg-space coupling is linear about the pose it was fitted around, and a platform's kinematics are
-    not: the refit leaves every leg a gap above the noise that no candidate removes. The limit is the median over
+    The windows take the other legs' pull from their measured motion (accelerations estimated from smoothed
+    positions, through the estimated coupling), and on a platform that pull's error leaves every leg a gap above
+    the noise that no candidate removes
+    (bench/coupled_limit.py measures it; docs/diagnosis.md, "The limit"). The limit is the median over
     the cylinders of what the best candidate leaves on each (fit and held-out data alike): an effect on some legs
     leaves the others' limit, an effect on every leg that a candidate explains leaves the noise floor."""
     if diag.coupling is None or not diag.coupling.estimated or diag.floor.size < 3 or not diag.fits:
