@@ -5,9 +5,11 @@ median shrink stays short of 70 % because small one-leg effects sit on that exce
 window noise floor, the engine's refit error (fit and held-out windows) with the pull it estimates from the logs, and the
 same refit with an oracle pull: what makes each leg's own refit law exact on its measured (smoothed) motion, so the
 windows then carry only the integration's and the start states' error. Cases: the coupled stand-in with exact sensors
-(no noise, 24 bits) and with its own (20 um, 12 bits), and independent legs with its own sensors for reference.
-The gap between the refit and the oracle is what a better pull estimate could win; the oracle's excess over the floor,
-what the windows' use of smoothed accelerations costs. Medians over the legs, um. The last line is one JSON object.
+(no noise, 24 bits), once with each leg's retraction law equal to its expansion law, and with its own sensors (20 um,
+12 bits); independent legs with its own sensors for reference. The gap between the refit and the oracle is what a
+better pull estimate could win. The oracle holds each tick's direction as the measured velocity gives it, so where a
+leg switches between its two laws inside a tick the oracle itself is off: on equal laws its excess over the floor is
+the windows' own. Medians over the legs, um. The last line is one JSON object.
 
     python bench/coupled_limit.py [--seed 3008] [--convention 0]
 """
@@ -34,7 +36,11 @@ from controller.cli import main as platformd  # noqa: E402
 from identification.diagnosis.coupling import mean_tick_acceleration, mean_tick_velocity  # noqa: E402
 from identification.diagnosis.model import MID_STROKE_M, simulate  # noqa: E402
 
-CASES = {"coupled_exact_sensors": dict(coupled=True, noise_m=0.0, adc_bits=24),
+EXACT = dict(noise_m=0.0, adc_bits=24)
+# the same platform with each leg's retraction law made its expansion law: no switch between two laws at reversals
+EQUAL_LAWS = tuple((expanding, expanding) for expanding, _ in fr.TABLE3)
+CASES = {"coupled_equal_laws_exact_sensors": dict(coupled=True, laws=EQUAL_LAWS, **EXACT),
+         "coupled_exact_sensors": dict(coupled=True, **EXACT),
          "coupled": dict(coupled=True),
          "independent": dict(coupled=False)}
 

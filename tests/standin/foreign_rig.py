@@ -135,11 +135,12 @@ class StandIn:
     noise_m: float = 20e-6
     adc_bits: int = 12
     seed: int = 0
+    laws: tuple | None = None  # per leg ((wn, zeta, mass) expanding, (wn, zeta, mass) retracting); None: Table 3
 
     def leg_laws(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """K_d (N/V), C_d (N s/m), M_d (kg) per leg and direction [leg, 0 expansion / 1 retraction]."""
         k, c, m = np.zeros((6, 2)), np.zeros((6, 2)), np.zeros((6, 2))
-        for leg, directions in enumerate(TABLE3):
+        for leg, directions in enumerate(self.laws or TABLE3):
             for d, (wn, zeta, mass) in enumerate(directions):
                 k[leg, d] = wn * wn * mass / KP
                 c[leg, d] = 2 * zeta * wn * mass
@@ -148,7 +149,8 @@ class StandIn:
 
     def truth(self) -> dict:
         """The (wn, zeta) an estimator should find per leg and direction (independent legs: Table 3)."""
-        return {leg + 1: {"expansion": TABLE3[leg][0][:2], "retraction": TABLE3[leg][1][:2]} for leg in range(6)}
+        laws = self.laws or TABLE3
+        return {leg + 1: {"expansion": laws[leg][0][:2], "retraction": laws[leg][1][:2]} for leg in range(6)}
 
     def run(self, reference_m: np.ndarray) -> dict[str, np.ndarray]:
         """Play a (N, 6) stroke reference at 100 Hz under the P loop; t, ref, pos (measured), u per tick."""
