@@ -18,9 +18,11 @@ minimal CSV interchange file (t, ref_i, pos_i, u_i; no metadata). What it lets a
 Leg law (per direction d, chosen by the rod's velocity, by the effective command while nearly at rest):
 force = K_d u_eff - C_d l' (+ effects). Independent legs: l'' = force / M_d with Table 3's (M_TL, C_TL)
 and K_d from wn_d^2 M_d / Kp, so the P loop has the paper's (wn, zeta) exactly. Rigid platform: the
-legs' own masses plus the body, M(q) q'' = J^T force + gravity wrench (the pose's Euler rates mapped to the
-body's angular velocity, so the rods move as the sensors see them; velocity products neglected), with the legs' static force at the start pose held by the hydraulics, so a moved
-or tilted platform pulls on the legs (gravity stiffness) and each leg's motion drags the others.
+legs' own masses plus the body, M(q) q'' = J^T force + gravity wrench - speed terms (the pose's Euler rates mapped
+to the body's angular velocity, so the rods move as the sensors see them; Newton-Euler about the top's origin with
+omega' = E q'' + E' q', the centripetal and gyroscopic terms, and each rod's mass along its leg with l'' = A q'' + A' q'),
+with the legs' static force at the start pose held by the hydraulics, so a moved or tilted platform pulls on the legs
+(gravity stiffness) and each leg's motion drags the others.
 """
 from __future__ import annotations
 
@@ -287,6 +289,43 @@ def _body_mass(mass, com_world, inertia_world):
 
 
 @numba.njit(cache=True)
+def _euler_rate_drift(q, qd):
+    """(6,): (0, E' q'_angles), the part of the body's angular acceleration that the Euler angles' rates carry as they
+    turn (omega' = E q''_angles + E' q'_angles)."""
+    cp, sp, cy, sy = math.cos(q[4]), math.sin(q[4]), math.cos(q[5]), math.sin(q[5])
+    roll_d, pitch_d, yaw_d = qd[3], qd[4], qd[5]
+    out = np.zeros(6)
+    out[3] = (-sy * cp * yaw_d - cy * sp * pitch_d) * roll_d - cy * yaw_d * pitch_d
+    out[4] = (cy * cp * yaw_d - sy * sp * pitch_d) * roll_d - sy * yaw_d * pitch_d
+    out[5] = -cp * pitch_d * roll_d
+    return out
+
+
+@numba.njit(cache=True)
+def _body_speed_terms(mass, com_world, inertia_origin, omega):
+    """(6,): the Newton-Euler speed terms about the top-frame origin: m omega x (omega x c), omega x (I_o omega)."""
+    out = np.zeros(6)
+    out[:3] = mass * np.cross(omega, np.cross(omega, com_world))
+    out[3:] = np.cross(omega, inertia_origin @ omega)
+    return out
+
+
+@numba.njit(cache=True)
+def _rod_drift(q, qd, lengths, jac, r, top, omega, omega_drift):
+    """(6,): A' q', the part of each rod's acceleration l'' = A q'' + A' q' the motion carries without q'': the top
+    joint's centripetal acceleration and the drift of its angular acceleration along the leg, and the leg's turning
+    (the joint's speed across the leg, squared, over its length)."""
+    out = np.zeros(6)
+    for i in range(6):
+        arm = r @ top[i]
+        n = jac[i, :3]
+        joint_speed = qd[:3] + np.cross(omega, arm)
+        along = n @ joint_speed
+        turning = (joint_speed @ joint_speed - along * along) / lengths[i]
+        out[i] = n @ (np.cross(omega_drift, arm) + np.cross(omega, np.cross(omega, arm))) + turning
+    return out
+
+@numba.njit(cache=True)
 def _gravity_wrench(mass, com_world):
     w = np.zeros(6)
     w[2] = -mass * G
@@ -361,9 +400,9 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
     spool = state[12:24]
     if coupled:
         q, qd = state[0:6], state[6:12]
-        lengths, jac, r = _legs(q, base, top, height)
+        lengths, legs_jac, r = _legs(q, base, top, height)
         euler = _euler_rates(q)
-        jac = jac @ euler  # leg rates from the pose's rates: the rods move as the sensors see them
+        jac = legs_jac @ euler  # leg rates from the pose's rates: the rods move as the sensors see them
         x_dot = jac @ qd
     else:
         x_dot = state[6:12]
@@ -372,8 +411,13 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
     out[0:6] = state[6:12]
     if coupled:
         com_w = r @ com
-        mm = euler.T @ _body_mass(mass, com_w, r @ inertia @ r.T) @ euler + leg_mass * (jac.T @ jac)
-        out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + euler.T @ _gravity_wrench(mass, com_w))
+        body = _body_mass(mass, com_w, r @ inertia @ r.T)
+        mm = euler.T @ body @ euler + leg_mass * (jac.T @ jac)
+        omega = np.ascontiguousarray(euler[3:, 3:]) @ np.ascontiguousarray(qd[3:])
+        drift = _euler_rate_drift(q, qd)
+        speed = body @ drift + _body_speed_terms(mass, com_w, np.ascontiguousarray(body[3:, 3:]), omega)
+        rods = leg_mass * (jac.T @ _rod_drift(q, qd, lengths, legs_jac, r, top, omega, drift[3:]))
+        out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + euler.T @ (_gravity_wrench(mass, com_w) - speed) - rods)
     else:
         for leg in range(6):
             out[6 + leg] = 0.0 if stuck[leg] else force[leg] / m[leg, direction[leg]]

@@ -1,4 +1,5 @@
-"""The rig stand-in itself: its timing conventions, its hold at rest, and its independent legs' Table 3 loop."""
+"""The rig stand-in itself: its timing conventions, its hold at rest, its independent legs' Table 3 loop and its
+rigid platform's energy."""
 import sys
 from pathlib import Path
 
@@ -41,3 +42,42 @@ def test_independent_legs_follow_the_table3_loop():
     expected = fr.MID_M + 0.002 * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t)))
     # the sampled P loop (zero-order hold of u) lags the continuous one a little
     assert np.abs(out["pos"][50:, 0] - expected).max() < 0.15 * 0.002
+
+
+def platform_energy(state, platform):
+    """Kinetic energy of the body and the rods plus the body's potential energy, J."""
+    base, top = platform.joints()
+    mass, com, inertia = platform.body()
+    q, qd = state[:6], state[6:12]
+    _, jac, r = fr._legs(q, base, top, platform.height_m)
+    euler = fr._euler_rates(q)
+    nu = euler @ qd
+    body = fr._body_mass(mass, r @ com, r @ inertia @ r.T)
+    rods = jac @ euler @ qd
+    return 0.5 * nu @ body @ nu + 0.5 * platform.leg_mass_kg * rods @ rods + mass * fr.G * (q[2] + (r @ com)[2])
+
+
+def test_the_free_platform_keeps_its_energy():
+    """No leg forces: the body and its rods tumble and fall under gravity alone, and their energy stays (RK4 at
+    0.5 ms over 0.3 s). Without the speed terms (omega' = E q'' + E' q', centripetal, gyroscopic, the rods' A' q')
+    it drifts by percent."""
+    platform = fr.Platform()
+    base, top = platform.joints()
+    mass, com, inertia = platform.body()
+    state = np.zeros(36)
+    state[6:12] = (0.05, -0.04, 0.03, 0.6, -0.5, 0.8)  # pose rates: m/s and rad/s
+    zeros = np.zeros((6, 2))
+    effects = np.zeros((16, 6))
+    effects[7] = fr.U_MAX_V
+    args = (np.zeros(6), zeros, zeros, np.ones((6, 2)), effects, True, base, top, platform.height_m, mass, com,
+            inertia, platform.leg_mass_kg, np.zeros(6), np.ones(6), np.zeros(6, np.bool_))
+    start = platform_energy(state, platform)
+    dt = 5e-4
+    for _ in range(600):
+        k1 = fr._derivative(state, *args)
+        k2 = fr._derivative(state + 0.5 * dt * k1, *args)
+        k3 = fr._derivative(state + 0.5 * dt * k2, *args)
+        k4 = fr._derivative(state + dt * k3, *args)
+        state = state + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    kinetic_start = start - mass * fr.G * com[2]  # the start pose is level at q = 0
+    assert abs(platform_energy(state, platform) - start) < 1e-4 * kinetic_start
