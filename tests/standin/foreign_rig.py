@@ -311,7 +311,7 @@ def _body_speed_terms(mass, com_world, inertia_origin, omega):
 
 
 @numba.njit(cache=True)
-def _rod_drift(q, qd, lengths, jac, r, top, omega, omega_drift):
+def _rod_drift(qd, lengths, jac, r, top, omega, omega_drift):
     """(6,): A' q', the part of each rod's acceleration l'' = A q'' + A' q' the motion carries without q'': the top
     joint's centripetal acceleration and the drift of its angular acceleration along the leg, and the leg's turning
     (the joint's speed across the leg, squared, over its length)."""
@@ -324,6 +324,7 @@ def _rod_drift(q, qd, lengths, jac, r, top, omega, omega_drift):
         turning = (joint_speed @ joint_speed - along * along) / lengths[i]
         out[i] = n @ (np.cross(omega_drift, arm) + np.cross(omega, np.cross(omega, arm))) + turning
     return out
+
 
 @numba.njit(cache=True)
 def _gravity_wrench(mass, com_world):
@@ -416,7 +417,7 @@ def _derivative(state, u_cmd, k, c, m, fx, coupled, base, top, height, mass, com
         omega = np.ascontiguousarray(euler[3:, 3:]) @ np.ascontiguousarray(qd[3:])
         drift = _euler_rate_drift(q, qd)
         speed = body @ drift + _body_speed_terms(mass, com_w, np.ascontiguousarray(body[3:, 3:]), omega)
-        rods = leg_mass * (jac.T @ _rod_drift(q, qd, lengths, legs_jac, r, top, omega, drift[3:]))
+        rods = leg_mass * (jac.T @ _rod_drift(qd, lengths, legs_jac, r, top, omega, drift[3:]))
         out[6:12] = np.linalg.solve(mm, jac.T @ (force + hold) + euler.T @ (_gravity_wrench(mass, com_w) - speed) - rods)
     else:
         for leg in range(6):
