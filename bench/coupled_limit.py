@@ -34,7 +34,8 @@ import foreign_rig as fr  # noqa: E402
 import controller.commands.diagnose as diagnose_command  # noqa: E402
 from controller.cli import main as platformd  # noqa: E402
 from identification.diagnosis.coupling import mean_tick_acceleration, mean_tick_velocity  # noqa: E402
-from identification.diagnosis.model import MID_STROKE_M, simulate  # noqa: E402
+from identification.diagnosis.engine import rms as window_rms  # noqa: E402
+from identification.diagnosis.model import MID_STROKE_M  # noqa: E402
 
 EXACT = dict(noise_m=0.0, adc_bits=24)
 # the same platform with each leg's retraction law made its expansion law: no switch between two laws at reversals
@@ -85,11 +86,6 @@ def oracle_pull(logs, theta: np.ndarray) -> np.ndarray:
     return np.concatenate(out, axis=1)
 
 
-def window_rms(ws, theta: np.ndarray) -> np.ndarray:
-    err = simulate(ws, theta, None) - ws.y
-    return np.sqrt(np.mean(err.reshape(err.shape[0], -1) ** 2, axis=1))
-
-
 def measure(name: str, seed: int, convention: int) -> dict:
     spec = dict(CASES[name])
     rig = fr.StandIn(convention=convention, seed=seed, **spec)
@@ -102,7 +98,7 @@ def measure(name: str, seed: int, convention: int) -> dict:
     if coupled:
         theta[:, 6] = 1.0  # the oracle is the whole pull, at its own scale
         for part, ws, logs in (("fit", diag.windows_fit, diag.fit_logs), ("held", diag.windows_holdout, diag.holdout_logs)):
-            figures[f"oracle_{part}"] = window_rms(dataclasses.replace(ws, pull=oracle_pull(logs, theta)), theta)
+            figures[f"oracle_{part}"] = window_rms(dataclasses.replace(ws, pull=oracle_pull(logs, theta)), theta, None)
     row = {key: round(1e6 * float(np.median(value)), 1) for key, value in figures.items()}
     row["per_leg_um"] = {key: [round(1e6 * float(v)) for v in value] for key, value in figures.items()}
     row["effect"] = diag.effect
