@@ -75,6 +75,13 @@ def emulator_starved(run: HilRun, transport: str, cfg=None) -> bool:
     return bool(gap) and float(gap.group(1)) >= window_ms
 
 
+def emulator_refused(run: HilRun) -> str:
+    """sim-boards' own self-check found the machine too busy for the loop rate and announced no ports
+    (controller/commands/sim_boards._check_ready): the host then waited for a ports file that never came."""
+    refusal = re.search(r"sim-boards: not ready after .*", run.boards_err)
+    return f"sim-boards refused to start ({refusal.group(0)[:160]})" if refusal else ""
+
+
 def hil_run_with_retry(transport: str, tmp_path: Path, faults: dict, expect_faults: list[str], **kwargs) -> HilRun:
     """hil_run, repeated once (with a warning) only when it ended otherwise AND the machine stalled a process.
 
@@ -106,6 +113,8 @@ def machine_stall(run: HilRun, transport: str, cfg=None) -> str:
     cfg = cfg or CFG[transport]
     if emulator_starved(run, transport, cfg):
         return f"sim-boards starved ({run.boards_err.strip().splitlines()[-1]})"
+    if refusal := emulator_refused(run):
+        return refusal
     path = Path(run.summary.get("log_path") or "")
     if not run.summary or not path.name:
         return ""

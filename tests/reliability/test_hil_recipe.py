@@ -8,6 +8,8 @@ import subprocess
 import sys
 import time
 import warnings
+
+import pytest
 from pathlib import Path
 
 from hal.backend import BoardStatus
@@ -104,3 +106,22 @@ def test_self_check_fails_when_the_boards_cannot_answer_in_time():
         assert not check.ready and check.streak < 20
     finally:
         transport.close()
+
+
+def test_a_self_check_refusal_of_sim_boards_counts_as_a_machine_stall(tmp_path):
+    """sim-boards' own refusal (the machine too busy for the loop rate, no ports announced) is the machine's stall,
+    read from the message the command really prints; the host's error alone is not."""
+    from types import SimpleNamespace
+
+    from controller.commands.sim_boards import _check_ready
+    from rig.errors import RuntimeFault
+    from sim_backend.emulator import SelfCheck
+
+    busy = SimpleNamespace(cfg=CFG["serial"], self_check=lambda *_: SelfCheck(False, 3, 900, 0.0, 10.0))
+    with pytest.raises(RuntimeFault) as refusal:
+        _check_ready(busy)
+    boards_err = f"platformd: fault: {refusal.value}\n"
+    host_err = "platformd: error: boards.ports_file = 'hil-serial.ports.json': does not exist after 30 s\n"
+    refused = HilRun(2, {}, host_err, boards_err, tmp_path)
+    assert machine_stall(refused, "serial").startswith("sim-boards refused to start (sim-boards: not ready after")
+    assert machine_stall(HilRun(2, {}, host_err, "", tmp_path), "serial") == ""
