@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 import numpy as np  # noqa: E402
 
 from identification.estimate import CylinderEstimate  # noqa: E402
@@ -15,11 +16,24 @@ from identification.paper_fit import model_pulse, second_order  # noqa: E402
 from rig.cylinder import simulate_p_loop  # noqa: E402
 
 
+PANEL_IN = (5.2, 3.4)  # width, height of one cylinder's panel, inches
+# fixed margins, inches (a constrained layout took half of a report's drawing time): room for the tick labels and
+# the axis labels of a panel and of its twin axis on the right, the panel's title and the figure's
+MARGIN_IN = {"left": 0.7, "right": 0.7, "bottom": 0.55, "top": 0.6}
+GAP_IN = {"across": 1.45, "down": 0.85}
+
+
 def _grid(count: int, title: str):
     cols = min(count, 3)
     rows = int(np.ceil(count / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.4 * rows), squeeze=False, layout="constrained")
-    fig.suptitle(title)
+    width, height = PANEL_IN[0] * cols, PANEL_IN[1] * rows
+    panel_w = (width - MARGIN_IN["left"] - MARGIN_IN["right"] - (cols - 1) * GAP_IN["across"]) / cols
+    panel_h = (height - MARGIN_IN["bottom"] - MARGIN_IN["top"] - (rows - 1) * GAP_IN["down"]) / rows
+    fig, axes = plt.subplots(rows, cols, figsize=(width, height), squeeze=False, gridspec_kw={
+        "left": MARGIN_IN["left"] / width, "right": 1 - MARGIN_IN["right"] / width,
+        "bottom": MARGIN_IN["bottom"] / height, "top": 1 - MARGIN_IN["top"] / height,
+        "wspace": GAP_IN["across"] / panel_w, "hspace": GAP_IN["down"] / panel_h})
+    fig.suptitle(title, y=1 - 0.15 / height, va="top")
     for ax in axes.ravel()[count:]:
         ax.set_visible(False)
     return fig, axes.ravel()
@@ -78,8 +92,20 @@ def fig_bode(est, direction: str, out: Path, number: int) -> str:
         phase_ax = ax.twinx()
         phase_ax.semilogx(f, np.degrees(np.unwrap(np.angle(measured))), lw=0.5, color="gray")
         phase_ax.set_ylabel("phase (deg, grey)")
+        plain_frequency_ticks(ax, f)  # after the twin's semilogx, which resets the shared axis' formatters
         ax.legend(fontsize=7, loc="lower left")
     return _save(fig, out, f"fig0{number}_bode_{direction}.png")
+
+
+BODE_TICKS_HZ = (0.1, 0.2, 0.3, 0.5, 1, 2, 3, 5, 8)
+
+
+def plain_frequency_ticks(ax, freqs_hz: np.ndarray) -> None:
+    """Frequencies as plain numbers on a log axis (matplotlib labels its minor ticks 3x10^-1, 4x10^-1, ... over each
+    other); only ticks inside the plotted range, which set_xticks would otherwise widen."""
+    ticks = [f for f in BODE_TICKS_HZ if freqs_hz.min() <= f <= freqs_hz.max()] if freqs_hz.size else []
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xticks(ticks, labels=[f"{f:g}" for f in ticks])
 
 
 def timing_paragraph(timing: dict | None) -> str:
