@@ -107,11 +107,33 @@ def decide(rms: dict[int, float], data_says: int, claimed: int | None, insisted:
     return claimed, STATED
 
 
-def best_delay_ticks(fit_rms_m: Callable[[float], float], whole: dict[int, float]) -> float:
-    """The delay (ticks, fractional) of the best fit: bounded search around the best whole tick."""
-    from scipy.optimize import minimize_scalar
+FRACTION_STEP_TICKS = 0.25  # the fractional delays tried around the best whole tick, side by side
 
+
+def best_delay_ticks(fit_rms_m: Callable[[float], float], whole: dict[int, float]) -> float:
+    """The delay (ticks, fractional) of the best fit: a grid of quarter ticks within a tick of the best whole tick,
+    fitted side by side (map_fits), then the vertex of a parabola through the best point and its neighbours, kept
+    when it fits better still.
+
+    The parabola is laid through the squared RMS: a delay error e adds an error signal proportional to e to the
+    fit's floor, so the mean square is floor^2 + k (d - d*)^2, a parabola in d even where the RMS itself is V-shaped.
+    (A bounded Brent search took 11 fits one after the other; this takes 6 side by side and one more.)"""
     best = min(whole, key=whole.get)
     lo, hi = max(min(whole), best - 1), min(max(whole), best + 1)
-    found = minimize_scalar(fit_rms_m, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
-    return float(found.x) if found.fun < whole[best] else float(best)
+    grid = [best + k * FRACTION_STEP_TICKS for k in (-3, -2, -1, 1, 2, 3)]
+    grid = [d for d in grid if lo <= d <= hi]
+    tried = {float(d): float(r) for d, r in whole.items() if lo <= d <= hi}
+    tried.update({float(d): float(r) for d, r in map_fits(fit_rms_m, grid).items()})
+    at = sorted(tried)
+    i = min(range(len(at)), key=lambda k: tried[at[k]])
+    centre = min(max(i, 1), len(at) - 2)  # three neighbouring points, the best among them
+    vertex = parabola_vertex(at[centre - 1:centre + 2], [tried[d] ** 2 for d in at[centre - 1:centre + 2]])
+    if vertex is None or not at[max(i - 1, 0)] <= vertex <= at[min(i + 1, len(at) - 1)] or vertex in tried:
+        return at[i]
+    return vertex if fit_rms_m(vertex) < tried[at[i]] else at[i]
+
+
+def parabola_vertex(x: list[float], y: list[float]) -> float | None:
+    """The vertex of the parabola through three points, None when they bend the wrong way (no minimum)."""
+    curvature, slope, _ = np.polyfit(x, y, 2)
+    return float(-slope / (2 * curvature)) if curvature > 0 else None
