@@ -96,3 +96,15 @@ def test_a_near_tie_of_the_two_conventions_is_said_to_be_one():
     assert tie.barely_apart and "hardly tell" in tie.describe() and "--command-delay-ticks" in tie.describe()
     assert not clear.barely_apart and "hardly tell" not in clear.describe()
     assert "hardly tell" not in Timing(1, "stated", {"0": 1.115e-6, "1": 1.118e-6}, 0.0, stated=1).describe()
+
+
+@pytest.mark.parametrize("true_delay", [0.0, 0.37, 1.0, 1.62, 2.9])
+def test_the_fractional_delay_search_finds_the_minimum_of_a_floor_plus_delay_error(true_delay):
+    """RMS = sqrt(floor^2 + k (d - d*)^2), V-shaped away from d*: the search lands within 0.02 tick of d*."""
+    from identification.timing import PROBED_DELAYS, best_delay_ticks
+
+    def fit_rms(d):
+        return float(np.sqrt(1e-12 + 4e-9 * (d - true_delay) ** 2))
+
+    found = best_delay_ticks(fit_rms, {d: fit_rms(d) for d in PROBED_DELAYS})
+    assert found == pytest.approx(true_delay, abs=0.02)
