@@ -138,14 +138,15 @@ def test_diagnose_out_is_checked_before_the_diagnosis(tmp_path, capsys):
 
 
 def test_identify_from_log_refuses_a_non_empty_out_and_replaces_a_whole_set_with_force(tmp_path, capsys):
+    # one cylinder: the output set is written the same way for one as for six, in a sixth of the fitting
     out = tmp_path / "ident"
     source = LOGS / "identify-tsp.arrows"
-    code, _, err = cli(["identify", "--from-log", source, "--out", out], capsys)
+    code, _, err = cli(["identify", "--from-log", source, "--cylinders", "1", "--out", out], capsys)
     assert code == 0, err
     first = digest(out / "identification.json")
-    code, _, err = cli(["identify", "--from-log", source, "--out", out, "--method", "paper"], capsys)
+    code, _, err = cli(["identify", "--from-log", source, "--cylinders", "1", "--out", out, "--method", "paper"], capsys)
     assert code == 2 and "not empty" in err and "--force" in err and digest(out / "identification.json") == first
-    code, _, err = cli(["identify", "--from-log", source, "--out", out, "--method", "paper", "--force"], capsys)
+    code, _, err = cli(["identify", "--from-log", source, "--cylinders", "1", "--out", out, "--method", "paper", "--force"], capsys)
     assert code == 0, err
     assert json.loads((out / "identification.json").read_text())["method"] == "paper"
     assert "Method reported: <b>paper</b>" in (out / "report.html").read_text()
@@ -155,7 +156,7 @@ def test_identify_from_log_refuses_a_non_empty_out_and_replaces_a_whole_set_with
 def test_identify_failing_in_the_report_keeps_the_old_set_whole(tmp_path, capsys, monkeypatch):
     out = tmp_path / "ident"
     source = LOGS / "identify-tsp.arrows"
-    assert cli(["identify", "--from-log", source, "--out", out], capsys)[0] == 0
+    assert cli(["identify", "--from-log", source, "--cylinders", "1", "--out", out], capsys)[0] == 0
     before = {p.name: digest(p) for p in out.iterdir()}
     import identification.report
 
@@ -165,7 +166,7 @@ def test_identify_failing_in_the_report_keeps_the_old_set_whole(tmp_path, capsys
 
     monkeypatch.setattr(identification.report, "write_report", broken_report)
     with pytest.raises(OSError):
-        main(["identify", "--from-log", str(source), "--out", str(out), "--method", "paper", "--force"])
+        main(["identify", "--from-log", str(source), "--cylinders", "1", "--out", str(out), "--method", "paper", "--force"])
     assert {p.name: digest(p) for p in out.iterdir()} == before and no_temporaries(tmp_path) == []
 
 
