@@ -111,26 +111,37 @@ FRACTION_STEP_TICKS = 0.25  # the fractional delays tried around the best whole 
 
 
 def best_delay_ticks(fit_rms_m: Callable[[float], float], whole: dict[int, float]) -> float:
-    """The delay (ticks, fractional) of the best fit: a grid of quarter ticks within a tick of the best whole tick,
-    fitted side by side (map_fits), then the vertex of a parabola through the best point and its neighbours, kept
-    when it fits better still.
+    """The delay (ticks, fractional) of the best fit: a grid of quarter ticks within a tick of the best whole tick, then
+    eighth ticks either side of the best of them, each round fitted side by side (map_fits), then the vertex of a
+    parabola through the best point and its neighbours, kept when it fits better still.
 
     The parabola is laid through the squared RMS: a delay error e adds an error signal proportional to e to the
     fit's floor, so the mean square is floor^2 + k (d - d*)^2, a parabola in d even where the RMS itself is V-shaped.
-    (A bounded Brent search took 11 fits one after the other; this takes 6 side by side and one more.)"""
+    The median over cylinders and the fits' own minima make the curve kinked in places (a coupled platform's uncoupled
+    fits: best 0.93 tick between quarter-tick points 0.75 and 1.0, where 1.0 fits worse than both); the eighth ticks
+    bracket such a minimum before the parabola. (A bounded Brent search took 11 fits one after the other; this takes
+    6 and 2 side by side, and one more.)"""
     best = min(whole, key=whole.get)
     lo, hi = max(min(whole), best - 1), min(max(whole), best + 1)
-    grid = [best + k * FRACTION_STEP_TICKS for k in (-3, -2, -1, 1, 2, 3)]
-    grid = [d for d in grid if lo <= d <= hi]
     tried = {float(d): float(r) for d, r in whole.items() if lo <= d <= hi}
-    tried.update({float(d): float(r) for d, r in map_fits(fit_rms_m, grid).items()})
+    try_side_by_side(fit_rms_m, tried, [best + k * FRACTION_STEP_TICKS for k in (-3, -2, -1, 1, 2, 3)], lo, hi)
+    centre = min(tried, key=tried.get)
+    half = FRACTION_STEP_TICKS / 2
+    try_side_by_side(fit_rms_m, tried, [centre - half, centre + half], lo, hi)
     at = sorted(tried)
     i = min(range(len(at)), key=lambda k: tried[at[k]])
-    centre = min(max(i, 1), len(at) - 2)  # three neighbouring points, the best among them
-    vertex = parabola_vertex(at[centre - 1:centre + 2], [tried[d] ** 2 for d in at[centre - 1:centre + 2]])
+    middle = min(max(i, 1), len(at) - 2)  # three neighbouring points, the best among them
+    vertex = parabola_vertex(at[middle - 1:middle + 2], [tried[d] ** 2 for d in at[middle - 1:middle + 2]])
     if vertex is None or not at[max(i - 1, 0)] <= vertex <= at[min(i + 1, len(at) - 1)] or vertex in tried:
         return at[i]
     return vertex if fit_rms_m(vertex) < tried[at[i]] else at[i]
+
+
+def try_side_by_side(fit_rms_m: Callable[[float], float], tried: dict[float, float], delays: list[float],
+                     lo: float, hi: float) -> None:
+    """Add the fits of the delays within [lo, hi] not yet tried to `tried`, side by side."""
+    new = [float(d) for d in delays if lo <= d <= hi and float(d) not in tried]
+    tried.update({d: float(r) for d, r in map_fits(fit_rms_m, new).items()})
 
 
 def parabola_vertex(x: list[float], y: list[float]) -> float | None:
