@@ -111,12 +111,31 @@ def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | N
                      "the coupled model's one-tick prediction error (fit_rms_m_by_delay holds it)")
 
 
-def one_tick_rms_m(est: MatrixEstimate, dt: float) -> float:
-    """The coupled model's one-tick position error, m: its band-limited acceleration residual held over a tick, on the
-    median leg (as the uncoupled fits' median RMS: an effect on some legs only, a spool's lag read as a tick, does
-    not move it)."""
+def one_tick_rms_by_leg(est: MatrixEstimate, dt: float) -> np.ndarray:
+    """The coupled model's one-tick position error per leg, m: its band-limited acceleration residual held over a
+    tick."""
     per_leg = est.n_samples / max(len(est.rss_by_leg), 1)
-    return 0.5 * dt * dt * float(np.sqrt(np.median(est.rss_by_leg) / max(per_leg, 1)))
+    return 0.5 * dt * dt * np.sqrt(np.asarray(est.rss_by_leg) / max(per_leg, 1))
+
+
+def one_tick_rms_m(est: MatrixEstimate, dt: float) -> float:
+    """The coupled model's one-tick position error on the median leg, m."""
+    return float(np.median(one_tick_rms_by_leg(est, dt)))
+
+
+def paired_one_tick_rms(estimates: dict[int, MatrixEstimate], dt: float) -> dict[int, float]:
+    """Each convention's one-tick error, compared leg by leg: the median leg's level (the geometric mean of its two
+    errors), split between the conventions by the median over the legs of each leg's own ratio.
+
+    A lag on some legs (a spool, an oil lag) reads as a tick there; with each convention's median taken on its own,
+    those legs became the middle ones under one convention and not under the other (an oil lag on legs 3, 5: the
+    four other legs fitted 0 ticks better by 12-21 %, the medians 1 tick better by 2.5 %). The ratio of the two
+    values returned is the median leg's ratio, so it decides as a vote of the legs."""
+    (d0, e0), (d1, e1) = sorted(estimates.items())
+    rms0, rms1 = one_tick_rms_by_leg(e0, dt), one_tick_rms_by_leg(e1, dt)
+    level = float(np.median(np.sqrt(rms0 * rms1)))
+    ratio = float(np.median(rms1 / np.maximum(rms0, 1e-300)))
+    return {d0: float(level / np.sqrt(ratio)), d1: float(level * np.sqrt(ratio))}
 
 
 def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], dt: float) -> Timing:
@@ -125,10 +144,11 @@ def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], 
     The coupled model, each leg's own force law beside every other leg's acceleration, stroke and their products,
     is fitted tick by tick in the platform's band with the command 0 and 1 tick late; the wrong convention leaves a
     tick of every command's effect unexplained. The windows' output-error refit cannot tell (its error is that of
-    0.4 s of drift, where a tick is a small part), nor can the uncoupled fits (they see the pull as a lag)."""
+    0.4 s of drift, where a tick is a small part), nor can the uncoupled fits (they see the pull as a lag). The legs
+    are compared one by one (paired_one_tick_rms)."""
     from identification.timing import decide
 
-    rms = {d: one_tick_rms_m(est, dt) for d, est in estimates.items()}
+    rms = paired_one_tick_rms(estimates, dt)
     delay, source = decide(rms, min(rms, key=rms.get), timing.stated, timing.insisted)
     by_delay = {"0": rms[0], "1": rms[1]}  # the coupled model's one-tick error replaces the uncoupled fits
     return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0)
