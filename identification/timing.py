@@ -36,6 +36,8 @@ class Timing:
     excess_delay_s: float
     stated: int | None = None
     insisted: bool = False
+    near_tie_ratio: float | None = None  # the conventions' fits closer than this are a near tie (None: BARELY_APART;
+    # not in as_dict)
 
     def as_dict(self) -> dict:
         """The `timing` object of identification.json and diagnosis.json (keys fixed by issue 15)."""
@@ -56,7 +58,11 @@ class Timing:
 
     @property
     def barely_apart(self) -> bool:
-        return self.conventions_within(BARELY_APART)
+        return self.conventions_within(self.tie_ratio)
+
+    @property
+    def tie_ratio(self) -> float:
+        return self.near_tie_ratio or BARELY_APART
 
     def describe(self) -> str:
         """One line for stderr and the report."""
@@ -67,8 +73,8 @@ class Timing:
             line += (f"; the log states {self.stated}, the data fit {other} clearly better"
                      + (": kept as you insisted" if self.insisted else f": using {self.command_delay_ticks}"))
         if self.source == "inferred" and self.barely_apart:
-            line += ("; the two conventions fit within 2 % of each other, so the data can hardly tell them apart: "
-                     "state the logging loop's convention (--command-delay-ticks) if you know it")
+            line += (f"; the two conventions fit within {100 * (self.tie_ratio - 1):.0f} % of each other, so the data "
+                     "can hardly tell them apart: state the logging loop's convention (--command-delay-ticks) if you know it")
         if self.excess_delay_s > 0:
             line += (f"; the nominal model fits best with {1e3 * self.excess_delay_s:.1f} ms more (a delay of the rig, or a "
                      "lag the second-order model lacks: spool, oil; `platformd diagnose` tells which)")

@@ -138,6 +138,12 @@ def paired_one_tick_rms(estimates: dict[int, MatrixEstimate], dt: float) -> dict
     return {d0: float(level / np.sqrt(ratio)), d1: float(level * np.sqrt(ratio))}
 
 
+# the coupled regression's conventions within 5 % are a near tie: on the bench's coupled stand-ins (ident records) the
+# wrong one leaves 1.23x the right one's one-tick error on the clean rig, 1.06-1.16x with a lag on one or two legs; 2-3 %
+# came with sensor play on two legs, which corrupts every leg's regression (bench case 4016: 3 %, the wrong way)
+COUPLED_BARELY_APART = 1.05
+
+
 def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], dt: float) -> Timing:
     """Decide the convention of a coupled platform by the coupled regression's fit under each (coupling_fit.estimate_matrix).
 
@@ -151,7 +157,8 @@ def equation_error_timing(timing: Timing, estimates: dict[int, MatrixEstimate], 
     rms = paired_one_tick_rms(estimates, dt)
     delay, source = decide(rms, min(rms, key=rms.get), timing.stated, timing.insisted)
     by_delay = {"0": rms[0], "1": rms[1]}  # the coupled model's one-tick error replaces the uncoupled fits
-    return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0)
+    return replace(timing, command_delay_ticks=delay, source=source, fit_rms_m_by_delay=by_delay, excess_delay_s=0.0,
+                   near_tie_ratio=COUPLED_BARELY_APART)
 
 
 def timed(logs: list[LogArrays], timing: Timing | None, delay: int) -> list[LogArrays]:

@@ -116,3 +116,22 @@ def test_the_coupled_timing_is_a_vote_of_the_legs_not_two_medians_apart():
     paired = paired_one_tick_rms(estimates, dt)
     assert min(paired, key=paired.get) == 0
     assert paired[1] / paired[0] == pytest.approx(np.median(np.array(um[1]) / np.array(um[0])), rel=1e-9)
+
+
+def test_a_coupled_timing_within_five_percent_is_said_to_be_a_near_tie():
+    """The coupled regression's conventions 3 % apart (sensor play on two legs, bench case 4016) are a near tie, said
+    on stderr and in the report; 23 % apart (the clean rig) are not."""
+    from types import SimpleNamespace
+
+    from identification.diagnosis.structure import equation_error_timing
+    from identification.timing import Timing
+
+    def estimate(um):
+        return SimpleNamespace(n_samples=6000, rss_by_leg=(np.full(6, um) * 1e-6 / (0.5 * 0.01**2)) ** 2 * 1000)
+
+    uncoupled = Timing(1, "inferred", {"0": 1.6e-3, "1": 1.6e-3}, 0.0)
+    tie = equation_error_timing(uncoupled, {0: estimate(1.370), 1: estimate(1.412)}, 0.01)
+    clear = equation_error_timing(uncoupled, {0: estimate(0.430), 1: estimate(0.527)}, 0.01)
+    assert tie.command_delay_ticks == 0 and tie.barely_apart and "within 5 %" in tie.describe()
+    assert clear.command_delay_ticks == 0 and not clear.barely_apart and "hardly tell" not in clear.describe()
+    assert set(tie.as_dict()) == {"command_delay_ticks", "source", "fit_rms_m_by_delay", "excess_delay_s"}
