@@ -212,7 +212,8 @@ class ConsoleHandler(BaseHTTPRequestHandler):
         view, ring, generation = self.server.feed.snapshot()
         if gen != generation:
             since = 0
-        self._send_json(batch(view, ring, generation, since, PlatformDrawing(self.server.geometry)))
+        self._send_json(batch(rows_owner(self.server.feed, view), ring, generation, since,
+                              PlatformDrawing(self.server.geometry)))
 
     def _stream(self) -> None:
         """Server-Sent Events: 'meta' at each new job, 'rows' batches at STREAM_HZ, 'status' twice a second."""
@@ -230,8 +231,9 @@ class ConsoleHandler(BaseHTTPRequestHandler):
                 if gen != generation:
                     generation, cursor = gen, 0
                     self._event("meta", meta(self.server))
-                if view is not None:
-                    out = batch(view, ring, gen, cursor, drawing)
+                owner = rows_owner(self.server.feed, view)
+                if owner is not None:
+                    out = batch(owner, ring, gen, cursor, drawing)
                     cursor = out["seq"]
                     if out["rows"]:
                         self._event("rows", out)
@@ -296,6 +298,12 @@ def meta(server: ConsoleServer) -> dict:
     return clean({"config": server.config_path, "generation": generation, "columns": job.get("columns", []),
                   "value_tables": job.get("value_tables", {}), "boards": job.get("boards", []),
                   "dt_s": job.get("dt_s"), "attached": view is not None, "geometry": PlatformDrawing(server.geometry).describe()})
+
+
+def rows_owner(feed, view):
+    """The job whose rows the ring holds: the attached one, else the one that ended last. Its final rows (a FAULT
+    the scope triggers on) reach the ring just before the feed detaches it, often after the stream's last batch."""
+    return view if view is not None else feed.last_view
 
 
 def batch(view, ring, generation: int, since: int, drawing: PlatformDrawing) -> dict:

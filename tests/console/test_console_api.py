@@ -191,3 +191,19 @@ def test_job_runner_reports_a_job_that_fails_to_start(config):
         assert "--duration" in described["output_tail"]
     finally:
         runner.close()
+
+
+def test_the_rows_of_a_job_that_just_ended_still_reach_a_page(config):
+    """A job's last rows (its FAULT, which the scope triggers on) land in the ring just before the feed detaches it; a
+    page whose cursor is behind them still gets them, with no job attached."""
+    with InProcessConsole(config) as console:
+        job = _attached_job(console, config)
+        for tick in range(1, 11):
+            job.send_row(job.row(tick))
+        wait_for(lambda: console.status()["tick"] == 10, 5, "row 10 in the status")
+        gen = http(console.base + "/api/rows?since=0&gen=-1")[1]["gen"]
+        job.send_row(job.row(11, state=5))
+        job.close()
+        wait_for(lambda: console.status()["state"] == "NO_JOB", 5, "NO_JOB after the job ended")
+        rows = http(console.base + f"/api/rows?since=10&gen={gen}")[1]
+        assert rows["gen"] == gen and [r[COLUMN_INDEX["state"]] for r in rows["rows"]] == [5]
