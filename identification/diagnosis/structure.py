@@ -118,11 +118,6 @@ def one_tick_rms_by_leg(est: MatrixEstimate, dt: float) -> np.ndarray:
     return 0.5 * dt * dt * np.sqrt(np.asarray(est.rss_by_leg) / max(per_leg, 1))
 
 
-def one_tick_rms_m(est: MatrixEstimate, dt: float) -> float:
-    """The coupled model's one-tick position error on the median leg, m."""
-    return float(np.median(one_tick_rms_by_leg(est, dt)))
-
-
 def paired_one_tick_rms(estimates: dict[int, MatrixEstimate], dt: float) -> dict[int, float]:
     """Each convention's one-tick error, compared leg by leg: the median leg's level (the geometric mean of its two
     errors), split between the conventions by the median over the legs of each leg's own ratio.

@@ -106,13 +106,14 @@ def test_the_coupled_timing_is_a_vote_of_the_legs_not_two_medians_apart():
     taken apart picks 1 tick; leg by leg, four of six legs fit 0 ticks better, and 0 is chosen."""
     from types import SimpleNamespace
 
-    from identification.diagnosis.structure import one_tick_rms_m, paired_one_tick_rms
+    from identification.diagnosis.structure import one_tick_rms_by_leg, paired_one_tick_rms
 
     dt, per_leg = 0.01, 1000
     um = {0: [0.420, 0.544, 0.652, 0.530, 0.606, 0.399], 1: [0.497, 0.623, 0.508, 0.641, 0.540, 0.468]}
     estimates = {d: SimpleNamespace(n_samples=6 * per_leg, rss_by_leg=(np.array(v) * 1e-6 / (0.5 * dt * dt)) ** 2 * per_leg)
                  for d, v in um.items()}
-    assert one_tick_rms_m(estimates[1], dt) < one_tick_rms_m(estimates[0], dt)  # the medians apart: 1 tick
+    medians = {d: np.median(one_tick_rms_by_leg(e, dt)) for d, e in estimates.items()}
+    assert medians[1] < medians[0]  # the medians apart: 1 tick
     paired = paired_one_tick_rms(estimates, dt)
     assert min(paired, key=paired.get) == 0
     assert paired[1] / paired[0] == pytest.approx(np.median(np.array(um[1]) / np.array(um[0])), rel=1e-9)
