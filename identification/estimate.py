@@ -288,7 +288,13 @@ def identify_arrays(t, ref, pos, u, kp: float, command_delay_ticks: int = 1, met
 def direction_entry(est: DirectionEstimate, kp: float, k_ksv: float) -> dict:
     mass, damping = eq21(est.wn, est.zeta, kp, k_ksv)
     return {"wn": est.wn, "zeta": est.zeta, "M_TL": float(mass), "C_TL": float(damping),
-            "wn_std": est.wn_std, "zeta_std": est.zeta_std}
+            "wn_std": finite_or_none(est.wn_std), "zeta_std": finite_or_none(est.zeta_std)}
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """A standard deviation as JSON carries it: null when unbounded (a singular fit), never Infinity or NaN, which
+    strict JSON readers refuse."""
+    return None if value is None or not np.isfinite(value) else float(value)
 
 
 def result_document(estimates: list[CylinderEstimate], kp: float, method: str, k_ksv_expansion: float,

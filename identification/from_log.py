@@ -188,7 +188,8 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
 
     command_delay_ticks: the user's timing, used as given (still checked); None: the log's, checked
     against the data, or inferred from the data when the log states none. check_timing(arrays, timing) ->
-    (timing, note): a second look at the timing from above (the command passes the coupled-platform check).
+    (timing, note, coupling): a second look at the timing from above, with the coupling the legs show (the command
+    passes the coupled-platform check).
     """
     from dataclasses import replace
 
@@ -198,8 +199,9 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     cfg = cfg or parse_config("", "<defaults>")
     progress("checking the command timing against the data (nominal fits with the command 0-3 ticks late)")
     timing = segment_timing(arrays, cfg, command_delay_ticks)
+    coupling = None
     if check_timing is not None:
-        timing, note = check_timing(arrays, timing)
+        timing, note, coupling = check_timing(arrays, timing)
         if note:
             progress(note)
     report_timing(timing)
@@ -216,7 +218,7 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
                  "clamping or quantisation in the controller): the model is driven by the logged commands")
     doc = result_document(estimates, arrays.kp, method, cfg.cylinders.k_ksv_expansion_n_per_v,
                           cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source,
-                          timing=timing.as_dict())
+                          timing=timing.as_dict(), **coupling_entry(estimates, coupling))
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULT_FILE).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     progress("estimates ready; drawing the report")
@@ -230,6 +232,20 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
              wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
              fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])
     return doc
+
+
+def coupling_entry(estimates, coupling: dict | None) -> dict:
+    """identification.json's `coupling` object (as diagnosis.json's, with what it means for the estimates), said on
+    stderr when it matters; nothing when the coupling was not looked at (a config's rig, fewer than six legs)."""
+    from identification.coupling_caveat import caveat, is_platform
+
+    if coupling is None:
+        return {}
+    note = caveat(estimates, coupling)
+    if note:
+        prefix = "WARNING: " if is_platform(coupling) else ""
+        print(f"identify: {prefix}{note}", file=sys.stderr, flush=True)
+    return {"coupling": {**coupling, "estimates_note": note}}
 
 
 def report_timing(timing: Timing) -> None:

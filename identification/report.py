@@ -122,6 +122,19 @@ def timing_paragraph(timing: dict | None) -> str:
     return f"<p style='color:#b00'>{text}</p>" if loud else f"<p>{text}</p>"
 
 
+def coupling_paragraph(coupling: dict | None) -> str:
+    """The coupling the legs show (identification.json's coupling) and what it means for the estimates; red when
+    the legs pull on each other."""
+    if not coupling:
+        return ""
+    text = f"Leg coupling: <b>{html.escape(coupling['source'])}</b>, scale {coupling['scale']:g} ({html.escape(coupling.get('note', ''))})."
+    note = coupling.get("estimates_note", "")
+    if note:
+        text += f" {html.escape(note[0].upper() + note[1:])}."
+    platform = coupling["source"] == "inferred" and coupling["scale"] != 0
+    return f"<p style='color:#b00'>{text}</p>" if platform else f"<p>{text}</p>"
+
+
 def model_response(e: CylinderEstimate, pos, params, kp, delay) -> tuple[slice, np.ndarray]:
     """The sampled-loop response of parameters (wn_e, zeta_e, wn_r, zeta_r, g_e, g_r) over the estimate's span,
     driven as the estimator drives it (the logged commands with the P law's correction, or the reference)."""
@@ -201,6 +214,7 @@ def write_report(out: Path, doc: dict, est: list[CylinderEstimate], t, ref: dict
         f"{lay.periods} period(s) from sample {lay.start} ({'found from the reference' if lay.detected else 'stated by the log'}); "
         "the last period is analysed by the paper's pipeline, the output-error fit scores every period after the first.</p>",
         timing_paragraph(doc.get("timing")),
+        coupling_paragraph(doc.get("coupling")),
         "<h2>Estimates (Eq. 19 closed loop; M<sub>TL</sub>, C<sub>TL</sub> by Eq. 21)</h2>", estimates_table(doc),
         "<h2>All methods (&omega;<sub>n</sub>, &zeta;)</h2>", comparison_table(est),
         "<p>The paper's method and plain SCM fit Eq. (20) to the reference-to-position response and ignore the loop's "

@@ -52,18 +52,18 @@ def run(args) -> int:
         return exc.exit_code
 
 
-def coupled_platform_timing(arrays, timing):
-    """A log of an unknown rig whose legs turn out coupled through a platform: the coupled model decides the timing
-    (the uncoupled fits see the platform's pull as a lag). (timing, note)."""
+def platform_structure(arrays, timing):
+    """A log of an unknown rig: the coupling its six legs show, and when they are coupled through a platform, the
+    coupled model decides the timing (the uncoupled fits see the platform's pull as a lag). (timing, note, coupling)."""
     from identification.diagnosis.data import LogArrays
-    from identification.diagnosis.structure import platform_timing
+    from identification.diagnosis.structure import platform_structure as structure_of
 
     if arrays.u is None or arrays.valid is not None:
-        return timing, ""
+        return timing, "", None
     rate = 1.0 / float(np.median(np.diff(arrays.t)))
     log = LogArrays(arrays.source, rate, arrays.ref.T, arrays.pos.T, arrays.u.T, timing.command_delay_ticks, "p",
                     arrays.kp, tuple(arrays.cylinders))
-    return platform_timing(log, timing)
+    return structure_of(log, timing)
 
 
 def identify(args) -> int:
@@ -78,7 +78,7 @@ def identify(args) -> int:
         check_output_dir(out, inputs=[args.from_log, args.config], force=args.force)
         with staged_directory(out, RESULT_FILE) as stage:  # the result and its report land together, or not at all
             identify_from_log(args.from_log, stage, cfg, method, cylinders, args.command_delay_ticks,
-                              None if cfg else coupled_platform_timing)
+                              None if cfg else platform_structure)
     else:
         if not args.config:
             raise UserError("give --config FILE to run the identification, or --from-log LOG to estimate from a recorded log")

@@ -95,20 +95,24 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
     return timing, *coupling_estimate(timed(fit_logs, timing, delay), pattern, own_effects=True)[:2]
 
 
-def platform_timing(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str]:
-    """The ident log's timing checked for a coupled platform (identify --from-log): when the legs of a log of an
-    unknown rig are coupled, the coupled refit decides the convention. (timing, a note; empty when unchanged)."""
-    if timing is None or timing.insisted or tuple(sorted(ident.cylinders)) != (1, 2, 3, 4, 5, 6):
-        return timing, ""
+def platform_structure(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str, dict | None]:
+    """The ident log's coupling, and its timing checked for a coupled platform (identify --from-log): when the legs of
+    a log of an unknown rig are coupled, the coupled model's one-tick error decides the convention (unless the user
+    insisted on one). (timing, a note, empty when the timing stands; the `coupling` object as diagnosis.json has it,
+    None when fewer than six legs are logged: the others' motion is unknown)."""
+    if tuple(sorted(ident.cylinders)) != (1, 2, 3, 4, 5, 6):
+        return timing, "", None
     pattern = for_logs(ident)
-    first = timing.command_delay_ticks
+    first = timing.command_delay_ticks if timing else ident.command_delay_ticks
     coupling, report, est = coupling_estimate(timed([ident], timing, first), pattern)
-    if report["source"] != "inferred" or not np.any(coupling.rho):
-        return timing, ""
+    if report["source"] != "inferred" or not np.any(coupling.rho) or timing is None or timing.insisted:
+        return timing, "", report
     _, _, other = coupling_estimate(timed([ident], timing, 1 - first), pattern)
     decided = equation_error_timing(timing, {first: est, 1 - first: other}, ident.dt)
+    if decided.command_delay_ticks != first:
+        report = coupling_from_estimate(other, pattern)[1]
     return decided, (f"the legs are coupled through a platform ({report['note']}): the command timing is decided by "
-                     "the coupled model's one-tick prediction error (fit_rms_m_by_delay holds it)")
+                     "the coupled model's one-tick prediction error (fit_rms_m_by_delay holds it)"), report
 
 
 def one_tick_rms_by_leg(est: MatrixEstimate, dt: float) -> np.ndarray:

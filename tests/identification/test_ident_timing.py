@@ -42,7 +42,10 @@ def test_bare_csv_timing_inferred_and_estimates_within_goal(tmp_path, convention
         for d, (wn, zeta, _) in zip(("expansion", "retraction"), fr.TABLE3[entry["cylinder"] - 1]):
             assert entry[d]["wn"] == pytest.approx(wn, rel=0.005)
             assert entry[d]["zeta"] == pytest.approx(zeta, rel=0.01)
-    assert "inferred" in capsys.readouterr().err
+    assert doc["coupling"]["scale"] == 0.0 and doc["coupling"]["source"] == "inferred"  # a test stand of single legs
+    assert doc["coupling"]["estimates_note"] == ""
+    err = capsys.readouterr().err
+    assert "inferred" in err and "WARNING" not in err
 
 
 def test_stated_timing_contradicted_by_the_data_is_said_loudly_and_the_data_win(tmp_path, capsys):

@@ -21,9 +21,20 @@ def test_other_platform_timing_decided_by_the_coupled_fit(tmp_path, convention, 
     rig = fr.StandIn(convention=convention, coupled=True, platform=OTHER_PLATFORM, seed=31 + convention)
     fr.write_csv(tmp_path / "rig.csv", rig.run(fr.periodic_test_signal(periods=10, seed=7)))
     assert main(["identify", "--from-log", str(tmp_path / "rig.csv"), "--out", str(tmp_path / "out")]) == 0
-    timing = json.loads((tmp_path / "out" / "identification.json").read_text())["timing"]
+    doc = json.loads((tmp_path / "out" / "identification.json").read_text(), parse_constant=refuse)  # strict JSON
+    timing = doc["timing"]
     assert timing["command_delay_ticks"] == convention and timing["source"] == "inferred"
     rms = timing["fit_rms_m_by_delay"]
     assert rms[str(convention)] < 0.95 * rms[str(1 - convention)]
     assert rms[str(convention)] < 5e-6  # a one-tick error: micrometres, not the windows' tenths of a millimetre
-    assert "one-tick prediction error" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "one-tick prediction error" in err
+    # the per-leg fits carry the platform's pull: the coupling found is written beside them and said loudly
+    coupling = doc["coupling"]
+    assert coupling["source"] == "inferred" and coupling["scale"] > 0 and len(coupling["matrix"]["rho"]) == 6
+    assert "not the legs' own dynamics" in coupling["estimates_note"] and "WARNING: the legs are coupled" in err
+    assert "coupled through a platform" in (tmp_path / "out" / "report.html").read_text()
+
+
+def refuse(constant):
+    raise AssertionError(f"identification.json holds {constant}, which strict JSON readers refuse")
