@@ -49,18 +49,19 @@ def test_bare_csv_timing_inferred_and_estimates_within_goal(tmp_path, convention
 
 
 def test_stated_timing_contradicted_by_the_data_is_said_loudly_and_the_data_win(tmp_path, capsys):
+    """Two cylinders of the six: the timing is decided as for all of them (the median leg's fits), in less time."""
     standin_csv(tmp_path / "rig.csv", 0, header="# command_delay_ticks: 1\n")
-    doc = identify(tmp_path / "rig.csv", tmp_path / "out")
+    doc = identify(tmp_path / "rig.csv", tmp_path / "out", "--cylinders", "1,4")
     assert doc["timing"]["source"] == "stated, contradicted by the data" and doc["timing"]["command_delay_ticks"] == 0
     assert "WARNING" in capsys.readouterr().err
-    insisted = identify(tmp_path / "rig.csv", tmp_path / "insisted", "--command-delay-ticks", "1")
+    insisted = identify(tmp_path / "rig.csv", tmp_path / "insisted", "--command-delay-ticks", "1", "--cylinders", "1,4")
     assert insisted["timing"]["command_delay_ticks"] == 1 and insisted["timing"]["source"] == "stated, contradicted by the data"
     assert "kept as you insisted" in capsys.readouterr().err
 
 
 def test_a_delay_beyond_the_convention_is_reported_as_excess(tmp_path):
     standin_csv(tmp_path / "rig.csv", 1, extra_delay_s=0.006)
-    timing = identify(tmp_path / "rig.csv", tmp_path / "out")["timing"]
+    timing = identify(tmp_path / "rig.csv", tmp_path / "out", "--cylinders", "2,5")["timing"]
     assert timing["command_delay_ticks"] == 1 and timing["excess_delay_s"] == pytest.approx(0.006, abs=0.0015)
 
 
@@ -78,10 +79,11 @@ def test_command_delay_ticks_option_is_checked(tmp_path, capsys):
     assert "--command-delay-ticks" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("convention", [0, 1])
+@pytest.mark.parametrize("convention", [0])
 def test_coupled_platform_timed_by_the_coupled_model(tmp_path, convention, capsys):
     """A rigid platform of its own layout: the uncoupled fits see the pull as a lag (best at 2 ticks on convention
-    0), so the coupled refit decides, and stderr says why."""
+    0), so the coupled refit decides, and stderr says why. (Convention 1 on a coupled platform:
+    test_timing_coupled_platform.py, on a heavier one of other joints, and bench/identification.py.)"""
     rig = fr.StandIn(convention=convention, coupled=True, seed=13)
     fr.write_csv(tmp_path / "rig.csv", rig.run(fr.periodic_test_signal(periods=12, seed=13)))
     doc = identify(tmp_path / "rig.csv", tmp_path / "out")
