@@ -31,12 +31,12 @@ def is_platform(coupling: dict | None) -> bool:
     return bool(coupling) and coupling.get("source") == "inferred" and float(coupling.get("scale", 0.0)) != 0.0
 
 
-def caveat(estimates, coupling: dict | None) -> str:
-    """One warning for stderr and the report; empty when the legs are independent or the data cannot tell."""
+def caveat(estimates, coupling: dict | None, timing: dict | None = None) -> str:
+    """One warning for stderr and the report; empty when the legs are independent. timing: identification.json's."""
     if not is_platform(coupling):
         if coupling and coupling.get("source") == "assumed":
             return ("the legs moved alike, so this run cannot show whether a platform couples them: the estimates are "
-                    "what each leg shows in this motion (on a platform, with its share of the load)")
+                    "what each leg shows in this motion (on a platform, with its share of the load)") + timing_doubt(timing)
         return ""
     rms_mm = [1e3 * e.fit_rms_m for e in estimates]
     text = (f"the legs are coupled through a platform ({strength(coupling)}), and this run "
@@ -48,6 +48,20 @@ def caveat(estimates, coupling: dict | None) -> str:
         text += f"; cylinder(s) {', '.join(map(str, bad))}: no usable estimate (unbounded or very wide uncertainty)"
     return text + (". A run that moves all legs alike (heave) gives values that include each leg's share of the platform; "
                    "`platformd diagnose` models the coupling")
+
+
+def timing_doubt(timing: dict | None) -> str:
+    """On legs that moved alike, an inferred convention whose whole-tick fit loses to the other's: the best delay lies
+    between them, and the pull of a platform (a lag or a lead to the per-leg model) can move it that far."""
+    if not timing or timing.get("source") != "inferred":
+        return ""
+    rms = timing.get("fit_rms_m_by_delay", {})
+    chosen, other = str(timing["command_delay_ticks"]), str(1 - timing["command_delay_ticks"])
+    if chosen not in rms or other not in rms or rms[other] >= rms[chosen]:
+        return ""
+    return (f"; nor can it be sure of the timing: the command {other} tick(s) late fits better as a whole tick "
+            f"({1e6 * rms[other]:.3g} vs {1e6 * rms[chosen]:.3g} um) and the best fit lies between the conventions, "
+            "where a platform's pull can put it: state the convention (--command-delay-ticks) if you know it")
 
 
 def strength(coupling: dict) -> str:

@@ -218,7 +218,7 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
                  "clamping or quantisation in the controller): the model is driven by the logged commands")
     doc = result_document(estimates, arrays.kp, method, cfg.cylinders.k_ksv_expansion_n_per_v,
                           cfg.cylinders.k_ksv_retraction_n_per_v, command_delay_ticks=arrays.delay, log=arrays.source,
-                          timing=timing.as_dict(), **coupling_entry(estimates, coupling))
+                          timing=timing.as_dict(), **coupling_entry(estimates, coupling, timing.as_dict()))
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULT_FILE).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     progress("estimates ready; drawing the report")
@@ -234,16 +234,16 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     return doc
 
 
-def coupling_entry(estimates, coupling: dict | None) -> dict:
+def coupling_entry(estimates, coupling: dict | None, timing: dict) -> dict:
     """identification.json's `coupling` object (as diagnosis.json's, with what it means for the estimates), said on
     stderr when it matters; nothing when the coupling was not looked at (a config's rig, fewer than six legs)."""
-    from identification.coupling_caveat import caveat, is_platform
+    from identification.coupling_caveat import caveat, is_platform, timing_doubt
 
     if coupling is None:
         return {}
-    note = caveat(estimates, coupling)
+    note = caveat(estimates, coupling, timing)
     if note:
-        prefix = "WARNING: " if is_platform(coupling) else ""
+        prefix = "WARNING: " if is_platform(coupling) or timing_doubt(timing) else ""
         print(f"identify: {prefix}{note}", file=sys.stderr, flush=True)
     return {"coupling": {**coupling, "estimates_note": note}}
 

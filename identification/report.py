@@ -122,17 +122,18 @@ def timing_paragraph(timing: dict | None) -> str:
     return f"<p style='color:#b00'>{text}</p>" if loud else f"<p>{text}</p>"
 
 
-def coupling_paragraph(coupling: dict | None) -> str:
+def coupling_paragraph(coupling: dict | None, timing: dict | None = None) -> str:
     """The coupling the legs show (identification.json's coupling) and what it means for the estimates; red when
-    the legs pull on each other."""
+    the legs pull on each other, or when legs moving alike leave the timing in doubt."""
+    from identification.coupling_caveat import is_platform, timing_doubt
+
     if not coupling:
         return ""
-    text = f"Leg coupling: <b>{html.escape(coupling['source'])}</b>, scale {coupling['scale']:g} ({html.escape(coupling.get('note', ''))})."
-    note = coupling.get("estimates_note", "")
-    if note:
-        text += f" {html.escape(note[0].upper() + note[1:])}."
-    platform = coupling["source"] == "inferred" and coupling["scale"] != 0
-    return f"<p style='color:#b00'>{text}</p>" if platform else f"<p>{text}</p>"
+    said = coupling.get("estimates_note") or coupling.get("note", "")  # the estimates' note names the coupling's strength
+    text = f"Leg coupling: <b>{html.escape(coupling['source'])}</b>, scale {coupling['scale']:g}"
+    text += f". {html.escape(said[0].upper() + said[1:])}." if said else "."
+    loud = is_platform(coupling) or (coupling["source"] == "assumed" and timing_doubt(timing))
+    return f"<p style='color:#b00'>{text}</p>" if loud else f"<p>{text}</p>"
 
 
 def model_response(e: CylinderEstimate, pos, params, kp, delay) -> tuple[slice, np.ndarray]:
@@ -214,7 +215,7 @@ def write_report(out: Path, doc: dict, est: list[CylinderEstimate], t, ref: dict
         f"{lay.periods} period(s) from sample {lay.start} ({'found from the reference' if lay.detected else 'stated by the log'}); "
         "the last period is analysed by the paper's pipeline, the output-error fit scores every period after the first.</p>",
         timing_paragraph(doc.get("timing")),
-        coupling_paragraph(doc.get("coupling")),
+        coupling_paragraph(doc.get("coupling"), doc.get("timing")),
         "<h2>Estimates (Eq. 19 closed loop; M<sub>TL</sub>, C<sub>TL</sub> by Eq. 21)</h2>", estimates_table(doc),
         "<h2>All methods (&omega;<sub>n</sub>, &zeta;)</h2>", comparison_table(est),
         "<p>The paper's method and plain SCM fit Eq. (20) to the reference-to-position response and ignore the loop's "

@@ -35,3 +35,16 @@ def test_independent_legs_need_no_caveat_and_legs_moving_alike_get_a_note():
     assert caveat(ESTIMATES, {"scale": 0.0, "source": "inferred", "note": "independent legs"}) == ""
     assert caveat(ESTIMATES, None) == ""
     assert "cannot show whether a platform couples them" in caveat(ESTIMATES, {"scale": 1.0, "source": "assumed"})
+
+
+def test_legs_moving_alike_put_an_inferred_timing_in_doubt_when_the_other_whole_tick_fits_better():
+    """A heave run of the coupled stand-in (convention 1, default platform) inferred 0 ticks with 7.4 ms excess while
+    1 tick fitted 2x better as a whole tick (measured 2026-12-24)."""
+    alike = {"scale": 1.0, "source": "assumed"}
+    between = {"command_delay_ticks": 0, "source": "inferred", "fit_rms_m_by_delay": {"0": 196e-6, "1": 98e-6},
+               "excess_delay_s": 0.0074}
+    assert "nor can it be sure of the timing" in caveat(ESTIMATES, alike, between)
+    assert "--command-delay-ticks" in caveat(ESTIMATES, alike, between)
+    agreeing = {**between, "fit_rms_m_by_delay": {"0": 50e-6, "1": 98e-6}, "excess_delay_s": 0.0}
+    assert "timing" not in caveat(ESTIMATES, alike, agreeing)
+    assert "timing" not in caveat(ESTIMATES, alike, {**between, "source": "stated"})
