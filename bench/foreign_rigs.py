@@ -10,7 +10,7 @@ that moves no reading by more than 2x the sensor noise (against the same rig wit
 (effect_pct_as_drawn and cylinders_pct_as_drawn score against the drawn effect and legs). The last line is one JSON object.
 
     python bench/foreign_rigs.py [--effects friction,delay,...] [--seeds 3,4] [--coupling both|independent|coupled]
-                                [--conventions 0,1]
+                                [--conventions 0,1] [--cases-out cases.jsonl]
 """
 from __future__ import annotations
 
@@ -61,13 +61,22 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
                                 "--holdout", str(tmp / "hold.csv"), "--out", str(tmp / "diag"), "--quiet"]) == 0
         seconds = time.perf_counter() - started
         diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
+        scores = json.loads((tmp / "diag" / "diagnosis_details.json").read_text())["scores"]
     return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
             "expected": effect if shown else "none", "expected_legs": shown,
             "footprint_um": footprint,
             "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
             "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],
             "coupling": diag["coupling"]["scale"], "runner_up": diag.get("runner_up_structure"), "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
-            "seconds": seconds}
+            "seconds": seconds, "candidates": candidate_rows(diag, scores)}
+
+
+def candidate_rows(diag: dict, scores: dict) -> dict:
+    """Per candidate: its fit-data score (the engine's choice) and its held-out gap on the located cylinders, um (what
+    --cases-out keeps, to study the choice between near-equivalents)."""
+    return {row["effect"]: {"score": round(scores[row["effect"]], 1),
+                            "holdout_after_um": round(1e6 * row["holdout_gap_after_rms_m"], 1)}
+            for row in diag["ranking"] if row["effect"] in scores}
 
 
 def shown_legs(rig, runs: dict, seed: int, legs: list[int]) -> tuple[list[int], list[float]]:
@@ -148,10 +157,15 @@ def main() -> int:
     parser.add_argument("--seeds", default="3,4", help="comma-separated seeds: each runs the whole plan")
     parser.add_argument("--coupling", choices=("both", "independent", "coupled"), default="both")
     parser.add_argument("--conventions", default="0,1", help="comma-separated timing conventions to run")
+    parser.add_argument("--cases-out", metavar="JSONL", help="also write each case's record, one JSON line each")
     args = parser.parse_args()
+    if args.cases_out and not Path(args.cases_out).resolve().parent.is_dir():
+        parser.error(f"--cases-out {args.cases_out}: no such directory for it")
     effects = [e for e in args.effects.split(",") if e]
     seeds = [int(s) for s in args.seeds.split(",") if s]
     cases = run_plan(effects, seeds, args.coupling, tuple(int(c) for c in args.conventions.split(",") if c))
+    if args.cases_out:
+        Path(args.cases_out).write_text("".join(json.dumps(c) + "\n" for c in cases))
     split = {f"convention_{conv}_{'coupled' if coupled else 'independent'}":
              figures([c for c in cases if c["convention"] == conv and c["coupled"] == coupled])
              for coupled in (False, True) for conv in (0, 1)
