@@ -16,7 +16,7 @@ import numpy as np
 import structlog
 
 from identification.estimate import identify_record, law_mismatch_v, result_document
-from identification.timing import Timing, infer_timing
+from identification.timing import Timing, TimingSearch
 from rig.config import RigConfig
 from rig.errors import UserError
 
@@ -133,15 +133,22 @@ def p_gain_of(ref: np.ndarray, pos: np.ndarray, u: np.ndarray) -> float | None:
     return gain if gain > 0 and explained >= KP_FIT_QUALITY else None
 
 
-def segment_timing(arrays: ExcitedSegment, cfg: RigConfig, insisted: int | None = None) -> Timing:
-    """The command timing the segment's data support (docs/identification.md, 'Command timing')."""
-    return record_timing(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.cylinders, arrays.delay_stated,
+def segment_timing(arrays: ExcitedSegment, cfg: RigConfig, insisted: int | None = None) -> TimingSearch:
+    """The search for the command timing the segment's data support (docs/identification.md, 'Command timing')."""
+    return timing_search(arrays.t, arrays.ref, arrays.pos, arrays.u, arrays.kp, arrays.cylinders, arrays.delay_stated,
                          insisted, arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
 
 
-def record_timing(t, ref, pos, u, kp: float, cylinders: list[int], stated: int | None, insisted: int | None = None,
-                  period: int | None = None, lead_in: int | None = None, window_s: float = 7.0, valid=None) -> Timing:
-    """Timing of a test-signal record (n, c) from oe fits with the command applied late by whole and fractional ticks."""
+def record_timing(*args, **kwargs) -> Timing:
+    """Timing of a test-signal record (n, c) from oe fits with the command applied late by whole and fractional ticks
+    (timing_search's arguments)."""
+    return timing_search(*args, **kwargs).full()
+
+
+def timing_search(t, ref, pos, u, kp: float, cylinders: list[int], stated: int | None, insisted: int | None = None,
+                  period: int | None = None, lead_in: int | None = None, window_s: float = 7.0, valid=None) -> TimingSearch:
+    """The timing search of a test-signal record (n, c): oe fits with the command applied late by whole ticks, then by
+    fractions around the best when asked (TimingSearch)."""
     dt = float(np.median(np.diff(t)))
 
     def median_fit_rms(delay_ticks: float) -> float:
@@ -150,7 +157,7 @@ def record_timing(t, ref, pos, u, kp: float, cylinders: list[int], stated: int |
         estimates = identify_record(t, ref, pos, late, kp, whole, "oe", cylinders, period, lead_in, window_s, valid)
         return float(np.median([e.fit_rms_m for e in estimates]))
 
-    return infer_timing(median_fit_rms, dt, stated, insisted, fractional=u is not None)
+    return TimingSearch(median_fit_rms, dt, stated, insisted, fractional=u is not None)
 
 
 def delayed_commands(u: np.ndarray, part_ticks: float) -> np.ndarray:
@@ -198,10 +205,11 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     arrays = arrays_from_log(path, cfg, cylinders)
     cfg = cfg or parse_config("", "<defaults>")
     progress("checking the command timing against the data (nominal fits with the command 0-3 ticks late)")
-    timing = segment_timing(arrays, cfg, command_delay_ticks)
-    coupling = None
-    if check_timing is not None:
-        timing, note, coupling = check_timing(arrays, timing)
+    search = segment_timing(arrays, cfg, command_delay_ticks)
+    if check_timing is None:
+        timing, coupling = search.full(), None
+    else:
+        timing, note, coupling = checked_timing(arrays, search, check_timing)
         if note:
             progress(note)
     report_timing(timing)
@@ -232,6 +240,20 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
              wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
              fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])
     return doc
+
+
+def checked_timing(arrays, search: TimingSearch, check_timing) -> tuple[Timing, str, dict | None]:
+    """check_timing on the whole-tick timing first: where the legs turn out coupled through a platform the coupled
+    model decides and the fractional search is not needed; elsewhere it runs, and the structure is checked again in
+    the rare case that it moves the convention."""
+    quick = search.whole_ticks()
+    timing, note, coupling = check_timing(arrays, quick)
+    if timing is not quick:
+        return timing, note, coupling
+    timing = search.full()
+    if timing.command_delay_ticks != quick.command_delay_ticks:
+        return check_timing(arrays, timing)
+    return timing, note, coupling
 
 
 def coupling_entry(estimates, coupling: dict | None, timing: dict) -> dict:

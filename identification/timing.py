@@ -94,14 +94,48 @@ def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int |
     (still checked against the data and reported). fractional: the function takes fractional delays
     (a log with commands); else only whole ticks are tried.
     """
-    rms = {d: float(r) for d, r in map_fits(fit_rms_m, list(PROBED_DELAYS)).items()}
-    best_ticks = best_delay_ticks(fit_rms_m, rms) if fractional else float(min(rms, key=rms.get))
-    data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))
-    delay, source = decide(rms, data_says, insisted if insisted is not None else stated, insisted is not None)
-    excess_ticks = best_ticks - delay
-    excess = excess_ticks * dt_s if excess_ticks >= EXCESS_MIN_TICKS else 0.0
-    return Timing(delay, source, {str(d): rms[d] for d in PROBED_DELAYS}, float(excess),
-                  stated if insisted is None else insisted, insisted is not None)
+    return TimingSearch(fit_rms_m, dt_s, stated, insisted, fractional).full()
+
+
+@dataclass
+class TimingSearch:
+    """infer_timing in two steps: the fits at whole ticks, then the fractional delay around the best of them.
+
+    The whole ticks are all a coupled platform needs: there the coupled model's one-tick error decides the convention
+    and the uncoupled fits' excess delay is not reported (diagnosis/structure.py), so the fractional search, most of
+    the inference's fits, waits until the legs are found independent (or their coupling known)."""
+
+    fit_rms_m: Callable[[float], float]
+    dt_s: float
+    stated: int | None = None
+    insisted: int | None = None
+    fractional: bool = True
+    _whole: dict[int, float] | None = None
+
+    def whole_rms(self) -> dict[int, float]:
+        if self._whole is None:
+            self._whole = {d: float(r) for d, r in map_fits(self.fit_rms_m, list(PROBED_DELAYS)).items()}
+        return self._whole
+
+    def whole_ticks(self) -> Timing:
+        """The timing from the whole-tick fits alone (excess 0)."""
+        rms = self.whole_rms()
+        return self.timing(rms, float(min(rms, key=rms.get)))
+
+    def full(self) -> Timing:
+        """The timing with the fractional delay searched (when the fit function takes fractions)."""
+        rms = self.whole_rms()
+        best_ticks = best_delay_ticks(self.fit_rms_m, rms) if self.fractional else float(min(rms, key=rms.get))
+        return self.timing(rms, best_ticks)
+
+    def timing(self, rms: dict[int, float], best_ticks: float) -> Timing:
+        data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))
+        claimed = self.insisted if self.insisted is not None else self.stated
+        delay, source = decide(rms, data_says, claimed, self.insisted is not None)
+        excess_ticks = best_ticks - delay
+        excess = excess_ticks * self.dt_s if excess_ticks >= EXCESS_MIN_TICKS else 0.0
+        return Timing(delay, source, {str(d): rms[d] for d in PROBED_DELAYS}, float(excess),
+                      claimed, self.insisted is not None)
 
 
 def decide(rms: dict[int, float], data_says: int, claimed: int | None, insisted: bool) -> tuple[int, str]:

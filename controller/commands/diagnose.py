@@ -8,7 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from identification.diagnosis import nominal_rows as nominal_source
-from identification.diagnosis.structure import ident_timing, resolve_structure, undecided, with_inferred_kp, with_timing
+from identification.diagnosis.structure import (ident_timing_search, resolve_structure, timing_and_structure, undecided,
+                                                 with_inferred_kp, with_timing)
 from identification.diagnosis.data import read_arrays
 from identification.diagnosis.engine import Settings, diagnose
 from identification.diagnosis.report import write_outputs
@@ -47,13 +48,9 @@ def run(args) -> int:
     if kp_note:
         say(kp_note)
     say("checking the command timing against the ident log (nominal fits with the command 0-3 ticks late)")
-    timing = ident_timing(ident, args.command_delay_ticks)
-    ident, real, holdout = with_timing([ident, real, holdout], timing)
-    if timing is not None:
-        if timing.contradicted:
-            print(f"diagnose: WARNING: {timing.describe()}", file=sys.stderr, flush=True)
-        else:
-            say(timing.describe())
+    search = ident_timing_search(ident, args.command_delay_ticks)
+    quick = search.whole_ticks() if search is not None else None
+    ident, real, holdout = with_timing([ident, real, holdout], quick)
     k_ksv = (878.8, 630.3)
     cfg = None
     if args.model:
@@ -68,13 +65,11 @@ def run(args) -> int:
         rows, note = nominal_source.from_ident_log(ident)
     else:
         rows, note = None, ""
-    if undecided(timing):
+    if undecided(quick):
         say("the uncoupled fits cannot tell the timing: refitting the coupled model with the command 0 and 1 tick late")
-    uncoupled_timing = timing
-    timing, coupling, coupling_report = resolve_structure(ident, [ident, real], timing, rows, cfg, args.config or "")
+    timing, coupling, coupling_report, by_coupling = timing_and_structure(ident, real, search, rows, cfg, args.config or "")
     ident, real, holdout = with_timing([ident, real, holdout], timing)
-    if timing is not None and timing != uncoupled_timing:  # the coupled model decided it
-        say(f"with the platform's coupling: {timing.describe()}")
+    report_timing(timing, by_coupling, say)
     if not note and coupling.estimated:
         note = (f"nominal: the coupled model refit on the fit data (a per-cylinder identification of {ident.name} "
                 "has no platform in it)")
@@ -107,6 +102,16 @@ def run(args) -> int:
           f"({s['shrink_pct']:.0f}% shrink, floor {1e6 * s['noise_floor_rms_m']:.0f} um) in {time.perf_counter() - started:.1f} s")
     print(f"wrote {paths['json']}, {paths['html']}, {paths['patch']}")
     return 0
+
+
+def report_timing(timing, decided_by_coupling: bool, say) -> None:
+    """The timing line: a WARNING when the data contradict the ident log, else progress."""
+    if timing is None:
+        return
+    if timing.contradicted:
+        print(f"diagnose: WARNING: {timing.describe()}", file=sys.stderr, flush=True)
+    else:
+        say(("with the platform's coupling: " if decided_by_coupling else "") + timing.describe())
 
 
 def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: str, say) -> dict | None:

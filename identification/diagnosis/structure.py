@@ -15,19 +15,37 @@ from identification.diagnosis.coupling import Coupling, for_logs
 from identification.diagnosis.coupling_fit import (COUPLED_SHARE, INDEPENDENT_BELOW, PATTERN_AGREES, SEPARABLE_SHARE,
                                                    MatrixEstimate, estimate_matrix, measure_scale, scaled)
 from identification.diagnosis.data import LogArrays
-from identification.from_log import p_gain_of, record_timing
-from identification.timing import Timing
+from identification.from_log import p_gain_of, timing_search
+from identification.timing import Timing, TimingSearch
 
 
-def ident_timing(ident: LogArrays, insisted: int | None = None) -> Timing | None:
-    """The timing the ident log's data support, or None when its commands follow no P law (then as stated)."""
+def ident_timing_search(ident: LogArrays, insisted: int | None = None) -> TimingSearch | None:
+    """The search for the timing the ident log's data support (timing.TimingSearch), or None when its commands
+    follow no P law (then as stated)."""
     kp = ident.kp_v_per_m
     if not kp:
         return None
     stated = ident.metadata.get("command_delay_ticks")
     t = np.arange(ident.n) * ident.dt
-    return record_timing(t, ident.ref.T, ident.pos.T, ident.u.T, kp, list(ident.cylinders),
+    return timing_search(t, ident.ref.T, ident.pos.T, ident.u.T, kp, list(ident.cylinders),
                          None if stated is None else int(stated), insisted)
+
+
+def timing_and_structure(ident: LogArrays, real: LogArrays, search: TimingSearch | None, nominal, cfg=None,
+                         cfg_name: str = "") -> tuple[Timing | None, Coupling, dict, bool]:
+    """resolve_structure on the whole-tick timing first; the fractional search only where no coupled model decided the
+    convention, and the structure resolved again in the rare case that the search moves the convention.
+    (timing, coupling, the report's coupling object, True when the coupled model decided the timing)."""
+    quick = search.whole_ticks() if search is not None else None
+    timing, coupling, report = resolve_structure(ident, [ident, real], quick, nominal, cfg, cfg_name)
+    if search is None or timing is not quick:
+        return timing, coupling, report, search is not None
+    full = search.full()
+    if full.command_delay_ticks == quick.command_delay_ticks:
+        return full, coupling, report, False
+    ident, real = with_timing([ident, real], full)
+    timing, coupling, report = resolve_structure(ident, [ident, real], full, nominal, cfg, cfg_name)
+    return timing, coupling, report, timing is not full
 
 
 PRIOR_AGREES = 0.2  # a measured scale within 20 % of 1 is the prior pattern itself (the regression's spread)
