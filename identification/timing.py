@@ -118,7 +118,7 @@ class TimingSearch:
         return self._whole
 
     def whole_ticks(self) -> Timing:
-        """The timing from the whole-tick fits alone (excess 0)."""
+        """The timing from the whole-tick fits alone (any excess in whole ticks)."""
         rms = self.whole_rms()
         return self.timing(rms, float(min(rms, key=rms.get)))
 

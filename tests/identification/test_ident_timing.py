@@ -113,3 +113,24 @@ def test_the_fractional_delay_search_finds_the_minimum_of_a_floor_plus_delay_err
 
     found = best_delay_ticks(fit_rms, {d: fit_rms(d) for d in PROBED_DELAYS})
     assert found == pytest.approx(true_delay, abs=0.02)
+
+
+def test_the_whole_tick_timing_fits_only_whole_ticks_and_the_full_search_reuses_them(monkeypatch):
+    """A coupled platform's timing is decided from the whole-tick fits (the fractional search waits): TimingSearch
+    fits each whole tick once, and the full search adds only fractions."""
+    from identification.timing import PROBED_DELAYS, TimingSearch
+
+    monkeypatch.setenv("PLATFORMD_DIAGNOSE_WORKERS", "1")  # the fits in line, so that this process sees each call
+
+    tried = []
+
+    def fit_rms(d):
+        tried.append(d)
+        return float(np.sqrt(1e-12 + 4e-9 * (d - 0.6) ** 2))
+
+    search = TimingSearch(fit_rms, 0.01)
+    quick = search.whole_ticks()
+    assert sorted(tried) == list(PROBED_DELAYS) and quick.command_delay_ticks == 1  # 1 tick is the nearest whole one
+    full = search.full()
+    assert all(d not in PROBED_DELAYS for d in tried[len(PROBED_DELAYS):])  # no whole tick fitted twice
+    assert full.command_delay_ticks == 0 and full.excess_delay_s == pytest.approx(0.006, abs=2e-4)
