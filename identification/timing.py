@@ -37,7 +37,7 @@ class Timing:
     stated: int | None = None
     insisted: bool = False
     near_tie_ratio: float | None = None  # the conventions' fits closer than this are a near tie (None: BARELY_APART;
-    # not in as_dict)
+    # not in as_dict); set where the coupled model's one-tick error decided (diagnosis/structure.py)
 
     def as_dict(self) -> dict:
         """The `timing` object of identification.json and diagnosis.json (keys fixed by issue 15)."""
@@ -67,7 +67,8 @@ class Timing:
     def describe(self) -> str:
         """One line for stderr and the report."""
         rms = fits_text(self.fit_rms_m_by_delay)
-        line = f"command delay {self.command_delay_ticks} tick(s), {self.source} (nominal fit RMS {rms})"
+        measure = "the coupled model's one-tick error" if self.near_tie_ratio is not None else "nominal fit RMS"
+        line = f"command delay {self.command_delay_ticks} tick(s), {self.source} ({measure} {rms})"
         if self.contradicted:
             other = 1 - self.command_delay_ticks if not self.insisted else 1 - self.stated
             line += (f"; the log states {self.stated}, the data fit {other} clearly better"

@@ -101,6 +101,9 @@ def test_a_near_tie_of_the_two_conventions_is_said_to_be_one():
     assert tie.barely_apart and "hardly tell" in tie.describe() and "--command-delay-ticks" in tie.describe()
     assert not clear.barely_apart and "hardly tell" not in clear.describe()
     assert "hardly tell" not in Timing(1, "stated", {"0": 1.115e-6, "1": 1.118e-6}, 0.0, stated=1).describe()
+    # the line names what its figures are: the coupled model's one-tick error where that decided, else the nominal fits
+    coupled = Timing(0, "inferred", {"0": 1.1e-6, "1": 1.4e-6}, 0.0, near_tie_ratio=1.05)
+    assert "one-tick error d = 0: 1.1 um" in coupled.describe() and "nominal fit RMS" in clear.describe()
 
 
 @pytest.mark.parametrize("true_delay", [0.0, 0.37, 1.0, 1.62, 2.9])
