@@ -139,12 +139,6 @@ def segment_timing(arrays: ExcitedSegment, cfg: RigConfig, insisted: int | None 
                          insisted, arrays.period, arrays.lead_in, cfg.identification.window_s, arrays.valid)
 
 
-def record_timing(*args, **kwargs) -> Timing:
-    """Timing of a test-signal record (n, c) from oe fits with the command applied late by whole and fractional ticks
-    (timing_search's arguments)."""
-    return timing_search(*args, **kwargs).full()
-
-
 def timing_search(t, ref, pos, u, kp: float, cylinders: list[int], stated: int | None, insisted: int | None = None,
                   period: int | None = None, lead_in: int | None = None, window_s: float = 7.0, valid=None) -> TimingSearch:
     """The timing search of a test-signal record (n, c): oe fits with the command applied late by whole ticks, then by
@@ -209,7 +203,7 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
     if check_timing is None:
         timing, coupling = search.full(), None
     else:
-        timing, note, coupling = checked_timing(arrays, search, check_timing)
+        (timing, note, coupling), _ = search.settle(lambda timing: check_timing(arrays, timing))
         if note:
             progress(note)
     report_timing(timing)
@@ -240,20 +234,6 @@ def identify_from_log(path, out: Path, cfg: RigConfig | None, method: str, cylin
              wn=[[round(e.expansion.wn, 3), round(e.retraction.wn, 3)] for e in estimates],
              fit_rms_mm=[round(e.fit_rms_m * 1e3, 4) for e in estimates])
     return doc
-
-
-def checked_timing(arrays, search: TimingSearch, check_timing) -> tuple[Timing, str, dict | None]:
-    """check_timing on the whole-tick timing first: where the legs turn out coupled through a platform the coupled
-    model decides and the fractional search is not needed; elsewhere it runs, and the structure is checked again in
-    the rare case that it moves the convention."""
-    quick = search.whole_ticks()
-    timing, note, coupling = check_timing(arrays, quick)
-    if timing is not quick:
-        return timing, note, coupling
-    timing = search.full()
-    if timing.command_delay_ticks != quick.command_delay_ticks:
-        return check_timing(arrays, timing)
-    return timing, note, coupling
 
 
 def coupling_entry(estimates, coupling: dict | None, timing: dict) -> dict:

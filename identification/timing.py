@@ -87,24 +87,16 @@ def fits_text(fit_rms_m_by_delay: dict[str, float]) -> str:
     return ", ".join(f"d = {k}: {1e6 * v:.3g} um" for k, v in fit_rms_m_by_delay.items())
 
 
-def infer_timing(fit_rms_m: Callable[[float], float], dt_s: float, stated: int | None = None,
-                 insisted: int | None = None, fractional: bool = True) -> Timing:
-    """Timing from a function giving the nominal fit's RMS (m) with the command applied `delay` ticks late.
-
-    stated: what the log says (None: nothing). insisted: the user's --command-delay-ticks, used as given
-    (still checked against the data and reported). fractional: the function takes fractional delays
-    (a log with commands); else only whole ticks are tried.
-    """
-    return TimingSearch(fit_rms_m, dt_s, stated, insisted, fractional).full()
-
-
 @dataclass
 class TimingSearch:
-    """infer_timing in two steps: the fits at whole ticks, then the fractional delay around the best of them.
+    """The timing inference in two steps: the fits at whole ticks, then the fractional delay around the best of them.
 
+    fit_rms_m(delay): the nominal fit's RMS (m) with the command applied `delay` ticks late. stated: what the log says
+    (None: nothing). insisted: the user's --command-delay-ticks, used as given (still checked against the data and
+    reported). fractional: the function takes fractional delays (a log with commands); else only whole ticks.
     The whole ticks are all a coupled platform needs: there the coupled model's one-tick error decides the convention
     and the uncoupled fits' excess delay is not reported (diagnosis/structure.py), so the fractional search, most of
-    the inference's fits, waits until the legs are found independent (or their coupling known)."""
+    the inference's fits, waits until the legs are found independent (or their coupling known): settle."""
 
     fit_rms_m: Callable[[float], float]
     dt_s: float
@@ -128,6 +120,20 @@ class TimingSearch:
         rms = self.whole_rms()
         best_ticks = best_delay_ticks(self.fit_rms_m, rms) if self.fractional else float(min(rms, key=rms.get))
         return self.timing(rms, best_ticks)
+
+    def settle(self, check: Callable[[Timing], tuple]) -> tuple[tuple, bool]:
+        """check(timing) -> (timing, ...): the structure's look at a timing, which may replace it (a coupled model
+        deciding). Run on the whole-tick timing first; where it stands, the fractional search runs, and the check
+        again in the rare case that the search moves the convention. (check's result, True when check replaced it)."""
+        quick = self.whole_ticks()
+        looked = check(quick)
+        if looked[0] is not quick:
+            return looked, True
+        full = self.full()
+        if full.command_delay_ticks == quick.command_delay_ticks:
+            return (full, *looked[1:]), False
+        looked = check(full)
+        return looked, looked[0] is not full
 
     def timing(self, rms: dict[int, float], best_ticks: float) -> Timing:
         data_says = min(1, int(np.floor(best_ticks + CONVENTION_SLACK_TICKS)))

@@ -33,19 +33,17 @@ def ident_timing_search(ident: LogArrays, insisted: int | None = None) -> Timing
 
 def timing_and_structure(ident: LogArrays, real: LogArrays, search: TimingSearch | None, nominal, cfg=None,
                          cfg_name: str = "") -> tuple[Timing | None, Coupling, dict, bool]:
-    """resolve_structure on the whole-tick timing first; the fractional search only where no coupled model decided the
-    convention, and the structure resolved again in the rare case that the search moves the convention.
-    (timing, coupling, the report's coupling object, True when the coupled model decided the timing)."""
-    quick = search.whole_ticks() if search is not None else None
-    timing, coupling, report = resolve_structure(ident, [ident, real], quick, nominal, cfg, cfg_name)
-    if search is None or timing is not quick:
-        return timing, coupling, report, search is not None
-    full = search.full()
-    if full.command_delay_ticks == quick.command_delay_ticks:
-        return full, coupling, report, False
-    ident, real = with_timing([ident, real], full)
-    timing, coupling, report = resolve_structure(ident, [ident, real], full, nominal, cfg, cfg_name)
-    return timing, coupling, report, timing is not full
+    """resolve_structure under the timing the search settles on (TimingSearch.settle: the whole ticks first, the
+    fractional search only where no coupled model decides). (timing, coupling, the report's coupling object, True
+    when the coupled model decided the timing)."""
+    def resolve(timing: Timing | None):
+        logs = with_timing([ident, real], timing)
+        return resolve_structure(logs[0], logs, timing, nominal, cfg, cfg_name)
+
+    if search is None:
+        return (*resolve(None), False)
+    (timing, coupling, report), by_coupling = search.settle(resolve)
+    return timing, coupling, report, by_coupling
 
 
 PRIOR_AGREES = 0.2  # a measured scale within 20 % of 1 is the prior pattern itself (the regression's spread)
