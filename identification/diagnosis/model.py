@@ -126,12 +126,11 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
     rule = ws.direction_rule
     form = form_of(candidate)
     params = theta[:, N_NOM:]
-    u_eff = form.command(ws, params, ws.u_applied)[:, ws.index]  # (C, M, H)
-    u_parts = form.substep_commands(ws, params, SUBSTEPS)
+    u_eff, u_parts, pull_windows = window_inputs(ws, form, params)
     ae, ar, be, br = (theta[:, i][:, None] for i in range(4))
     null_gain = 0.5 * (ae + ar)
     null0, null_slope = null_gain * theta[:, 4][:, None], null_gain * theta[:, 5][:, None]
-    pull = -theta[:, 6][:, None, None] * ws.pull[:, ws.index]
+    pull = -theta[:, 6][:, None, None] * pull_windows
     ds = ws.dt / SUBSTEPS
     run = Run(ws, theta, params, be, br, np.exp(-be * ds), np.exp(-br * ds), ds, pull, candidate, simulate)
     extra_bias = form.bias(params)
@@ -163,6 +162,30 @@ def simulate(ws: WindowSet, theta: np.ndarray, candidate: Candidate | None, play
     return out
 
 
+INPUTS_KEPT = 4  # a window set and its burn-in windows (backlash) each keep theirs, with room for the held-out set
+_recent_inputs: list = []  # (the arrays they came from, the form and its parameters, the inputs), the newest first
+
+
+def window_inputs(ws: WindowSet, form: Form, params: np.ndarray) -> tuple:
+    """The windows' command (C, M, H), its substep parts (S, C, M, H) or None, and the measured pull (C, M, H): they
+    depend on the windows and the effect's own parameters only. A fit's Jacobian probes the nominal columns one by
+    one with the effect's parameters unchanged, so the last few calls' inputs are kept and reused (a delay's
+    staircase averages were half its fit's time). An entry holds the arrays it came from, so a match by identity is
+    the same data."""
+    sources = (ws.u_applied, ws.index, ws.pull, ws.segment_start)
+    key = (form, params.shape, params.tobytes())
+    for i, (kept_sources, kept_key, inputs) in enumerate(_recent_inputs):
+        if kept_key == key and all(a is b for a, b in zip(kept_sources, sources)):
+            _recent_inputs.insert(0, _recent_inputs.pop(i))
+            return inputs
+    parts = form.substep_commands(ws, params, SUBSTEPS)
+    inputs = (form.command(ws, params, ws.u_applied)[:, ws.index],
+              None if parts is None else np.ascontiguousarray(np.stack(parts), dtype=float), ws.pull[:, ws.index])
+    _recent_inputs.insert(0, (sources, key, inputs))
+    del _recent_inputs[INPUTS_KEPT:]
+    return inputs
+
+
 def loop_of(form: Form, run: Run, state):
     """The form's loop for window_kernel, or None: simulate's numpy loop then runs (tests compare the two)."""
     return form.loop_form(run, state)
@@ -172,7 +195,7 @@ def _compiled(run: Run, rule: str, x, v, loop, u_eff, u_parts, gains, null0, nul
     """simulate's loop in window_kernel: the same arithmetic, one cylinder-window at a time."""
     ws, n_cyl = run.ws, run.theta.shape[0]
     ae, ar, be, br = (per_cylinder(g, n_cyl) for g in gains)
-    parts = NO_PARTS if u_parts is None else np.ascontiguousarray(np.stack(u_parts), dtype=float)
+    parts = NO_PARTS if u_parts is None else u_parts  # (S, C, M, H), contiguous (window_inputs)
     out = np.empty(ws.x0.shape + (ws.horizon,))
     x_end, v_end, shown_end = windows(
         np.ascontiguousarray(u_eff, dtype=float), parts, ae, ar, be, br, per_cylinder(run.decay_expansion, n_cyl),

@@ -134,3 +134,25 @@ def test_the_compiled_window_loop_matches_the_numpy_one_for_every_form(monkeypat
             slow = simulate(ws, theta, cand)
             monkeypatch.undo()
             assert np.allclose(fast, slow, rtol=0, atol=1e-12), (rule, name, np.max(np.abs(fast - slow)))
+
+
+def test_kept_window_inputs_follow_the_windows_and_the_effect_parameters():
+    """simulate reuses a recent call's command and pull (model.window_inputs) only for the same arrays and the same
+    effect parameters: other commands, another delay or other windows give their own prediction."""
+    from dataclasses import replace
+
+    log = nominal_log(1000)
+    ws = build_windows([log], 30, 20)
+    theta = np.c_[default_start(1), [[0.02]]]
+    delay = CANDIDATES["delay"]
+    first = simulate(ws, theta, delay)
+    assert np.array_equal(simulate(ws, theta, delay), first)
+    other_delay = theta.copy()
+    other_delay[:, -1] = 0.03
+    assert not np.allclose(simulate(ws, other_delay, delay), first)
+    louder = replace(ws, u_applied=1.5 * ws.u_applied)
+    assert not np.allclose(simulate(louder, theta, delay), first)
+    nominal = simulate(ws, theta[:, :-1], None)
+    assert not np.allclose(nominal, first)
+    fresh = replace(ws, u_applied=ws.u_applied.copy())  # equal data in new arrays: the same numbers, computed anew
+    assert np.array_equal(simulate(fresh, theta, delay), first)
