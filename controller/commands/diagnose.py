@@ -126,13 +126,17 @@ def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: s
     if rows_from_ident:
         rows, _ = nominal_source.from_ident_log(ident)
     _, coupling, _ = resolve_structure(ident, [ident, real], other, rows, cfg, cfg_name)
-    s = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=False), coupling=coupling).summary
+    # each candidate at its first fit: the close ones' polish to convergence is most of a diagnosis's time on a
+    # platform, and this second diagnosis only shows whether the other timing would change the verdict
+    s = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=False, polish=False),
+                 coupling=coupling).summary
     verdict = {"timing": {"command_delay_ticks": other.command_delay_ticks}, "effect": s["effect"],
                "cylinders": s["location"]["cylinders"], "shrink_pct": s["shrink_pct"]}
     located = s["effect"] not in ("none", "unexplained")
     verdict["note"] = (f"with the runner-up timing (the command {other.command_delay_ticks} tick(s) late) the verdict "
                        f"would be {s['effect']}" + (f" on cylinders {s['location']['cylinders']} ({s['shrink_pct']:.0f} % "
-                                                    "held-out shrink)" if located else ""))
+                                                    "held-out shrink)" if located else "")
+                       + " (each candidate at its first fit, none fitted on to convergence)")
     return verdict
 
 

@@ -49,6 +49,7 @@ class Settings:
     min_shrink: float = MIN_SHRINK
     iterations: int = 10
     progress: bool = True
+    polish: bool = True  # the close candidates fitted on to convergence (a second look at a near tie skips it)
 
 
 @dataclass
@@ -134,7 +135,8 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     progress(settings, f"fitting {len(CANDIDATES)} candidates with the nominal parameters "
                        f"({min(worker_count(), len(CANDIDATES))} at a time)")
     fits = map_fits(fit_candidate, list(CANDIDATES), lambda name: progress(settings, f"fitted {name}"))
-    fits = polish_close(ws_fit, fits, refit, refit.rms > settings.gap_factor * floor, settings)
+    if settings.polish:
+        fits = polish_close(ws_fit, fits, refit, refit.rms > settings.gap_factor * floor, settings)
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
