@@ -3,7 +3,8 @@
 The same arithmetic as the numpy loop and the forms' own methods, in the same order and without fast-math, one
 cylinder-window at a time: numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
 array operations per substep, 2 substeps per tick, a few hundred simulations per fit). A form whose loop points
-are not written here runs in numpy (forms.base.Form.loop_form returns None).
+are not written here runs in numpy (forms.base.Form.loop_form returns None). The nominal step (every form but
+friction's and the oil lag's) has a kernel of its own, linear_windows, that runs a cylinder's windows side by side.
 """
 from __future__ import annotations
 
@@ -58,6 +59,18 @@ def _friction_substep(x, v, drive, b, decay, ds, coulomb, ratio, stribeck_v, cre
 
 
 @njit(cache=True)
+def _drive(ue, a_e, a_r, bias, x, v, n0, n_slope, spool_rule, direction_speed, mid_stroke):
+    """(expanding, drive) of one substep: the direction by the spool or by the motion, the command's gain of that
+    direction (the other one's where the motion runs against the command), the bias, the null's offset and slope."""
+    gain = (a_e if ue >= 0 else a_r) * ue
+    if spool_rule:
+        return ue >= 0, gain + bias + n0 + n_slope * (x - mid_stroke)
+    gain_other = (a_r if ue >= 0 else a_e) * ue
+    expanding = (v > 0) if abs(v) > direction_speed else (ue >= 0)
+    return expanding, (gain if expanding == (ue >= 0) else gain_other) + bias + n0 + n_slope * (x - mid_stroke)
+
+
+@njit(cache=True)
 def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope, bias_c, pull, x0, v0,
             ds, substeps, spool_rule, direction_speed, mid_stroke, step_kind, friction, lag_w0, lag_coef, read_kind,
             shown0, half_play, out):
@@ -75,21 +88,12 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
             shown = shown0[c, m] if read_kind == READ_PLAY else x
             for h in range(horizon):
                 ue = u_eff[c, m, h]
-                gain = (ae[c] if ue >= 0 else ar[c]) * ue
-                gain_other = (ar[c] if ue >= 0 else ae[c]) * ue
                 bias = bias_c[c] + pull[c, m, h]
                 for part in range(substeps):
                     if u_parts.shape[0] != 0:
                         ue = u_parts[part, c, m, h]
-                        gain = (ae[c] if ue >= 0 else ar[c]) * ue
-                        gain_other = (ar[c] if ue >= 0 else ae[c]) * ue
-                    if spool_rule:
-                        expanding = ue >= 0
-                        drive = gain + bias + null0[c] + null_slope[c] * (x - mid_stroke)
-                    else:
-                        expanding = (v > 0) if abs(v) > direction_speed else (ue >= 0)
-                        drive = ((gain if expanding == (ue >= 0) else gain_other) + bias + null0[c]
-                                 + null_slope[c] * (x - mid_stroke))
+                    expanding, drive = _drive(ue, ae[c], ar[c], bias, x, v, null0[c], null_slope[c], spool_rule,
+                                              direction_speed, mid_stroke)
                     b = be[c] if expanding else br[c]
                     decay = decay_e[c] if expanding else decay_r[c]
                     if step_kind == STEP_FRICTION:
@@ -112,6 +116,41 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
                     shown = x
                 out[c, m, h] = shown
             x_end[c, m], v_end[c, m], shown_end[c, m] = x, v, shown
+    return x_end, v_end, shown_end
+
+
+@njit(cache=True)
+def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope, bias_c, pull, x0, v0,
+                   ds, substeps, spool_rule, direction_speed, mid_stroke, read_kind, shown0, half_play, out):
+    """windows for the nominal step (no friction, no oil lag), the same arguments without those of the other steps.
+
+    The windows of a cylinder run side by side, tick by tick: one window's ticks are a chain of dependent divisions,
+    the windows of one tick are independent, so the CPU overlaps them (the same numbers as window by window; a
+    nominal fit's simulation in half the time)."""
+    n_cyl, n_win, horizon = u_eff.shape
+    x_end, v_end, shown_end = np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win))
+    has_parts, play = u_parts.shape[0] != 0, read_kind == READ_PLAY
+    for c in range(n_cyl):
+        xs, vs, shown = x_end[c], v_end[c], shown_end[c]
+        a_e, a_r, b_e, b_r, d_e, d_r = ae[c], ar[c], be[c], br[c], decay_e[c], decay_r[c]
+        half = half_play[c] if play else 0.0
+        for m in range(n_win):
+            xs[m], vs[m] = x0[c, m], v0[c, m]
+            shown[m] = shown0[c, m] if play else x0[c, m]
+        for h in range(horizon):
+            for m in range(n_win):
+                x, v, ue = xs[m], vs[m], u_eff[c, m, h]
+                bias = bias_c[c] + pull[c, m, h]
+                for part in range(substeps):
+                    if has_parts:
+                        ue = u_parts[part, c, m, h]
+                    expanding, drive = _drive(ue, a_e, a_r, bias, x, v, null0[c], null_slope[c], spool_rule,
+                                              direction_speed, mid_stroke)
+                    v, moved = exact_step(v, drive, b_e if expanding else b_r, d_e if expanding else d_r, ds)
+                    x = x + moved
+                xs[m], vs[m] = x, v
+                shown[m] = min(max(shown[m], x - half), x + half) if play else x
+                out[c, m, h] = shown[m]
     return x_end, v_end, shown_end
 
 
