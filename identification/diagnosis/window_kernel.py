@@ -125,8 +125,8 @@ def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null
     """windows for the nominal step (no friction, no oil lag), the same arguments without those of the other steps.
 
     The windows of a cylinder run side by side, tick by tick: one window's ticks are a chain of dependent divisions,
-    the windows of one tick are independent, so the CPU overlaps them (the same numbers as window by window; a
-    nominal fit's simulation in half the time)."""
+    the windows of one tick are independent, so the CPU overlaps them (the same numbers as window by window; on bench
+    case 4005's windows a nominal simulation took 22 % less time under the motion rule, 43 % under the spool rule)."""
     n_cyl, n_win, horizon = u_eff.shape
     x_end, v_end, shown_end = np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win))
     has_parts, play = u_parts.shape[0] != 0, read_kind == READ_PLAY
