@@ -193,7 +193,8 @@ def loop_of(form: Form, run: Run, state):
 
 
 def _compiled(run: Run, rule: str, x, v, loop, u_eff, u_parts, gains, null0, null_slope, extra_bias, play_offset: bool):
-    """simulate's loop in window_kernel: the same arithmetic, one cylinder-window at a time."""
+    """simulate's loop in window_kernel, the same arithmetic: linear_windows for the nominal step, windows for
+    friction's and the oil lag's."""
     ws, n_cyl = run.ws, run.theta.shape[0]
     ae, ar, be, br = (per_cylinder(g, n_cyl) for g in gains)
     parts = NO_PARTS if u_parts is None else u_parts  # (S, C, M, H), contiguous (window_inputs)
