@@ -117,9 +117,10 @@ class TimingSearch:
 
     def full(self) -> Timing:
         """The timing with the fractional delay searched (when the fit function takes fractions)."""
+        if not self.fractional:
+            return self.whole_ticks()
         rms = self.whole_rms()
-        best_ticks = best_delay_ticks(self.fit_rms_m, rms) if self.fractional else float(min(rms, key=rms.get))
-        return self.timing(rms, best_ticks)
+        return self.timing(rms, best_delay_ticks(self.fit_rms_m, rms))
 
     def settle(self, check: Callable[[Timing], tuple]) -> tuple[tuple, bool]:
         """check(timing) -> (timing, ...): the structure's look at a timing, which may replace it (a coupled model

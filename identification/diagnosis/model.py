@@ -15,8 +15,7 @@ import numpy as np
 from identification.diagnosis import forms
 from identification.diagnosis.forms.base import Form, Run, linear_step  # noqa: F401 (linear_step: callers import it here)
 from identification.diagnosis.forms.delay import delayed  # noqa: F401 (callers import it from here)
-from identification.diagnosis.window_kernel import (NO_PARTS, READ_PLAY, STEP_LINEAR, linear_windows, per_cylinder,
-                                                     windows)
+from identification.diagnosis.window_kernel import NO_PARTS, READ_PLAY, per_cylinder, simulate_windows
 from rig.effects import EFFECTS
 
 # a_d (m/s^2)/V, b_d 1/s, and the static balance every real valve carries: a null offset u0 + s (l - MID_STROKE_M)
@@ -204,11 +203,7 @@ def _compiled(run: Run, rule: str, x, v, loop, u_eff, u_parts, gains, null0, nul
               per_cylinder(extra_bias, n_cyl), np.ascontiguousarray(run.pull, dtype=float),
               np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(v, dtype=float), run.ds, SUBSTEPS,
               rule == "spool", DIRECTION_SPEED, MID_STROKE_M)
-    step, *_, read, shown0, half_play = arrays = loop.arrays(n_cyl)
-    if step == STEP_LINEAR:
-        x_end, v_end, shown_end = linear_windows(*common, read, shown0, half_play, out)
-    else:
-        x_end, v_end, shown_end = windows(*common, *arrays, out)
+    x_end, v_end, shown_end = simulate_windows(common, loop.arrays(n_cyl), out)
     if not play_offset:
         return out
     if loop.read != READ_PLAY:

@@ -75,6 +75,8 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
             ds, substeps, spool_rule, direction_speed, mid_stroke, step_kind, friction, lag_w0, lag_coef, read_kind,
             shown0, half_play, out):
     """Fill out (C, M, H) with the reading at each tick's end; returns the final rod position, speed and reading.
+    The steps of friction and of the oil lag (step_kind STEP_FRICTION, STEP_LAG); the nominal step runs in
+    linear_windows (simulate_windows picks).
 
     u_parts: (S, C, M, H) commands per substep, or shape (0, ...) when the command is held over the tick.
     ae..decay_r, null0, null_slope, bias_c: (C,) per cylinder; pull (C, M, H).
@@ -99,7 +101,7 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
                     if step_kind == STEP_FRICTION:
                         x, v = _friction_substep(x, v, drive, b, decay, ds, friction[c, 0], friction[c, 1],
                                                  friction[c, 2], friction[c, 3])
-                    elif step_kind == STEP_LAG:
+                    else:  # STEP_LAG
                         k = 0 if expanding else 1
                         phi = lag_coef[k, :, c]
                         direct = pull[c, m, h]
@@ -107,9 +109,6 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
                         x, v, w = (phi[0] * x + phi[1] * v + phi[2] * w + phi[9] * lagged + phi[12] * direct,
                                    phi[3] * x + phi[4] * v + phi[5] * w + phi[10] * lagged + phi[13] * direct,
                                    phi[6] * x + phi[7] * v + phi[8] * w + phi[11] * lagged + phi[14] * direct)
-                    else:
-                        v, moved = exact_step(v, drive, b, decay, ds)
-                        x = x + moved
                 if read_kind == READ_PLAY:
                     shown = min(max(shown, x - half_play[c]), x + half_play[c])
                 else:
@@ -152,6 +151,15 @@ def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null
                 shown[m] = min(max(shown[m], x - half), x + half) if play else x
                 out[c, m, h] = shown[m]
     return x_end, v_end, shown_end
+
+
+def simulate_windows(common: tuple, loop_arrays: tuple, out: np.ndarray) -> tuple:
+    """The kernel for the form's step: linear_windows for the nominal one, windows for friction's and the oil lag's.
+    common: the arguments both take, up to mid_stroke; loop_arrays: LoopForm.arrays."""
+    step, _friction, _lag_w0, _lag_coef, read, shown0, half_play = loop_arrays
+    if step == STEP_LINEAR:
+        return linear_windows(*common, read, shown0, half_play, out)
+    return windows(*common, *loop_arrays, out)
 
 
 def per_cylinder(value, n_cyl: int) -> np.ndarray:
