@@ -1,9 +1,8 @@
-"""Marks the tests that run a live loop, a wire or a real-time budget as `realtime`: `make test` runs them one at a time.
+"""Marks the tests that run a live loop, a wire or a real-time budget as `realtime`: `make test` runs them alone first.
 
-The rest runs beside them on every core (pytest-xdist) at idle priority (SCHED_IDLE, scripts/run_tests.sh): a live
-loop beside a CPU-bound diagnosis of equal priority on a two-core machine misses its 10 ms ticks and the boards'
-30 ms watchdog, which is a fact about the machine, not about the code under test, so the CPU-bound tests only get
-the time the live loops leave (one phase after the other where chrt is missing).
+The rest runs afterwards on every core (pytest-xdist). A live loop beside a CPU-bound
+diagnosis on a two-core machine misses its 10 ms ticks and the boards' 30 ms watchdog, which is a fact about the
+machine, not about the code under test, so the two kinds never share the CPU.
 """
 from __future__ import annotations
 
