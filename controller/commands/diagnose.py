@@ -128,7 +128,7 @@ def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: s
     _, coupling, _ = resolve_structure(ident, [ident, real], other, rows, cfg, cfg_name)
     # each candidate at its first fit: the close ones' polish to convergence is most of a diagnosis's time on a
     # platform, and this second diagnosis only shows whether the other timing would change the verdict
-    s = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=False, polish=False),
+    s = diagnose(ident, [real], holdout, nominal=rows, settings=Settings(progress=False, polish=False, own_rows=False),
                  coupling=coupling).summary
     verdict = {"timing": {"command_delay_ticks": other.command_delay_ticks}, "effect": s["effect"],
                "cylinders": s["location"]["cylinders"], "shrink_pct": s["shrink_pct"]}
@@ -136,7 +136,7 @@ def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: s
     verdict["note"] = (f"with the runner-up timing (the command {other.command_delay_ticks} tick(s) late) the verdict "
                        f"would be {s['effect']}" + (f" on cylinders {s['location']['cylinders']} ({s['shrink_pct']:.0f} % "
                                                     "held-out shrink)" if located else "")
-                       + " (each candidate at its first fit, none fitted on to convergence)")
+                       + " (each candidate at its first fit, none fitted on to convergence or beside coupling rows of its own)")
     return verdict
 
 

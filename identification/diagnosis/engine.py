@@ -10,6 +10,7 @@ import structlog
 
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
+from identification.diagnosis.own_rows import OwnRowsFit, has_own_law, refit_beside_own_rows
 from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit, refine
 from identification.parallel import map_fits, worker_count
@@ -50,6 +51,7 @@ class Settings:
     iterations: int = 10
     progress: bool = True
     polish: bool = True  # the close candidates fitted on to convergence (a second look at a near tie skips it)
+    own_rows: bool = True  # a form the coupling estimate cannot hold refitted beside rows of its own (own_row_fits; likewise)
 
 
 @dataclass
@@ -88,6 +90,14 @@ class Diagnosis:
     coupling: Coupling | None = None
     noise_floor: np.ndarray | None = None  # (C,) the window noise floor before any structure limit raised it, m
     structure_ratio: float = 0.0  # the estimated coupling's own limit over the median noise floor (0: not raised)
+    own_rows: dict[str, OwnRowsFit] = field(default_factory=dict)  # candidates fitted beside coupling rows of their own
+
+    def held_windows(self, name: str) -> WindowSet:
+        """The held-out windows a fit is evaluated in: its own coupling rows' (own_rows), else the shared ones."""
+        return self.own_rows[name].windows_held if name in self.own_rows else self.windows_holdout
+
+    def coupling_of(self, name: str) -> Coupling | None:
+        return self.own_rows[name].coupling if name in self.own_rows else self.coupling
 
 
 def progress(settings: Settings, message: str) -> None:
@@ -137,10 +147,17 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     fits = map_fits(fit_candidate, list(CANDIDATES), lambda name: progress(settings, f"fitted {name}"))
     if settings.polish:
         fits = polish_close(ws_fit, fits, refit, refit.rms > settings.gap_factor * floor, settings)
+    plan = (horizon, max(1, int(round(settings.fit_stride_s * ident.rate_hz))),
+            max(1, int(round(settings.eval_stride_s * ident.rate_hz))), ws_fit.direction_rule)
+    own = own_row_fits(fits, fit_logs, held_logs, coupling, plan, refit, floor, settings) if settings.own_rows else {}
+    fits = {**fits, **{name: own_fit.result for name, own_fit in own.items()}}
+    notes += [f"{name} is fitted beside coupling rows of its own for cylinders {own_fit.cylinders} (re-estimated "
+              "under its law from the fit logs: the estimate's own law does not lag the damping)"
+              for name, own_fit in own.items()]
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
-                     holdout_logs=held_logs, fit_logs=fit_logs, coupling=coupling, notes=notes)
+                     holdout_logs=held_logs, fit_logs=fit_logs, coupling=coupling, notes=notes, own_rows=own)
     diag.floor_holdout = window_floor(measurement_sigma(held_logs), refit.theta[:, 2:4].mean(axis=1), horizon,
                                       ident.dt, coupling.rho)
     diag.holdout = holdout_gaps(ws_held, diag)
@@ -152,6 +169,26 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     diag.timings["total_s"] = time.perf_counter() - started
     log.info("diagnosis_done", effect=diag.effect, cylinders=diag.cylinders, seconds=round(diag.timings["total_s"], 2))
     return diag
+
+
+def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coupling, plan: tuple, refit: FitResult,
+                 floor: np.ndarray, settings: Settings) -> dict[str, OwnRowsFit]:
+    """The candidates whose law the coupling estimate cannot hold (an oil lag lags the damping too), refitted beside
+    the coupling rows re-estimated under their own law (own_rows) on the cylinders with a gap that their first fit
+    narrows by MIN_SHRINK at least (on the others their law is not what the rows stand beside)."""
+    gappy = refit.rms > settings.gap_factor * floor
+    out = {}
+    for name in fits:
+        rows = np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
+        if not coupling.estimated or not rows.size or not has_own_law(FORMS[name]):
+            continue
+        progress(settings, f"{name}: the coupling rows of cylinders {[int(r) + 1 for r in rows]} re-estimated beside "
+                           f"its own law, and refitted in them")
+        found = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
+                                      settings.iterations, HELD_ALWAYS)
+        if found is not None:
+            out[name] = found
+    return out
 
 
 def structure_floor(diag: Diagnosis, settings: Settings) -> None:
@@ -254,7 +291,7 @@ def holdout_gaps(ws: WindowSet, diag: Diagnosis) -> dict[str, np.ndarray]:
     """RMS window error on the held-out data of the user's nominal, the refit nominal and every candidate."""
     out = {"nominal": rms(ws, diag.nominal_theta, None), "refit": rms(ws, diag.refit.theta, None)}
     for name, result in diag.fits.items():
-        out[name] = rms(ws, result.theta, result.candidate)
+        out[name] = rms(diag.held_windows(name), result.theta, result.candidate)
     return out
 
 
@@ -357,7 +394,7 @@ def locate_gap(diag: Diagnosis) -> None:
     after_theta = chosen.theta if chosen else diag.refit.theta
     candidate = chosen.candidate if chosen else None
     res = locate.dense_residuals(diag.fit_logs, diag.windows_fit.direction_rule, diag.refit.theta, after_theta,
-                                 candidate, mask, diag.coupling)
+                                 candidate, mask, diag.coupling, diag.coupling_of(diag.effect))
     band_hz, f, p_before, p_after = locate.band(res, explained=chosen is not None)
     regime, ratios = locate.regime(res, band_hz)
     diag.residuals, diag.spectra, diag.regime_ratios = res, (f, p_before, p_after), ratios

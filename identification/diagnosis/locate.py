@@ -30,12 +30,17 @@ class Residuals:
 
 
 def dense_residuals(logs: list[LogArrays], direction_rule: str, before: np.ndarray, after: np.ndarray,
-                    candidate: Candidate | None, mask: np.ndarray, coupling=None) -> Residuals:
+                    candidate: Candidate | None, mask: np.ndarray, coupling=None, after_coupling=None) -> Residuals:
+    """after_coupling: the coupling the candidate was fitted beside, where not `coupling` (engine.own_row_fits)."""
     horizon = max(2, int(round(DENSE_HORIZON_S * logs[0].rate_hz)))
     ws = build_windows(logs, horizon, 1, coupling)
     ws.direction_rule = direction_rule
+    ws_after = ws
+    if after_coupling is not None and after_coupling is not coupling:
+        ws_after = build_windows(logs, horizon, 1, after_coupling)
+        ws_after.direction_rule = direction_rule
     e_before = (simulate(ws, before, None) - ws.y)[:, :, -1]
-    e_after = (simulate(ws, after, candidate) - ws.y)[:, :, -1]
+    e_after = (simulate(ws_after, after, candidate) - ws.y)[:, :, -1]
     last = ws.index[:, -1]
     slowest = np.abs(ws.velocity).min(axis=2)
     command = np.abs(ws.u_applied[:, ws.index]).max(axis=2)

@@ -133,7 +133,7 @@ def plot_overlay(diag, plt, path):
     picks = np.flatnonzero(diag.located_mask)[:3] if diag.located_mask.any() else np.arange(min(2, ws.n_cyl))
     fitted = diag.fits.get(diag.effect)
     before = simulate(ws, diag.nominal_theta, None)
-    after = simulate(ws, fitted.theta, fitted.candidate) if fitted else before
+    after = simulate(diag.held_windows(diag.effect), fitted.theta, fitted.candidate) if fitted else before
     stride = int(ws.index[1, 0] - ws.index[0, 0]) if ws.index.shape[0] > 1 else ws.horizon
     step = max(1, ws.horizon // max(1, stride))
     chosen = np.arange(0, min(ws.index.shape[0], 25 * step), step)  # non-overlapping windows, about 10 s

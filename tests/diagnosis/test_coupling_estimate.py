@@ -64,3 +64,26 @@ def test_a_lag_on_one_leg_stays_that_legs_own_with_its_own_effect_shapes():
     moved = {own: np.abs(leg_two_row(delayed, own) - leg_two_row(fr.Effects(), own)).max() for own in (False, True)}
     assert moved[False] > 0.15  # measured 0.22 of rho's up to 0.6
     assert moved[True] < 0.3 * moved[False]  # measured 0.025
+
+
+def test_an_oil_lag_on_one_leg_gets_its_row_back_beside_its_own_law():
+    """A 20 ms oil lag on leg 2 lags its damping too, which the estimate's own law (the command's past, not the
+    velocity's) cannot hold: the leg reads lighter and its whole row comes out larger. Re-estimated beside the oil
+    lag's own law at its time constant (own_rows, what the diagnosis does for that candidate), it is the stand-in's
+    own kinematics' again, and the other rows are left as they were."""
+    from identification.diagnosis.model import FORMS
+    from identification.diagnosis.own_rows import rows_beside
+
+    rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(force_lag_s=np.array([0, 0.02, 0, 0, 0, 0])))
+    logs = [ident_log(rig, periods=6, seed=2)]
+    run = rig.run(fr.motion_run(30, seed=3))
+    logs.append(LogArrays("run", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP))
+    est = estimate_matrix(logs, Coupling.none(6), own_effects=True)
+    plain = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "estimated", est.gravity, velocity=est.velocity,
+                     pose_inertia=est.pose_inertia, estimated=True)
+    own = rows_beside(logs, plain, FORMS["compressibility"], np.array([[0.02, 1.0]]), np.array([1]))
+    truth = fr.leg_space_rho(rig.platform)[1]
+    before, after = np.abs(plain.rho[1] - truth).max(), np.abs(own.rho[1] - truth).max()
+    assert before > 0.05  # measured 0.076: the lagged leg's row, larger
+    assert after < 0.3 * before and after < 0.02  # measured 0.004
+    assert np.array_equal(np.delete(own.rho, 1, axis=0), np.delete(plain.rho, 1, axis=0))

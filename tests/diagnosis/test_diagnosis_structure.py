@@ -44,25 +44,13 @@ def standin_logs(rig, names=("ident", "real")):
             for name, r in runs.items()]
 
 
-def standin_leg_space_rho(platform) -> np.ndarray:
-    """rho = m_ij / m_ii of the stand-in's own rigid body at its start pose (its kinematics, not the estimator's)."""
-    base, top = platform.joints()
-    mass, com, inertia = platform.body()
-    _, jac, _ = fr._legs(np.zeros(6), base, top, platform.height_m)
-    inverse = np.linalg.inv(jac)
-    m_leg = inverse.T @ fr._body_mass(mass, com, inertia) @ inverse + platform.leg_mass_kg * np.eye(6)
-    rho = m_leg / np.diag(m_leg)[:, None]
-    np.fill_diagonal(rho, 0.0)
-    return rho
-
-
 def test_leg_space_coupling_estimated_from_the_logs_of_a_platform_of_unknown_layout():
     from identification.diagnosis.coupling import Coupling
     from identification.diagnosis.coupling_fit import estimate_matrix
 
     rig = fr.StandIn(convention=0, coupled=True, seed=8)
     est = estimate_matrix(standin_logs(rig), Coupling.none(6))
-    truth = standin_leg_space_rho(rig.platform)
+    truth = fr.leg_space_rho(rig.platform)
     assert est.significant and est.explained_share > 0.8
     assert np.abs(est.rho - truth).max() < 0.2 and np.corrcoef(est.rho.ravel(), truth.ravel())[0, 1] > 0.95
     assert np.min(est.separable) > 0.5  # each leg moved on its own: the coupling is observable

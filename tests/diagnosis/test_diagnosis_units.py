@@ -156,3 +156,19 @@ def test_kept_window_inputs_follow_the_windows_and_the_effect_parameters():
     assert not np.allclose(nominal, first)
     fresh = replace(ws, u_applied=ws.u_applied.copy())  # equal data in new arrays: the same numbers, computed anew
     assert np.array_equal(simulate(fresh, theta, delay), first)
+
+
+def test_the_oil_lags_regression_columns_are_the_tick_means_of_a_first_order_lag():
+    """forms.compressibility.held_lag against the lag integrated finely: a tick-held input, each tick's mean."""
+    from identification.diagnosis.forms.compressibility import held_lag
+
+    rng = np.random.default_rng(5)
+    x, dt, tau, fine = rng.normal(size=60), 0.01, 0.02, 200
+    state, means = x[0], []
+    for value in x:
+        samples = []
+        for _ in range(fine):
+            state += (value - state) * (1 - np.exp(-dt / fine / tau))
+            samples.append(state)
+        means.append(np.mean(samples))
+    assert np.allclose(held_lag(x, tau, dt), means, atol=0.01 * np.abs(x).max())

@@ -511,6 +511,18 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
 
 
 # --- hidden effects for tests and benches ------------------------------------------------------------
+def leg_space_rho(platform: Platform) -> np.ndarray:
+    """rho = m_ij / m_ii of the rigid body at its start pose (its own kinematics: what an estimate should find)."""
+    base, top = platform.joints()
+    mass, com, inertia = platform.body()
+    _, jac, _ = _legs(np.zeros(6), base, top, platform.height_m)
+    inverse = np.linalg.inv(jac)
+    m_leg = inverse.T @ _body_mass(mass, com, inertia) @ inverse + platform.leg_mass_kg * np.eye(6)
+    rho = m_leg / np.diag(m_leg)[:, None]
+    np.fill_diagonal(rho, 0.0)
+    return rho
+
+
 def hidden_effect(name: str, rng: np.random.Generator, friction: str = "tanh_stribeck") -> tuple[Effects, list[int]]:
     """One effect of the diagnosis' vocabulary on one or two random legs, at a size a real rig shows (1-based legs).
 

@@ -85,6 +85,11 @@ class Form:
         """For a form that lags the drive: parameters (C, k) with the low-frequency lag lag_s ((C,) s); else None."""
         return None
 
+    def own_law_columns(self, series, params: np.ndarray) -> list[np.ndarray] | None:
+        """The leg's own force law under this form as regression columns over one log (own_rows.LegSeries; params
+        (k,) of that leg), for a form whose law the coupling estimate's own law cannot hold; else None."""
+        return None
+
     def offset(self, run: Run, state, x: np.ndarray) -> np.ndarray:
         """The rod minus the reading at the end (a sensor form's burn-in)."""
         raise ValueError(f"{type(self).__name__} has no sensor offset (only a sensor form does)")

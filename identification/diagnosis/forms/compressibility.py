@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import expm
+from scipy.signal import lfilter
 
 from identification.diagnosis.forms.base import Form
 from identification.diagnosis.window_kernel import STEP_LAG, LoopForm
@@ -21,6 +22,14 @@ def lag_coefficients(b: np.ndarray, share: np.ndarray, tau: np.ndarray, ds: floa
         step = expm(system * ds)
         out[:9, c], out[9:12, c], out[12:, c] = step[:3, :3].ravel(), step[:3, 3], step[:3, 4]
     return [row[:, None] for row in out]
+
+
+def held_lag(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """Tick means of a first-order lag (time constant tau) of a tick-held input x, at rest on x[0] at the start."""
+    decay = np.exp(-dt / tau)
+    carried = (tau / dt) * (1.0 - decay)  # the tick mean's share of the state at the tick's start
+    state = lfilter([0.0, 1.0 - decay], [1.0, -decay], x, zi=[x[0]])[0]  # state[k]: at the start of tick k
+    return (1.0 - carried) * x + carried * state
 
 
 class Compressibility(Form):
@@ -46,6 +55,16 @@ class Compressibility(Form):
     def loop_form(self, run, state):
         coef = np.array([[row[:, 0] for row in state[side]] for side in ("expansion", "retraction")])  # (2, 15, C)
         return LoopForm(step=STEP_LAG, lag_w0=state["w"], lag_coef=coef)
+
+    def own_law_columns(self, series, params):
+        """lag(u+), lag(u-), -(s lag(l'+) + (1 - s) l'+), the same retracting, 1: the oil lags the valve's force and the
+        share s of the damping (own_rows: the coupling estimate's own law has no velocity past)."""
+        tau, share = float(params[0]), float(params[1])
+        up = series.expanding
+        lagged = [held_lag(x, tau, series.dt) for x in (series.u * up, series.u * ~up)]
+        damping = [-(share * held_lag(x, tau, series.dt) + (1.0 - share) * x)
+                   for x in (series.velocity * up, series.velocity * ~up)]
+        return lagged + damping + [np.ones_like(series.u)]
 
     def lag_s(self, params):
         return params[:, 0]

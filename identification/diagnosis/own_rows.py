@@ -1,0 +1,119 @@
+"""A candidate's own coupling rows: the estimated leg coupling re-estimated beside the candidate's own force law.
+
+coupling_fit estimates each leg's row of the leg-space coupling beside a nominal own law that also takes the
+command's past (a spool or a transport delay is a filter of the command, which those columns absorb), but not the
+velocity's past: its difference with the present is the acceleration, the regression's target. An oil lag lags the
+leg's damping too, l'' = lag(a u - s b l') + pull, and below the lag's corner a lag-free law reads that as a lighter
+leg: the leg's whole row, its pull included, comes out larger by about 1 / (1 - s tau b). On stand-in case 4005
+(oil lags of 20 and 22 ms on legs 3 and 5 of a platform) those rows came out 15-18 % larger than the same rig's
+without the lags, and with them the oil lag's form fitted worse than a spool's; with the rows of the rig without
+the lags, it fitted best, at the true time constants.
+
+So a form whose law the structure estimate cannot hold (Form.own_law_columns) gets the rows of the legs it is
+fitted on re-estimated beside its own law at its fitted parameters, then is refitted in the windows those rows
+make, a few times over. The rows come from the fit logs only; the held-out windows take them as they are.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from identification.diagnosis import coupling_fit
+from identification.diagnosis.coupling import Coupling, mean_tick_velocity
+from identification.diagnosis.data import LogArrays
+from identification.diagnosis.forms.base import Form
+from identification.diagnosis.fit import FitResult, fit, residuals
+from identification.diagnosis.model import FORMS, N_NOM, WindowSet
+from identification.diagnosis.windows import build_windows
+
+ROUNDS = 3  # re-estimate and refit: on case 4005 the rows settle within 1 % by the third round
+
+
+@dataclass(frozen=True)
+class LegSeries:
+    """One leg of one log as the regression sees it: its applied command, tick-mean velocity and motion direction."""
+
+    u: np.ndarray
+    velocity: np.ndarray
+    expanding: np.ndarray
+    dt: float
+
+
+def leg_series(log: LogArrays, leg: int) -> LegSeries:
+    """The command, velocity and direction of one leg, as coupling_fit.regression_blocks forms them."""
+    u = log.applied_u()[leg]
+    velocity = mean_tick_velocity(log.pos, log.dt)[leg]
+    threshold = coupling_fit.MOTION_THRESHOLD_M_PER_S
+    expanding = (velocity > threshold) | ((np.abs(velocity) <= threshold) & (u >= 0))
+    return LegSeries(u, velocity, expanding, log.dt)
+
+
+def rows_beside(logs: list[LogArrays], coupling: Coupling, form: Form, params: np.ndarray, rows: np.ndarray,
+                blocks: list | None = None) -> Coupling:
+    """The coupling with the rows of legs `rows` re-estimated beside the form's own law (params (len(rows), k)).
+
+    The regression is coupling_fit.estimate_matrix's for those legs (the same band, the same coupling columns, the
+    same weak pull towards none), with the form's own columns in place of the nominal ones. blocks: the logs'
+    coupling_fit.regression_blocks, where already formed."""
+    blocks = blocks or [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs]
+    cross_all = np.vstack([block[1] for block in blocks])
+    parts = [coupling.rho, coupling.gravity, coupling.velocity, coupling.pose_inertia]
+    sizes = [part.shape[1] for part in parts]
+    found = np.hstack(parts).copy()
+    for leg, leg_params in zip(rows, params):
+        own = np.vstack([coupling_fit.in_band(np.array(form.own_law_columns(leg_series(log, leg), leg_params)),
+                                              log.rate_hz).T for log in logs])
+        cross = np.delete(cross_all, leg, axis=1)  # the leg's own acceleration is the target
+        target = np.concatenate([block[2][leg] for block in blocks])
+        theta, _ = coupling_fit.ridge_towards(np.hstack([own, cross]), target, own.shape[1], np.zeros(cross.shape[1]))
+        found[leg] = np.insert(theta[own.shape[1]:], leg, 0.0)
+    rho, gravity, velocity, pose_inertia = np.split(found, np.cumsum(sizes)[:-1], axis=1)
+    return replace(coupling, rho=rho, gravity=gravity, velocity=velocity, pose_inertia=pose_inertia,
+                   heave_factor=1.0 + rho.sum(axis=1))
+
+
+@dataclass
+class OwnRowsFit:
+    """A candidate fitted in the windows of its own coupling rows: the fit, that coupling and its windows."""
+
+    result: FitResult
+    coupling: Coupling
+    windows_fit: WindowSet
+    windows_held: WindowSet
+    cylinders: list[int]  # 1-based positions (among the logged cylinders) whose rows are the candidate's own
+
+
+def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: list[LogArrays], coupling: Coupling,
+                          plan: tuple[int, int, int, str], rows: np.ndarray, start: np.ndarray, iterations: int,
+                          held: tuple[int, ...]) -> OwnRowsFit | None:
+    """Alternate: the rows of legs `rows` re-estimated beside the candidate's law at its fit, the candidate refitted
+    on those legs in the windows the rows make (from its fit and from `start`). plan: the windows' horizon, fit and
+    held-out strides in ticks and the direction rule. None: the form needs no rows of its own."""
+    form = FORMS[result.candidate.name]
+    if not coupling.estimated or not rows.size or not has_own_law(form):
+        return None
+    horizon, fit_stride, held_stride, rule = plan
+    theta = result.theta.copy()
+    blocks = [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs]
+    for _ in range(ROUNDS):
+        coupling = rows_beside(logs, coupling, form, theta[rows, N_NOM:], rows, blocks)
+        windows = cut(logs, horizon, fit_stride, coupling, rule)
+        part = fit(windows.of_cylinders(rows), theta[rows, :N_NOM], result.candidate, iterations, held=held,
+                   also_from=(start[rows],))
+        theta[rows] = part.theta
+    r = residuals(windows, theta, result.candidate)
+    mine = FitResult(result.candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
+    return OwnRowsFit(mine, coupling, windows, cut(held_logs, horizon, held_stride, coupling, rule),
+                      [int(r) + 1 for r in rows])
+
+
+def has_own_law(form: Form) -> bool:
+    """The form writes its own law's regression columns (Form.own_law_columns)."""
+    return type(form).own_law_columns is not Form.own_law_columns
+
+
+def cut(logs: list[LogArrays], horizon: int, stride: int, coupling: Coupling, rule: str) -> WindowSet:
+    windows = build_windows(logs, horizon, stride, coupling)
+    windows.direction_rule = rule
+    return windows
