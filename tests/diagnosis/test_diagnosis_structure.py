@@ -1,6 +1,7 @@
 """diagnose infers the command timing and the leg coupling from bare CSVs of a rig stand-in written apart
 from the project (issue 15): independent legs, the command in the same sample, friction on one leg."""
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -124,3 +125,26 @@ def test_a_coupled_timing_within_five_percent_is_said_to_be_a_near_tie():
     assert tie.command_delay_ticks == 0 and tie.barely_apart and "within 5 %" in tie.describe()
     assert clear.command_delay_ticks == 0 and not clear.barely_apart and "hardly tell" not in clear.describe()
     assert set(tie.as_dict()) == {"command_delay_ticks", "source", "fit_rms_m_by_delay", "excess_delay_s"}
+
+
+def test_an_oil_lag_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_path, capsys):
+    """A 20 ms oil lag on leg 2 of a coupled platform, bare CSVs: fitted in the estimated coupling's rows it read as a
+    spool (35.8 % held-out shrink; the oil lag 41.0 % with a fitted damping share of 0.52); beside rows re-estimated
+    under its own law (own_rows) it is the oil lag, at its time constant, lagging all of the damping (60.6 %)."""
+    rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(force_lag_s=np.array([0, 0.02, 0, 0, 0, 0])))
+    logs = {"ident": fr.periodic_test_signal(periods=6, seed=2), "real": fr.motion_run(20, seed=5),
+            "hold": fr.motion_run(20, seed=6)}
+    for name, reference in logs.items():
+        fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
+    assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
+                 "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
+    doc = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    assert doc["effect"] == "compressibility" and doc["location"]["cylinders"] == [2]
+    params = doc["ranking"][0]["params"]
+    assert abs(params["time_constant_s"][0] - 0.02) < 0.003 and params["oil_damping_share"][0] > 0.8
+    assert doc["shrink_pct"] > 50
+    said = re.search(r"compressibility: the coupling rows of cylinders \[([\d, ]+)\] re-estimated beside its own law",
+                     capsys.readouterr().err)
+    assert said and 2 in [int(c) for c in said.group(1).split(",")]
+    notes = json.loads((tmp_path / "out" / "diagnosis_details.json").read_text())["notes"]
+    assert any(note.startswith("compressibility is fitted beside coupling rows of its own") for note in notes)
