@@ -51,7 +51,7 @@ class Settings:
     iterations: int = 10
     progress: bool = True
     polish: bool = True  # the close candidates fitted on to convergence (a second look at a near tie skips it)
-    own_rows: bool = True  # a form the coupling estimate cannot hold refitted beside rows of its own (own_row_fits; likewise)
+    own_rows: bool = True  # own_row_fits (the second look at a near tie skips it too)
 
 
 @dataclass
@@ -152,7 +152,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
     own = own_row_fits(fits, fit_logs, held_logs, coupling, plan, refit, floor, settings) if settings.own_rows else {}
     fits = {**fits, **{name: own_fit.result for name, own_fit in own.items()}}
     notes += [f"{name} is fitted beside coupling rows of its own for cylinders {own_fit.cylinders} (re-estimated "
-              "under its law from the fit logs: the estimate's own law does not lag the damping)"
+              "from the fit logs under its law, which the coupling estimate's own law cannot hold)"
               for name, own_fit in own.items()]
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
@@ -173,21 +173,20 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
 
 def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coupling, plan: tuple, refit: FitResult,
                  floor: np.ndarray, settings: Settings) -> dict[str, OwnRowsFit]:
-    """The candidates whose law the coupling estimate cannot hold (an oil lag lags the damping too), refitted beside
-    the coupling rows re-estimated under their own law (own_rows) on the cylinders with a gap that their first fit
-    narrows by MIN_SHRINK at least (on the others their law is not what the rows stand beside)."""
+    """The candidates whose law an estimated coupling cannot hold (an oil lag lags the damping too), refitted beside
+    coupling rows re-estimated under their own law (own_rows), on the cylinders with a gap whose mean square their
+    first fit lowers by min_shrink at least (on the others their law is not what the rows stand beside)."""
+    if not coupling.estimated:
+        return {}
     gappy = refit.rms > settings.gap_factor * floor
     out = {}
-    for name in fits:
+    for name in (name for name in fits if has_own_law(FORMS[name])):
         rows = np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
-        if not coupling.estimated or not rows.size or not has_own_law(FORMS[name]):
-            continue
-        progress(settings, f"{name}: the coupling rows of cylinders {[int(r) + 1 for r in rows]} re-estimated beside "
-                           f"its own law, and refitted in them")
-        found = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
-                                      settings.iterations, HELD_ALWAYS)
-        if found is not None:
-            out[name] = found
+        if rows.size:
+            progress(settings, f"{name}: the coupling rows of cylinders {[int(r) + 1 for r in rows]} re-estimated "
+                               "beside its own law, and refitted in them")
+            out[name] = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
+                                              settings.iterations, HELD_ALWAYS)
     return out
 
 

@@ -86,13 +86,11 @@ class OwnRowsFit:
 
 def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: list[LogArrays], coupling: Coupling,
                           plan: tuple[int, int, int, str], rows: np.ndarray, start: np.ndarray, iterations: int,
-                          held: tuple[int, ...]) -> OwnRowsFit | None:
+                          held: tuple[int, ...]) -> OwnRowsFit:
     """Alternate: the rows of legs `rows` re-estimated beside the candidate's law at its fit, the candidate refitted
     on those legs in the windows the rows make (from its fit and from `start`). plan: the windows' horizon, fit and
-    held-out strides in ticks and the direction rule. None: the form needs no rows of its own."""
+    held-out strides in ticks and the direction rule. The form has its own law (has_own_law)."""
     form = FORMS[result.candidate.name]
-    if not coupling.estimated or not rows.size or not has_own_law(form):
-        return None
     horizon, fit_stride, held_stride, rule = plan
     theta = result.theta.copy()
     blocks = [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs]
