@@ -205,6 +205,9 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
     if diag.holdout_is_split:
         parts.append("<p><b>No --holdout log was given: the held-out data is the last 30% of the run log (a time split).</b></p>")
     parts += structure_section(s)
+    parts += [f"<p>The {e(name)} candidate was fitted beside coupling rows of its own for cylinders {own.cylinders}, "
+              "re-estimated from the fit logs under its law (the estimate's own law cannot hold it; docs/diagnosis.md).</p>"
+              for name, own in diag.own_rows.items()]
     skipped = [note for note in diag.notes if note.startswith("skipped:")]
     if skipped:  # what a short or unsuitable log could not give (also on stderr and in diagnosis_details.json)
         parts.append("<p><b>Not used:</b></p><ul>" + "".join(f"<li>{e(note)}</li>" for note in skipped) + "</ul>")

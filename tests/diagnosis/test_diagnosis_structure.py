@@ -148,3 +148,5 @@ def test_an_oil_lag_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_p
     assert said and 2 in [int(c) for c in said.group(1).split(",")]
     notes = json.loads((tmp_path / "out" / "diagnosis_details.json").read_text())["notes"]
     assert any(note.startswith("compressibility is fitted beside coupling rows of its own") for note in notes)
+    report = (tmp_path / "out" / "report.html").read_text()
+    assert "The compressibility candidate was fitted beside coupling rows of its own" in report
