@@ -170,13 +170,19 @@ def regression_blocks(log: LogArrays, mid_m: float, own_effects: bool = False):
     acc = mean_tick_acceleration(log.pos, log.dt)
     vel = mean_tick_velocity(log.pos, log.dt)
     u = log.applied_u()
-    up = (vel > MOTION_THRESHOLD_M_PER_S) | ((np.abs(vel) <= MOTION_THRESHOLD_M_PER_S) & (u >= 0))
+    up = expanding_by_motion(u, vel)
     extra = own_effect_features(u, vel) if own_effects else []
     own = np.stack([u * up, u * ~up, -vel * up, -vel * ~up, np.ones_like(u)] + extra, axis=-1)
     stroke = log.pos - mid_m
     cross = -np.vstack([acc, stroke, velocity_products(vel), acceleration_pose_products(acc, stroke)])
     own = np.moveaxis(in_band(np.moveaxis(own, 1, -1), log.rate_hz), -1, 1)
     return own, in_band(cross, log.rate_hz).T, in_band(acc, log.rate_hz)
+
+
+def expanding_by_motion(u: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    """The engine's 'motion' direction rule tick by tick: expanding by the velocity beyond the threshold, else by the
+    command's sign."""
+    return (vel > MOTION_THRESHOLD_M_PER_S) | ((np.abs(vel) <= MOTION_THRESHOLD_M_PER_S) & (u >= 0))
 
 
 OWN_LAG_TICKS = 4  # a leg's own command this far back (40 ms: the spools, oil lags and delays of the vocabulary)

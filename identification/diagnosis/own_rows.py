@@ -40,30 +40,44 @@ class LegSeries:
     dt: float
 
 
-def leg_series(log: LogArrays, leg: int) -> LegSeries:
-    """The command, velocity and direction of one leg, as coupling_fit.regression_blocks forms them."""
-    u = log.applied_u()[leg]
-    velocity = mean_tick_velocity(log.pos, log.dt)[leg]
-    threshold = coupling_fit.MOTION_THRESHOLD_M_PER_S
-    expanding = (velocity > threshold) | ((np.abs(velocity) <= threshold) & (u >= 0))
-    return LegSeries(u, velocity, expanding, log.dt)
+@dataclass(frozen=True)
+class LogMotion:
+    """Every leg of one log as coupling_fit.regression_blocks forms them, (C, N) each; leg(i) gives one."""
+
+    u: np.ndarray
+    velocity: np.ndarray
+    expanding: np.ndarray
+    dt: float
+
+    @classmethod
+    def of(cls, log: LogArrays) -> "LogMotion":
+        u, velocity = log.applied_u(), mean_tick_velocity(log.pos, log.dt)
+        return cls(u, velocity, coupling_fit.expanding_by_motion(u, velocity), log.dt)
+
+    def leg(self, i: int) -> LegSeries:
+        return LegSeries(self.u[i], self.velocity[i], self.expanding[i], self.dt)
+
+
+def regression_inputs(logs: list[LogArrays], coupling: Coupling) -> tuple[list, list[LogMotion]]:
+    """What rows_beside reads of the logs, whatever the form's parameters: formed once for all its rounds."""
+    return [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs], [LogMotion.of(log) for log in logs]
 
 
 def rows_beside(logs: list[LogArrays], coupling: Coupling, form: Form, params: np.ndarray, rows: np.ndarray,
-                blocks: list | None = None) -> Coupling:
+                formed: tuple | None = None) -> Coupling:
     """The coupling with the rows of legs `rows` re-estimated beside the form's own law (params (len(rows), k)).
 
     The regression is coupling_fit.estimate_matrix's for those legs (the same band, the same coupling columns, the
-    same weak pull towards none), with the form's own columns in place of the nominal ones. blocks: the logs'
-    coupling_fit.regression_blocks, where already formed."""
-    blocks = blocks or [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs]
+    same weak pull towards none), with the form's own columns in place of the nominal ones. formed: the logs'
+    (coupling_fit.regression_blocks, LogMotion), where already formed."""
+    blocks, motions = formed or regression_inputs(logs, coupling)
     cross_all = np.vstack([block[1] for block in blocks])
     parts = [coupling.rho, coupling.gravity, coupling.velocity, coupling.pose_inertia]
     sizes = [part.shape[1] for part in parts]
     found = np.hstack(parts).copy()
     for leg, leg_params in zip(rows, params):
-        own = np.vstack([coupling_fit.in_band(np.array(form.own_law_columns(leg_series(log, leg), leg_params)),
-                                              log.rate_hz).T for log in logs])
+        own = np.vstack([coupling_fit.in_band(np.array(form.own_law_columns(motion.leg(leg), leg_params)),
+                                              log.rate_hz).T for log, motion in zip(logs, motions)])
         cross = np.delete(cross_all, leg, axis=1)  # the leg's own acceleration is the target
         target = np.concatenate([block[2][leg] for block in blocks])
         theta, _ = coupling_fit.ridge_towards(np.hstack([own, cross]), target, own.shape[1], np.zeros(cross.shape[1]))
@@ -93,9 +107,9 @@ def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: l
     form = FORMS[result.candidate.name]
     horizon, fit_stride, held_stride, rule = plan
     theta = result.theta.copy()
-    blocks = [coupling_fit.regression_blocks(log, coupling.mid_stroke_m) for log in logs]
+    formed = regression_inputs(logs, coupling)
     for _ in range(ROUNDS):
-        coupling = rows_beside(logs, coupling, form, theta[rows, N_NOM:], rows, blocks)
+        coupling = rows_beside(logs, coupling, form, theta[rows, N_NOM:], rows, formed)
         windows = cut(logs, horizon, fit_stride, coupling, rule)
         part = fit(windows.of_cylinders(rows), theta[rows, :N_NOM], result.candidate, iterations, held=held,
                    also_from=(start[rows],))
