@@ -155,7 +155,8 @@ class StandIn:
         return {leg + 1: {"expansion": laws[leg][0][:2], "retraction": laws[leg][1][:2]} for leg in range(6)}
 
     def run(self, reference_m: np.ndarray) -> dict[str, np.ndarray]:
-        """Play a (N, 6) stroke reference at 100 Hz under the P loop; t, ref, pos (measured), u per tick."""
+        """Play a (N, 6) stroke reference at 100 Hz under the P loop; t, ref, pos (measured), u per tick, and rod: the
+        rods' true strokes at the samples (what pos reads before play, noise and ADC; never in the CSV)."""
         reference_m = np.ascontiguousarray(reference_m, dtype=np.float64)
         k, c, m = self.leg_laws()
         e = self.effects
@@ -173,11 +174,11 @@ class StandIn:
         noise = rng.normal(0.0, self.noise_m, reference_m.shape)
         base, top = self.platform.joints()
         mass, com, inertia = self.platform.body()
-        pos, u = _simulate(reference_m, noise, k, c, m, effect_rows, int(self.convention), bool(self.coupled),
+        pos, u, rod = _simulate(reference_m, noise, k, c, m, effect_rows, int(self.convention), bool(self.coupled),
                            base, top, self.platform.height_m, mass, com, inertia, self.platform.leg_mass_kg,
                            2 ** self.adc_bits - 1)
         t = np.arange(len(reference_m)) / RATE_HZ
-        return {"t": t, "ref": reference_m, "pos": pos, "u": u}
+        return {"t": t, "ref": reference_m, "pos": pos, "u": u, "rod": rod}
 
 
 def write_csv(path, run: dict[str, np.ndarray]) -> None:
@@ -460,6 +461,7 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
     dt = 1.0 / (RATE_HZ * SUBSTEPS)
     delay, play = fx[5], fx[8]
     pos_log = np.empty((n_ticks, 6))
+    rod_log = np.empty((n_ticks, 6))  # the rod's stroke at each sample, before the play, the noise and the ADC
     u_log = np.zeros((n_ticks, 6))
     state = np.zeros(36)
     hold = np.zeros(6)
@@ -476,9 +478,11 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
     else:
         state[0:6] = MID_M
     sensed = np.full(6, MID_M)  # the LVDT core behind any play
+    x = np.full(6, MID_M)
     u_cmd = np.zeros(6)
     for tick in range(n_ticks):
         for leg in range(6):
+            rod_log[tick, leg] = x[leg]
             counts = round((sensed[leg] + noise[tick, leg]) / STROKE_M * full_scale)
             counts = min(max(counts, 0), full_scale)
             pos_log[tick, leg] = counts * STROKE_M / full_scale
@@ -507,7 +511,7 @@ def _simulate(ref, noise, k, c, m, fx, convention, coupled, base, top, height, m
                     sensed[leg] = x[leg] - half
                 elif sensed[leg] - x[leg] > half:
                     sensed[leg] = x[leg] + half
-    return pos_log, u_log
+    return pos_log, u_log, rod_log
 
 
 # --- hidden effects for tests and benches ------------------------------------------------------------
