@@ -301,3 +301,48 @@ def unexplained_share(own: np.ndarray, others: np.ndarray) -> float:
     coef, *_ = np.linalg.lstsq(own, others, rcond=None)
     left = np.sum((others - own @ coef) ** 2, axis=0) / np.maximum(np.sum(others**2, axis=0), 1e-300)
     return float(np.min(left))
+
+
+def coupling_estimate(logs: list[LogArrays], paper: Coupling, own_effects: bool = False) -> tuple[Coupling, dict, MatrixEstimate]:
+    """estimated_coupling with the regression it came from (its residual times the logs' convention)."""
+    est = estimate_matrix(logs, Coupling.none(paper.rho.shape[0]), paper, own_effects)
+    coupling, report = coupling_from_estimate(est, paper)
+    return coupling, report, est
+
+
+def coupling_from_estimate(est: MatrixEstimate, paper: Coupling) -> tuple[Coupling, dict]:
+    """The coupling the estimate supports and the report's `coupling` object."""
+    scale = pattern_scale(est.rho, paper.rho)
+    report = {"measured_scale": round(scale, 3), "separable_share": round(float(np.min(est.separable)), 3),
+              "explained_share": round(est.explained_share, 3)}
+    if np.min(est.separable) < SEPARABLE_SHARE:
+        note = (f"the logs cannot tell the coupling (legs moving alike, separable share {np.min(est.separable):.2f}): "
+                f"{paper.source}")
+        return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "assumed", **report, "note": note}
+    if not est.significant:
+        note = (f"independent legs: the other legs' accelerations and strokes, in step, explain {100 * est.explained_share:.0f} % "
+                f"of what they leave of each leg's own force law's residual shifted out of step (median; coupled from "
+                f"{100 * COUPLED_SHARE:.0f} %)")
+        return replace(Coupling.none(paper.rho.shape[0]), source=note), {"scale": 0.0, "payload_kg": None,
+                                                                          "source": "inferred", **report, "note": note}
+    report["pattern_fit_ratio"] = round(est.pattern_fit_ratio, 3)
+    if est.pattern_fit_ratio <= PATTERN_AGREES:
+        note = (f"the data agree with the paper rig's coupling (its pull fits within {100 * (est.pattern_fit_ratio - 1):.0f} "
+                f"% of the estimated one's residual): {paper.source}, used as it is")
+        return replace(paper, source=note), {"scale": 1.0, "payload_kg": None, "source": "inferred", **report, "note": note}
+    coupling = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "", est.gravity, paper.mid_stroke_m, est.velocity,
+                        est.pose_inertia, estimated=True, own_law=est.own_law[:, :4].copy())
+    note = (f"leg-space coupling estimated from the logs (in step, the others' motion explains {100 * est.explained_share:.0f} % of "
+            f"what it leaves out of step; rho up to {np.abs(est.rho).max():.2f}, heave factors "
+            f"{coupling.heave_factor.min():.2f}-{coupling.heave_factor.max():.2f}; the paper rig's pattern fits it at "
+            f"scale {scale:.2f})")
+    matrix = {"rho": np.round(est.rho, 4).tolist(), "gravity_per_s2": np.round(est.gravity, 3).tolist(),
+              "heave_factor": np.round(coupling.heave_factor, 4).tolist()}
+    return replace(coupling, source=note), {"scale": round(scale, 3), "payload_kg": None, "source": "inferred", **report,
+                                            "note": note, "matrix": matrix}
+
+
+def pattern_scale(rho: np.ndarray, pattern: np.ndarray) -> float:
+    """Least-squares scale of a pattern in an estimated rho (0: nothing of it, 1: the pattern as it is)."""
+    norm = float(np.sum(pattern**2))
+    return float(np.sum(rho * pattern) / norm) if norm > 0 else 0.0
