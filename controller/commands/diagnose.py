@@ -136,7 +136,8 @@ def runner_up_timing(logs, timing, rows, rows_from_ident: bool, cfg, cfg_name: s
     verdict["note"] = (f"with the runner-up timing (the command {other.command_delay_ticks} tick(s) late) the verdict "
                        f"would be {s['effect']}" + (f" on cylinders {s['location']['cylinders']} ({s['shrink_pct']:.0f} % "
                                                     "held-out shrink)" if located else "")
-                       + " (each candidate at its first fit, none fitted on to convergence or beside coupling rows of its own)")
+                       + " (each candidate at its first fit, none fitted on to convergence, beside coupling rows of "
+                         "its own or with rebuilt rods)")
     return verdict
 
 

@@ -11,6 +11,7 @@ import structlog
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
 from identification.diagnosis.own_rows import OwnRowsFit, has_own_law, refit_beside_own_rows
+from identification.diagnosis.played_rods import has_rods, refit_with_rebuilt_rods
 from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit, refine
 from identification.parallel import map_fits, worker_count
@@ -51,7 +52,7 @@ class Settings:
     iterations: int = 10
     progress: bool = True
     polish: bool = True  # the close candidates fitted on to convergence (a second look at a near tie skips it)
-    own_rows: bool = True  # own_row_fits (the second look at a near tie skips it too)
+    own_rows: bool = True  # own_row_fits, own rows and rebuilt rods (the second look at a near tie skips it too)
 
 
 @dataclass
@@ -151,9 +152,7 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
             max(1, int(round(settings.eval_stride_s * ident.rate_hz))), ws_fit.direction_rule)
     own = own_row_fits(fits, fit_logs, held_logs, coupling, plan, refit, floor, settings) if settings.own_rows else {}
     fits = {**fits, **{name: own_fit.result for name, own_fit in own.items()}}
-    notes += [f"{name} is fitted beside coupling rows of its own for cylinders {own_fit.cylinders} (re-estimated "
-              "from the fit logs under its law, which the coupling estimate's own law cannot hold)"
-              for name, own_fit in own.items()]
+    notes += [own_fit_note(name, own_fit) for name, own_fit in own.items()]
     diag = Diagnosis(effect="none", cylinders=[], direction="none", holdout_name=held_name, holdout_is_split=is_split,
                      cylinder_ids=ident.cylinders, nominal_theta=nominal, refit=refit, fits=fits, floor=floor,
                      sigma=sigma, fit_gap=refit.rms, windows_holdout=ws_held, windows_fit=ws_fit,
@@ -173,13 +172,25 @@ def diagnose(ident: LogArrays, runs: list[LogArrays], holdout: LogArrays | None 
 
 def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coupling, plan: tuple, refit: FitResult,
                  floor: np.ndarray, settings: Settings) -> dict[str, OwnRowsFit]:
-    """The candidates whose law an estimated coupling cannot hold (an oil lag lags the damping too), refitted beside
-    coupling rows re-estimated under their own law (own_rows), on the cylinders with a gap whose mean square their
-    first fit lowers by min_shrink at least (on the others their law is not what the rows stand beside)."""
+    """The candidates an estimated coupling cannot hold, each with a coupling of its own: a law the estimate cannot
+    hold (an oil lag lags the damping too) beside coupling rows re-estimated under it (own_rows), on the cylinders
+    with a gap whose mean square its first fit lowers by min_shrink at least (on the others its law is not what the
+    rows stand beside); a sensor form with the coupling re-estimated from the rods it rebuilds (played_rods), where
+    the refit leaves more than STRUCTURE_FITS_WITHIN times the noise floor on the median cylinder."""
     if not coupling.estimated:
         return {}
     gappy = refit.rms > settings.gap_factor * floor
     out = {}
+    # sensor play on a platform leaves every leg's pull wrong (bench cases 4007, 4016: 7.5-8.9x the noise floor on the
+    # median cylinder; the other coupled cases 1.6x)
+    broken = float(np.median(refit.rms / floor)) > STRUCTURE_FITS_WITHIN
+    for name in (name for name in fits if broken and has_rods(FORMS[name])):
+        rebuilt = refit_with_rebuilt_rods(fits[name], fit_logs, held_logs, plan, refit.theta, gappy, settings.iterations,
+                                          HELD_ALWAYS)
+        if rebuilt is not None:
+            progress(settings, f"{name}: the rods of cylinders {rebuilt.cylinders} rebuilt from their readings, the "
+                               "coupling re-estimated from them, and refitted in it")
+            out[name] = rebuilt
     for name in (name for name in fits if has_own_law(FORMS[name])):
         rows = np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
         if rows.size:
@@ -188,6 +199,14 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
             out[name] = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
                                               settings.iterations, HELD_ALWAYS)
     return out
+
+
+def own_fit_note(name: str, own_fit: OwnRowsFit) -> str:
+    if own_fit.rebuilt is not None:
+        return (f"{name} is fitted with the rods of cylinders {own_fit.cylinders} rebuilt from their readings at its "
+                "widths and the coupling re-estimated from them (the play corrupts every leg's pull as read)")
+    return (f"{name} is fitted beside coupling rows of its own for cylinders {own_fit.cylinders} (re-estimated from the "
+            "fit logs under its law, which the coupling estimate's own law cannot hold)")
 
 
 def structure_floor(diag: Diagnosis, settings: Settings) -> None:
@@ -357,6 +376,9 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     removed = share * np.maximum(diag.fit_gap**2 - diag.floor**2, 0.0)
     located = (gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
                & (removed >= MIN_REMOVED_SHARE * removed.max()))
+    rebuilt = diag.own_rows[best].rebuilt if best in diag.own_rows else None
+    if rebuilt is not None:  # rebuilt rods fix every leg's pull: the effect is on the legs whose rods were rebuilt
+        located = gappy & rebuilt & (share >= settings.min_shrink)
     if not gappy.any():
         diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():

@@ -96,6 +96,7 @@ class OwnRowsFit:
     windows_fit: WindowSet
     windows_held: WindowSet
     cylinders: list[int]  # 1-based positions (among the logged cylinders) whose rows are the candidate's own
+    rebuilt: np.ndarray | None = None  # (C,) for a sensor form (played_rods): the legs whose rods it rebuilt
 
 
 def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: list[LogArrays], coupling: Coupling,

@@ -165,6 +165,16 @@ def plot_ranking(diag, plt, path):
     plt.close(fig)
 
 
+def own_fit_sentence(name: str, own) -> str:
+    """What a candidate fitted with a coupling of its own (engine.own_row_fits) was fitted with, for the page."""
+    if own.rebuilt is not None:
+        return (f"<p>The {html.escape(name)} candidate was fitted with the rods of cylinders {own.cylinders} rebuilt from their "
+                "readings at its widths and the coupling re-estimated from them (the play corrupts every leg's pull as "
+                "read; docs/diagnosis.md).</p>")
+    return (f"<p>The {html.escape(name)} candidate was fitted beside coupling rows of its own for cylinders {own.cylinders}, "
+            "re-estimated from the fit logs under its law (the estimate's own law cannot hold it; docs/diagnosis.md).</p>")
+
+
 def structure_section(summary: dict) -> list[str]:
     """The timing and coupling the diagnosis ran on, and the verdict under the runner-up timing when it was close."""
     e = html.escape
@@ -205,9 +215,7 @@ def html_report(diag: Diagnosis, details: dict, figures) -> str:
     if diag.holdout_is_split:
         parts.append("<p><b>No --holdout log was given: the held-out data is the last 30% of the run log (a time split).</b></p>")
     parts += structure_section(s)
-    parts += [f"<p>The {e(name)} candidate was fitted beside coupling rows of its own for cylinders {own.cylinders}, "
-              "re-estimated from the fit logs under its law (the estimate's own law cannot hold it; docs/diagnosis.md).</p>"
-              for name, own in diag.own_rows.items()]
+    parts += [own_fit_sentence(name, own) for name, own in diag.own_rows.items()]
     skipped = [note for note in diag.notes if note.startswith("skipped:")]
     if skipped:  # what a short or unsuitable log could not give (also on stderr and in diagnosis_details.json)
         parts.append("<p><b>Not used:</b></p><ul>" + "".join(f"<li>{e(note)}</li>" for note in skipped) + "</ul>")

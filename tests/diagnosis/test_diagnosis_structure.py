@@ -127,18 +127,24 @@ def test_a_coupled_timing_within_five_percent_is_said_to_be_a_near_tie():
     assert set(tie.as_dict()) == {"command_delay_ticks", "source", "fit_rms_m_by_delay", "excess_delay_s"}
 
 
+def diagnose_short_stand_in_runs(tmp_path, rig: fr.StandIn, seeds: tuple[int, int, int]) -> dict:
+    """diagnose on bare CSVs of a 6-period identification run and two 20 s motion runs (their seeds); diagnosis.json."""
+    ident, real, hold = seeds
+    logs = {"ident": fr.periodic_test_signal(periods=6, seed=ident), "real": fr.motion_run(20, seed=real),
+            "hold": fr.motion_run(20, seed=hold)}
+    for name, reference in logs.items():
+        fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
+    assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
+                 "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
+    return json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+
+
 def test_an_oil_lag_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_path, capsys):
     """A 20 ms oil lag on leg 2 of a coupled platform, bare CSVs: fitted in the estimated coupling's rows it read as a
     spool (35.8 % held-out shrink; the oil lag 41.0 % with a fitted damping share of 0.52); beside rows re-estimated
     under its own law (own_rows) it is the oil lag, at its time constant, lagging all of the damping (60.6 %)."""
     rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(force_lag_s=np.array([0, 0.02, 0, 0, 0, 0])))
-    logs = {"ident": fr.periodic_test_signal(periods=6, seed=2), "real": fr.motion_run(20, seed=5),
-            "hold": fr.motion_run(20, seed=6)}
-    for name, reference in logs.items():
-        fr.write_csv(tmp_path / f"{name}.csv", rig.run(reference))
-    assert main(["diagnose", "--ident", str(tmp_path / "ident.csv"), "--real", str(tmp_path / "real.csv"),
-                 "--holdout", str(tmp_path / "hold.csv"), "--out", str(tmp_path / "out")]) == 0
-    doc = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    doc = diagnose_short_stand_in_runs(tmp_path, rig, seeds=(2, 5, 6))
     assert doc["effect"] == "compressibility" and doc["location"]["cylinders"] == [2]
     params = doc["ranking"][0]["params"]
     assert abs(params["time_constant_s"][0] - 0.02) < 0.003 and params["oil_damping_share"][0] > 0.8
@@ -150,3 +156,19 @@ def test_an_oil_lag_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_p
     assert any(note.startswith("compressibility is fitted beside coupling rows of its own") for note in notes)
     report = (tmp_path / "out" / "report.html").read_text()
     assert "The compressibility candidate was fitted beside coupling rows of its own" in report
+
+
+def test_sensor_play_on_one_leg_of_a_platform_is_named_with_its_rods_rebuilt(tmp_path, capsys):
+    """1.2 mm of sensor play on leg 3 of a coupled platform, bare CSVs: the play corrupts every leg's pull as read, so
+    the diagnosis rebuilds the rods behind the readings at the candidate's widths, re-estimates the coupling from them
+    (played_rods), and names backlash on leg 3 alone, at about its width (1.52 mm fitted on these short logs; 48 %
+    held-out shrink)."""
+    rig = fr.StandIn(convention=0, coupled=True, seed=9, effects=fr.Effects(play_m=np.array([0, 0, 0.0012, 0, 0, 0])))
+    doc = diagnose_short_stand_in_runs(tmp_path, rig, seeds=(3, 7, 8))
+    assert doc["effect"] == "backlash" and doc["location"]["cylinders"] == [3]
+    assert doc["shrink_pct"] > 20
+    assert abs(doc["ranking"][0]["params"]["width_m"][0] - 0.0012) < 0.4 * 0.0012
+    assert "backlash: the rods of cylinders [3" in capsys.readouterr().err
+    notes = json.loads((tmp_path / "out" / "diagnosis_details.json").read_text())["notes"]
+    assert any(note.startswith("backlash is fitted with the rods of cylinders [3") for note in notes)
+    assert "The backlash candidate was fitted with the rods of cylinders [3" in (tmp_path / "out" / "report.html").read_text()

@@ -104,7 +104,7 @@ def test_an_effect_that_worsens_the_held_out_gap_is_never_the_answer(monkeypatch
         holdout["backlash"] = np.r_[held_backlash, held_backlash, np.full(n - 2, 1.2e-4)]
         return SimpleNamespace(fit_gap=fit_gap, floor=floor, fits=fits, holdout=dict(holdout), floor_holdout=np.full(n, 1e-4),
                                cylinder_ids=(1, 2, 3, 4, 5, 6), notes=[], refit=SimpleNamespace(rms=fit_gap.copy()),
-                               structure_ratio=0.0, noise_floor=None)
+                               structure_ratio=0.0, noise_floor=None, own_rows={})
 
     settings = engine.Settings(gap_factor=1.3)
     helps = diag_with(0.9e-4)
@@ -172,3 +172,32 @@ def test_the_oil_lags_regression_columns_are_the_tick_means_of_a_first_order_lag
             samples.append(state)
         means.append(np.mean(samples))
     assert np.allclose(held_lag(x, tau, dt), means, atol=0.01 * np.abs(x).max())
+
+
+def test_rods_rebuilt_behind_sensor_play_come_close_to_the_stand_ins_own():
+    """forms.backlash.rebuilt_rods on a stand-in's played readings (1.4 mm of play, 12-bit LVDT, 20 um noise) against
+    the rods the stand-in moved: far closer than the readings, in stroke and in the band the coupling estimate reads."""
+    import sys
+    from pathlib import Path
+
+    from identification.diagnosis.coupling import mean_tick_acceleration
+    from identification.diagnosis.coupling_fit import in_band
+    from identification.diagnosis.forms.backlash import rebuilt_rods
+    from identification.diagnosis.played_rods import reading_steps
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "standin"))
+    import foreign_rig as fr
+
+    rig = fr.StandIn(convention=0, coupled=False, seed=4, effects=fr.Effects(play_m=np.array([0.0014, 0, 0, 0, 0, 0])))
+    run = rig.run(fr.motion_run(30, seed=2))
+    reading, rod = run["pos"][:, 0], run["rod"][:, 0]
+    log = LogArrays(name="run", rate_hz=100.0, ref=run["ref"].T, pos=run["pos"].T, u=run["u"].T)
+    rebuilt = rebuilt_rods(reading, 0.0014, float(reading_steps([log])[0]))
+
+    def errors(strokes):
+        band = in_band(mean_tick_acceleration((strokes - rod)[None], 0.01), 100.0)
+        return np.sqrt(np.mean((strokes - rod) ** 2)), np.sqrt(np.mean(band**2))
+
+    (read_m, read_acc), (rebuilt_m, rebuilt_acc) = errors(reading), errors(rebuilt)
+    assert read_m > 0.5e-3  # the play shows: about half its width off
+    assert rebuilt_m < 0.3 * read_m and rebuilt_acc < 0.4 * read_acc

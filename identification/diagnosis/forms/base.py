@@ -90,6 +90,11 @@ class Form:
         (k,) of that leg), for a form whose law the coupling estimate's own law cannot hold; else None."""
         return None
 
+    def rods(self, reading: np.ndarray, params: np.ndarray, step: float) -> np.ndarray | None:
+        """For a sensor form: one leg's rod strokes (N,) rebuilt from its readings (N,) at its parameters (k,), step
+        the readings' resolution, m (played_rods); else None."""
+        return None
+
     def offset(self, run: Run, state, x: np.ndarray) -> np.ndarray:
         """The rod minus the reading at the end (a sensor form's burn-in)."""
         raise ValueError(f"{type(self).__name__} has no sensor offset (only a sensor form does)")

@@ -1,0 +1,95 @@
+"""A sensor form's rods: a platform's coupling re-estimated from the strokes its legs move with, not the played readings.
+
+Sensor play is in the reading, not in the rod the platform moves with. On an estimated coupling the regression
+(coupling_fit) and the windows' pull of the other legs read the played strokes: each turn of a played leg is a
+few ticks late and half the width off in its reading, which corrupts every other leg's row and pull. On the
+coupled stand-ins (bench/coupled_play.py) the nominal refit then left 0.4-1.5 mm on every leg where the same
+platform with the stand-in's true rods leaves 0.15-0.19 mm on the legs without play, and the backlash candidate
+fitted the widths half short and shrank no leg enough: `unexplained`.
+
+So a form that rebuilds the rod behind its reading (Form.rods) is refitted a few times over: the rods of the
+legs where its fitted play is wide enough are rebuilt from their readings, the coupling is re-estimated from
+them (the estimate's own call, on the fit logs only), and the candidate is refitted on every leg in windows whose
+targets stay the readings and whose pull comes from the rebuilt rods. Its held-out windows take the coupling as
+it is and rebuild the held-out rods at its fitted widths. Its fix reaches every leg through the pull, so its
+cylinders are the legs whose rods it rebuilt (engine.decide).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from identification.diagnosis.coupling import for_logs
+from identification.diagnosis.coupling_fit import coupling_estimate
+from identification.diagnosis.data import LogArrays
+from identification.diagnosis.fit import FitResult, fit
+from identification.diagnosis.forms.base import Form
+from identification.diagnosis.model import FORMS, N_NOM, WindowSet
+from identification.diagnosis.own_rows import OwnRowsFit
+from identification.diagnosis.windows import build_windows, lvdt_quantum, measurement_sigma
+
+ROUNDS = 3  # rebuild, re-estimate and refit: on case 4007 the widths settle within 10 % by the third round
+MIN_WIDTH_STEPS = 2.0  # a leg's rods are rebuilt where the fitted play is this many reading steps wide at least
+
+
+def has_rods(form: Form) -> bool:
+    """The form rebuilds the rod behind its reading (Form.rods)."""
+    return type(form).rods is not Form.rods
+
+
+def reading_steps(logs: list[LogArrays]) -> np.ndarray:
+    """(C,) each leg's reading resolution, m: the larger of its ADC step and twice its noise."""
+    pos = np.concatenate([log.pos for log in logs], axis=1)
+    return np.maximum([lvdt_quantum(row) for row in pos], 2.0 * measurement_sigma(logs))
+
+
+def played_legs(theta: np.ndarray, steps: np.ndarray, gappy: np.ndarray) -> np.ndarray:
+    """(C,) the gappy legs whose fitted play (the candidate's first parameter) is MIN_WIDTH_STEPS steps wide at least."""
+    return gappy & (theta[:, N_NOM] >= MIN_WIDTH_STEPS * steps)
+
+
+def with_rods(logs: list[LogArrays], form: Form, params: np.ndarray, legs: np.ndarray, steps: np.ndarray) -> list[LogArrays]:
+    """The logs with the rods of legs `legs` rebuilt from their readings at params (C, k)."""
+    out = []
+    for log in logs:
+        pos = log.pos.copy()
+        for leg in np.flatnonzero(legs):
+            pos[leg] = form.rods(log.pos[leg], params[leg], float(steps[leg]))
+        out.append(replace(log, pos=pos))
+    return out
+
+
+def refit_with_rebuilt_rods(result: FitResult, logs: list[LogArrays], held_logs: list[LogArrays],
+                            plan: tuple[int, int, int, str], start: np.ndarray, gappy: np.ndarray, iterations: int,
+                            held: tuple[int, ...]) -> OwnRowsFit | None:
+    """Alternate: the played legs' rods rebuilt at the candidate's fit, the coupling re-estimated from them, the
+    candidate refitted on every leg in the windows they make (from its fit and from `start`). plan: the windows'
+    horizon, fit and held-out strides in ticks and the direction rule. None where no leg's play is wide enough or
+    the rebuilt logs support no estimated coupling."""
+    form = FORMS[result.candidate.name]
+    horizon, fit_stride, held_stride, rule = plan
+    steps = reading_steps(logs)
+    pattern = for_logs(logs[0])
+    theta, legs = result.theta.copy(), played_legs(result.theta, steps, gappy)
+    if not legs.any():
+        return None
+    for _ in range(ROUNDS):
+        rebuilt = with_rods(logs, form, theta[:, N_NOM:], legs, steps)
+        coupling, _, _ = coupling_estimate(rebuilt, pattern, own_effects=True)
+        if not coupling.estimated:
+            return None
+        windows = cut(logs, rebuilt, horizon, fit_stride, coupling, rule)
+        mine = fit(windows, theta[:, :N_NOM], result.candidate, iterations, held=held, also_from=(start,))
+        theta = mine.theta
+    held_windows = cut(held_logs, with_rods(held_logs, form, theta[:, N_NOM:], legs, steps), horizon, held_stride,
+                       coupling, rule)
+    return OwnRowsFit(mine, coupling, windows, held_windows, [int(leg) + 1 for leg in np.flatnonzero(legs)], rebuilt=legs)
+
+
+def cut(logs: list[LogArrays], rebuilt: list[LogArrays], horizon: int, stride: int, coupling, rule: str) -> WindowSet:
+    """Windows of the readings whose pull of the other legs comes from the rebuilt rods."""
+    windows = build_windows(logs, horizon, stride, coupling)
+    windows.pull = build_windows(rebuilt, horizon, stride, coupling).pull
+    windows.direction_rule = rule
+    return windows
