@@ -29,7 +29,11 @@ from identification.diagnosis.model import FORMS, N_NOM, WindowSet
 from identification.diagnosis.own_rows import OwnRowsFit
 from identification.diagnosis.windows import build_windows, lvdt_quantum, measurement_sigma
 
-ROUNDS = 3  # rebuild, re-estimate and refit: on case 4007 the widths settle within 10 % by the third round
+# rebuild, re-estimate and refit, a few times over. The widths do not settle: on case 4007 leg 3 reads 1.03, 1.28,
+# 1.50, 1.72, 1.91 mm after rounds 1-5 (the stand-in has 1.43; with its true rods the form fits 1.88, wide on a
+# platform), the held-out shrink 17.6, 35.4, 47.6, 55.1, 59.3 %, and both played legs are located from the third.
+# Each round costs ~2.5 s; at three, the near tie of case 4016 takes 28 s of its 30 s goal.
+ROUNDS = 3
 MIN_WIDTH_STEPS = 2.0  # a leg's rods are rebuilt where the fitted play is this many reading steps wide at least
 
 
