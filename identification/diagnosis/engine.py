@@ -185,7 +185,7 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
     # median cylinder; the other coupled cases 1.6x)
     broken = float(np.median(refit.rms / floor)) > STRUCTURE_FITS_WITHIN
     for name in (name for name in fits if broken and has_rods(FORMS[name])):
-        rebuilt = refit_with_rebuilt_rods(fits[name], fit_logs, held_logs, plan, refit.theta, gappy, settings.iterations,
+        rebuilt = refit_with_rebuilt_rods(fits[name], fit_logs, held_logs, plan, refit, gappy, settings.iterations,
                                           HELD_ALWAYS)
         if rebuilt is not None:
             progress(settings, f"{name}: the rods of cylinders {rebuilt.cylinders} rebuilt from their readings, the "

@@ -34,7 +34,9 @@ from identification.diagnosis.windows import build_windows, lvdt_quantum, measur
 # platform), the held-out shrink 17.6, 35.4, 47.6, 55.1, 59.3 %, and both played legs are located from the third.
 # Each round costs ~2.5 s; at three, the near tie of case 4016 takes 28 s of its 30 s goal.
 ROUNDS = 3
-MIN_WIDTH_STEPS = 2.0  # a leg's rods are rebuilt where the fitted play is this many reading steps wide at least
+MIN_WIDTH_STEPS = 2.0  # a leg's rods are rebuilt where the fitted play is this many reading steps wide at least,
+MIN_WIDTH_OF_GAP = 0.25  # and a quarter of the leg's refit gap: a narrower play is not what breaks the coupled model
+# (cases 4007, 4016: 0.37-0.83 of the gap at the first fit; the clean stand-in with exact sensors: 16 um of 82, 0.20)
 
 
 def has_rods(form: Form) -> bool:
@@ -48,9 +50,10 @@ def reading_steps(logs: list[LogArrays]) -> np.ndarray:
     return np.maximum([lvdt_quantum(row) for row in pos], 2.0 * measurement_sigma(logs))
 
 
-def played_legs(theta: np.ndarray, steps: np.ndarray, gappy: np.ndarray) -> np.ndarray:
-    """(C,) the gappy legs whose fitted play (the candidate's first parameter) is MIN_WIDTH_STEPS steps wide at least."""
-    return gappy & (theta[:, N_NOM] >= MIN_WIDTH_STEPS * steps)
+def played_legs(theta: np.ndarray, steps: np.ndarray, gap: np.ndarray, gappy: np.ndarray) -> np.ndarray:
+    """(C,) the gappy legs whose fitted play (the candidate's first parameter) is MIN_WIDTH_STEPS reading steps and
+    MIN_WIDTH_OF_GAP of their refit gap (gap, (C,) m) wide at least."""
+    return gappy & (theta[:, N_NOM] >= np.maximum(MIN_WIDTH_STEPS * steps, MIN_WIDTH_OF_GAP * gap))
 
 
 def with_rods(logs: list[LogArrays], form: Form, params: np.ndarray, legs: np.ndarray, steps: np.ndarray) -> list[LogArrays]:
@@ -65,17 +68,17 @@ def with_rods(logs: list[LogArrays], form: Form, params: np.ndarray, legs: np.nd
 
 
 def refit_with_rebuilt_rods(result: FitResult, logs: list[LogArrays], held_logs: list[LogArrays],
-                            plan: tuple[int, int, int, str], start: np.ndarray, gappy: np.ndarray, iterations: int,
+                            plan: tuple[int, int, int, str], refit: FitResult, gappy: np.ndarray, iterations: int,
                             held: tuple[int, ...]) -> OwnRowsFit | None:
     """Alternate: the played legs' rods rebuilt at the candidate's fit, the coupling re-estimated from them, the
-    candidate refitted on every leg in the windows they make (from its fit and from `start`). plan: the windows'
-    horizon, fit and held-out strides in ticks and the direction rule. None where no leg's play is wide enough or
-    the rebuilt logs support no estimated coupling."""
+    candidate refitted on every leg in the windows they make (from its fit and from the nominal refit's). plan: the
+    windows' horizon, fit and held-out strides in ticks and the direction rule. None where no leg's play is wide
+    enough or the rebuilt logs support no estimated coupling."""
     form = FORMS[result.candidate.name]
     horizon, fit_stride, held_stride, rule = plan
     steps = reading_steps(logs)
     pattern = for_logs(logs[0])
-    theta, legs = result.theta.copy(), played_legs(result.theta, steps, gappy)
+    theta, legs = result.theta.copy(), played_legs(result.theta, steps, refit.rms, gappy)
     if not legs.any():
         return None
     for _ in range(ROUNDS):
@@ -84,7 +87,7 @@ def refit_with_rebuilt_rods(result: FitResult, logs: list[LogArrays], held_logs:
         if not coupling.estimated:
             return None
         windows = cut(logs, rebuilt, horizon, fit_stride, coupling, rule)
-        mine = fit(windows, theta[:, :N_NOM], result.candidate, iterations, held=held, also_from=(start,))
+        mine = fit(windows, theta[:, :N_NOM], result.candidate, iterations, held=held, also_from=(refit.theta,))
         theta = mine.theta
     held_windows = cut(held_logs, with_rods(held_logs, form, theta[:, N_NOM:], legs, steps), horizon, held_stride,
                        coupling, rule)
