@@ -36,7 +36,7 @@ from identification.diagnosis.windows import build_windows, lvdt_quantum, measur
 ROUNDS = 3
 MIN_WIDTH_STEPS = 2.0  # a leg's rods are rebuilt where the fitted play is this many reading steps wide at least,
 MIN_WIDTH_OF_GAP = 0.25  # and a quarter of the leg's refit gap: a narrower play is not what breaks the coupled model
-# (cases 4007, 4016: 0.37-0.83 of the gap at the first fit; the clean stand-in with exact sensors: 16 um of 82, 0.20)
+# (cases 4007, 4016: 0.36-0.83 of the gap at the first fit; the clean stand-in with exact sensors: 16 um of 82, 0.20)
 
 
 def has_rods(form: Form) -> bool:
