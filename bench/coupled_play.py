@@ -38,8 +38,7 @@ from identification.diagnosis.engine import HELD_ALWAYS, Settings, structure_sta
 from identification.diagnosis.fit import fit  # noqa: E402
 from identification.diagnosis.forms.backlash import rebuilt_rods  # noqa: E402
 from identification.diagnosis.model import CANDIDATES, N_NOM  # noqa: E402
-from identification.diagnosis.played_rods import reading_steps  # noqa: E402
-from identification.diagnosis.windows import build_windows  # noqa: E402
+from identification.diagnosis.played_rods import cut, reading_steps  # noqa: E402
 
 # bench/foreign_rigs.py's coupled backlash cases at --seeds 4: seed 4000 + 7 (convention 0), 4000 + 16 (convention 1)
 CASES = (4007, 4016)
@@ -60,9 +59,8 @@ def refit_with_pull_from(diag, pull_logs, settings: Settings) -> dict:
     refit and the backlash candidate in those windows."""
     pattern = for_logs(diag.fit_logs[0])
     coupling, _, _ = coupling_estimate(pull_logs, pattern, own_effects=True)
-    windows = build_windows(diag.fit_logs, diag.windows_fit.horizon, diag_stride(diag), coupling)
-    windows.direction_rule = diag.windows_fit.direction_rule
-    windows.pull = build_windows(pull_logs, diag.windows_fit.horizon, diag_stride(diag), coupling).pull
+    windows = cut(diag.fit_logs, pull_logs, diag.windows_fit.horizon, diag_stride(diag), coupling,
+                  diag.windows_fit.direction_rule)
     refit = fit(windows, structure_start(coupling, windows.n_cyl), None, settings.iterations, held=HELD_ALWAYS)
     play = fit(windows, refit.theta, CANDIDATES["backlash"], settings.iterations, held=HELD_ALWAYS)
     return figures(refit.rms, play.rms, play.theta[:, N_NOM])

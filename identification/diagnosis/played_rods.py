@@ -26,6 +26,7 @@ from identification.diagnosis.data import LogArrays
 from identification.diagnosis.fit import FitResult, fit
 from identification.diagnosis.forms.base import Form
 from identification.diagnosis.model import FORMS, N_NOM, WindowSet
+from identification.diagnosis import own_rows
 from identification.diagnosis.own_rows import OwnRowsFit
 from identification.diagnosis.windows import build_windows, lvdt_quantum, measurement_sigma
 
@@ -96,7 +97,6 @@ def refit_with_rebuilt_rods(result: FitResult, logs: list[LogArrays], held_logs:
 
 def cut(logs: list[LogArrays], rebuilt: list[LogArrays], horizon: int, stride: int, coupling, rule: str) -> WindowSet:
     """Windows of the readings whose pull of the other legs comes from the rebuilt rods."""
-    windows = build_windows(logs, horizon, stride, coupling)
+    windows = own_rows.cut(logs, horizon, stride, coupling, rule)
     windows.pull = build_windows(rebuilt, horizon, stride, coupling).pull
-    windows.direction_rule = rule
     return windows
