@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "standin"))
 import foreign_rig as fr  # noqa: E402
@@ -87,3 +88,32 @@ def test_an_oil_lag_on_one_leg_gets_its_row_back_beside_its_own_law():
     assert before > 0.05  # measured 0.076: the lagged leg's row, larger
     assert after < 0.3 * before and after < 0.02  # measured 0.004
     assert np.array_equal(np.delete(own.rho, 1, axis=0), np.delete(plain.rho, 1, axis=0))
+
+
+@pytest.mark.parametrize("effect, params", [
+    ("deadband", {"deadband_v": 0.25}),
+    ("saturation", {"saturation_v": 0.4}),
+])
+def test_a_valve_law_on_one_leg_gets_its_row_back_beside_its_own_law(effect, params):
+    """A dead-band or a saturation of the valve on leg 2 of a platform: in closed loop the leg spends long stretches
+    with its command inside the band (or beyond the limit), which the estimate's linear law in the command, its steps
+    included, cannot hold, so its row bends around it. Re-estimated beside the form's own law at the stand-in's
+    width (own_rows) it is the stand-in's own kinematics' again."""
+    from identification.diagnosis.model import FORMS
+    from identification.diagnosis.own_rows import rows_beside
+
+    (field, volts), = params.items()
+    values = np.full(6, fr.U_MAX_V) if field == "saturation_v" else np.zeros(6)
+    values[1] = volts
+    rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(**{field: values}))
+    logs = [ident_log(rig, periods=6, seed=2)]
+    run = rig.run(fr.motion_run(30, seed=3))
+    logs.append(LogArrays("run", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP))
+    est = estimate_matrix(logs, Coupling.none(6), own_effects=True)
+    plain = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "estimated", est.gravity, velocity=est.velocity,
+                     pose_inertia=est.pose_inertia, estimated=True)
+    own = rows_beside(logs, plain, FORMS[effect], np.array([[volts, volts]]), np.array([1]))
+    truth = fr.leg_space_rho(rig.platform)[1]
+    before, after = np.abs(plain.rho[1] - truth).max(), np.abs(own.rho[1] - truth).max()
+    assert before > 0.05  # measured 0.071 (dead-band), 0.112 (saturation)
+    assert after < 0.3 * before and after < 0.02  # measured 0.010, 0.004

@@ -158,6 +158,22 @@ def test_an_oil_lag_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_p
     assert "The compressibility candidate was fitted beside coupling rows of its own" in report
 
 
+def test_a_dead_band_on_one_leg_of_a_platform_is_named_with_rows_of_its_own(tmp_path, capsys):
+    """A 0.25 V valve dead-band on leg 4 of a coupled platform, bare CSVs: in the estimated coupling's rows, bent
+    around the dead-band (the estimate's law is linear in the command), the candidate shrank the held-out gap by 41 %
+    at 0.238 / 0.216 V; beside the rows re-estimated under its own law at its fitted widths (own_rows) by 92.7 % at
+    0.247 / 0.241 V."""
+    rig = fr.StandIn(convention=0, coupled=True, seed=12, effects=fr.Effects(deadband_v=np.array([0, 0, 0, 0.25, 0, 0])))
+    doc = diagnose_short_stand_in_runs(tmp_path, rig, seeds=(4, 9, 10))
+    assert doc["effect"] == "deadband" and doc["location"]["cylinders"] == [4]
+    assert doc["shrink_pct"] > 70
+    widths = doc["ranking"][0]["params"]
+    assert all(abs(widths[side][0] - 0.25) < 0.025 for side in ("width_expansion_v", "width_retraction_v"))
+    said = re.search(r"deadband: the coupling rows of cylinders \[([\d, ]+)\] re-estimated beside its own law",
+                     capsys.readouterr().err)
+    assert said and 4 in [int(c) for c in said.group(1).split(",")]
+
+
 def test_sensor_play_on_one_leg_of_a_platform_is_named_with_its_rods_rebuilt(tmp_path, capsys):
     """1.2 mm of sensor play on leg 3 of a coupled platform, bare CSVs: the play corrupts every leg's pull as read, so
     the diagnosis rebuilds the rods behind the readings at the candidate's widths, re-estimates the coupling from them

@@ -100,6 +100,13 @@ class Form:
         raise ValueError(f"{type(self).__name__} has no sensor offset (only a sensor form does)")
 
 
+def command_law_columns(series, u_eff: np.ndarray) -> list[np.ndarray]:
+    """A law that changes only the command the valve sees, as regression columns (Form.own_law_columns): u_eff
+    expanding, u_eff retracting, -l' expanding, -l' retracting, 1."""
+    up = series.expanding
+    return [u_eff * up, u_eff * ~up, -series.velocity * up, -series.velocity * ~up, np.ones_like(u_eff)]
+
+
 def overridden(form: Form) -> frozenset[str]:
     """The points a form changes (the Form methods its class overrides)."""
     points = frozenset().union(*POINTS.values())

@@ -3,13 +3,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from identification.diagnosis.forms.base import Form
+from identification.diagnosis.forms.base import Form, command_law_columns
 
 
 class Deadband(Form):
     def command(self, ws, params, u):
         we, wr = params[:, 0:1], params[:, 1:2]
         return np.where(u > we, u - we, np.where(u < -wr, u + wr, 0.0))
+
+    def own_law_columns(self, series, params):
+        return command_law_columns(series, self.command(None, params[None, :], series.u[None, :])[0])
 
 
 FORM = Deadband()

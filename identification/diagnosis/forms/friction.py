@@ -3,8 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from identification.diagnosis.forms.base import Form, linear_step
+from identification.diagnosis.forms.base import Form, command_law_columns, linear_step
 from identification.diagnosis.window_kernel import STEP_FRICTION, LoopForm
+
+
+FRICTION_SIGN_M_PER_S = 0.001  # the friction's sign reached over this speed where the law has no creep
 
 
 def friction_level(v, coulomb, ratio, stribeck_v):
@@ -47,6 +50,14 @@ class Friction(Form):
 
     def loop_form(self, run, state):
         return LoopForm(step=STEP_FRICTION, friction=run.params[:, :4])
+
+    def own_law_columns(self, series, params):
+        """The command's law (command_law_columns) and the fitted friction against the measured motion: its level at
+        the speed, reached linearly inside the creep speed (a stuck rod's holding force is not in it)."""
+        coulomb, ratio, stribeck_v, creep_v = (float(p) for p in params[:4])
+        v = series.velocity
+        against = np.clip(v / max(creep_v, FRICTION_SIGN_M_PER_S), -1.0, 1.0)
+        return command_law_columns(series, series.u) + [-friction_level(v, coulomb, ratio, stribeck_v) * against]
 
 
 FORM = Friction()
