@@ -1,8 +1,9 @@
-"""Marks the tests that run a live loop, a wire or a real-time budget as `realtime`: `make test` runs them alone first.
+"""Marks the tests that run a live loop, a wire or a real-time budget as `realtime`: `make test` runs them one at a time.
 
-The rest runs afterwards on every core (pytest-xdist). A live loop beside a CPU-bound
-diagnosis on a two-core machine misses its 10 ms ticks and the boards' 30 ms watchdog, which is a fact about the
-machine, not about the code under test, so the two kinds never share the CPU.
+The rest runs beside them on every core (pytest-xdist) at nice 19 (scripts/run_tests.sh). A live loop beside a
+CPU-bound diagnosis at the same priority on a two-core machine misses its 10 ms ticks and the boards' 30 ms watchdog,
+which is a fact about the machine, not about the code under test; at the lowest priority the CPU-bound tests take
+only the time the loops leave.
 """
 from __future__ import annotations
 
