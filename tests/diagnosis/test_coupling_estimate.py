@@ -67,6 +67,17 @@ def test_a_lag_on_one_leg_stays_that_legs_own_with_its_own_effect_shapes():
     assert moved[True] < 0.3 * moved[False]  # measured 0.025
 
 
+def estimated_with_own_effects(rig: fr.StandIn) -> tuple[list[LogArrays], Coupling]:
+    """A 6-period identification record and a 30 s run of the rig, and the coupling estimated from them beside the
+    legs' own effect shapes (what the diagnosis starts its own rows from)."""
+    logs = [ident_log(rig, periods=6, seed=2)]
+    run = rig.run(fr.motion_run(30, seed=3))
+    logs.append(LogArrays("run", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP))
+    est = estimate_matrix(logs, Coupling.none(6), own_effects=True)
+    return logs, Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "estimated", est.gravity, velocity=est.velocity,
+                          pose_inertia=est.pose_inertia, estimated=True)
+
+
 def test_an_oil_lag_on_one_leg_gets_its_row_back_beside_its_own_law():
     """A 20 ms oil lag on leg 2 lags its damping too, which the estimate's own law (the command's past, not the
     velocity's) cannot hold: the leg reads lighter and its whole row comes out larger. Re-estimated beside the oil
@@ -76,12 +87,7 @@ def test_an_oil_lag_on_one_leg_gets_its_row_back_beside_its_own_law():
     from identification.diagnosis.own_rows import rows_beside
 
     rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(force_lag_s=np.array([0, 0.02, 0, 0, 0, 0])))
-    logs = [ident_log(rig, periods=6, seed=2)]
-    run = rig.run(fr.motion_run(30, seed=3))
-    logs.append(LogArrays("run", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP))
-    est = estimate_matrix(logs, Coupling.none(6), own_effects=True)
-    plain = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "estimated", est.gravity, velocity=est.velocity,
-                     pose_inertia=est.pose_inertia, estimated=True)
+    logs, plain = estimated_with_own_effects(rig)
     own = rows_beside(logs, plain, FORMS["compressibility"], np.array([[0.02, 1.0]]), np.array([1]))
     truth = fr.leg_space_rho(rig.platform)[1]
     before, after = np.abs(plain.rho[1] - truth).max(), np.abs(own.rho[1] - truth).max()
@@ -106,12 +112,7 @@ def test_a_valve_law_on_one_leg_gets_its_row_back_beside_its_own_law(effect, par
     values = np.full(6, fr.U_MAX_V) if field == "saturation_v" else np.zeros(6)
     values[1] = volts
     rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(**{field: values}))
-    logs = [ident_log(rig, periods=6, seed=2)]
-    run = rig.run(fr.motion_run(30, seed=3))
-    logs.append(LogArrays("run", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 1, "p", fr.KP))
-    est = estimate_matrix(logs, Coupling.none(6), own_effects=True)
-    plain = Coupling(est.rho, 1.0 + est.rho.sum(axis=1), "estimated", est.gravity, velocity=est.velocity,
-                     pose_inertia=est.pose_inertia, estimated=True)
+    logs, plain = estimated_with_own_effects(rig)
     own = rows_beside(logs, plain, FORMS[effect], np.array([[volts, volts]]), np.array([1]))
     truth = fr.leg_space_rho(rig.platform)[1]
     before, after = np.abs(plain.rho[1] - truth).max(), np.abs(own.rho[1] - truth).max()
