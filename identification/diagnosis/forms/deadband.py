@@ -12,6 +12,8 @@ class Deadband(Form):
         return np.where(u > we, u - we, np.where(u < -wr, u + wr, 0.0))
 
     def own_law_columns(self, series, params):
+        """The leg's law for its own coupling rows (own_rows): the valve passes nothing inside the band
+        (command_law_columns of the command it passes)."""
         return command_law_columns(series, self.command(None, params[None, :], series.u[None, :])[0])
 
 
