@@ -100,7 +100,8 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
             timing = coupled_timing(timing, fit_logs, nominal, {0: coupling, 1: coupling})
         return timing, coupling, report
     first = timing.command_delay_ticks if timing else fit_logs[0].command_delay_ticks
-    found = {first: coupling_estimate(timed(fit_logs, timing, first), pattern)}
+    coupling, report, plain, hidden = structure_estimate(timed(fit_logs, timing, first), pattern)
+    found = {first: (coupling, report, plain)}
     if not np.any(found[first][0].rho):
         return timing, *found[first][:2]
     if timing is not None and not timing.insisted:
@@ -108,7 +109,26 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
         found[other] = coupling_estimate(timed(fit_logs, timing, other), pattern)
         timing = equation_error_timing(timing, {d: est for d, (_, _, est) in found.items()}, fit_logs[0].dt)
     delay = timing.command_delay_ticks if timing else first
-    return timing, *coupling_estimate(timed(fit_logs, timing, delay), pattern, own_effects=True)[:2]
+    coupling, report, _ = coupling_estimate(timed(fit_logs, timing, delay), pattern, own_effects=True)
+    return timing, coupling, {**report, "note": report["note"] + hidden} if np.any(coupling.rho) else report
+
+
+def structure_estimate(logs: list[LogArrays], pattern: Coupling) -> tuple[Coupling, dict, MatrixEstimate, str]:
+    """coupling_estimate beside the legs' plain laws (what times the logs) and, where that finds the legs independent,
+    beside their own effect shapes too: an effect on every leg (friction, the rule on a real rig) leaves each plain law
+    a residual that the other legs' signals fit as well out of step as in step, which hides a platform (the coupled
+    stand-in with 150 N of friction and a 50 N Stribeck bump on every leg: 15 % explained plainly, 77 % beside the
+    effect shapes; independent legs stay at 0-2 % either way). (coupling, report, the plain estimate, and what to add
+    to the coupling's note when the effect shapes found the platform: else "")."""
+    coupling, report, plain = coupling_estimate(logs, pattern)
+    if np.any(coupling.rho):
+        return coupling, report, plain, ""
+    seen, seen_report, _ = coupling_estimate(logs, pattern, own_effects=True)
+    if not np.any(seen.rho):
+        return coupling, report, plain, ""
+    hidden = (f"; seen beside the legs' own effect shapes (beside their plain laws the others' motion explains "
+              f"{100 * plain.explained_share:.0f} %, which reads as independent legs)")
+    return seen, {**seen_report, "note": seen_report["note"] + hidden}, plain, hidden
 
 
 def platform_structure(ident: LogArrays, timing: Timing | None) -> tuple[Timing | None, str, dict | None]:
@@ -120,13 +140,13 @@ def platform_structure(ident: LogArrays, timing: Timing | None) -> tuple[Timing 
         return timing, "", None
     pattern = for_logs(ident)
     first = timing.command_delay_ticks if timing else ident.command_delay_ticks
-    coupling, report, est = coupling_estimate(timed([ident], timing, first), pattern)
+    coupling, report, est, _ = structure_estimate(timed([ident], timing, first), pattern)
     if report["source"] != "inferred" or not np.any(coupling.rho) or timing is None or timing.insisted:
         return timing, "", report
     _, _, other = coupling_estimate(timed([ident], timing, 1 - first), pattern)
     decided = equation_error_timing(timing, {first: est, 1 - first: other}, ident.dt)
     if decided.command_delay_ticks != first:
-        report = coupling_from_estimate(other, pattern)[1]
+        report = structure_estimate(timed([ident], timing, 1 - first), pattern)[1]
     return decided, (f"the legs are coupled through a platform ({report['note']}): the command timing is decided by "
                      "the coupled model's one-tick prediction error (fit_rms_m_by_delay holds it)"), report
 

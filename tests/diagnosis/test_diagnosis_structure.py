@@ -75,6 +75,29 @@ def test_independent_legs_show_no_coupling_and_a_heave_run_cannot_tell():
     assert report["source"] == "assumed" and "cannot tell" in report["note"]
 
 
+@pytest.mark.parametrize("coupled", [True, False])
+def test_friction_on_every_leg_does_not_hide_a_platform(coupled):
+    """150 N of friction with a 50 N Stribeck bump on every leg (any real rig's seals): beside the plain laws the other
+    legs' signals fit each leg's residual about as well out of step as in step, and a platform read as independent
+    legs (15 % explained on the full-length logs); beside the legs' own effect shapes it is a platform again, and
+    independent legs stay independent."""
+    from identification.diagnosis.coupling import for_logs
+    from identification.diagnosis.coupling_fit import COUPLED_SHARE, coupling_estimate
+    from identification.diagnosis.structure import structure_estimate
+
+    friction = fr.Effects(coulomb_n=np.full(6, 150.0), stribeck_extra_n=np.full(6, 50.0))
+    logs = standin_logs(fr.StandIn(convention=0, coupled=coupled, seed=5101, effects=friction))
+    plain, _, plain_est = coupling_estimate(logs, for_logs(logs[0]))
+    coupling, report, est, hidden = structure_estimate(logs, for_logs(logs[0]))
+    assert not np.any(plain.rho) and plain_est.explained_share < COUPLED_SHARE
+    assert est is plain_est or np.array_equal(est.rho, plain_est.rho)  # the plain regression still times the logs
+    if coupled:
+        assert np.any(coupling.rho) and report["source"] == "inferred"
+        assert hidden and "seen beside the legs' own effect shapes" in report["note"]
+    else:
+        assert not np.any(coupling.rho) and report["scale"] == 0.0 and hidden == ""
+
+
 def test_a_near_tie_of_the_timing_conventions_reports_the_verdict_under_the_runner_up(tmp_path, capsys, monkeypatch):
     import identification.timing
 
