@@ -12,8 +12,8 @@ from dataclasses import replace
 import numpy as np
 
 from identification.diagnosis.coupling import Coupling, for_logs
-from identification.diagnosis.coupling_fit import (INDEPENDENT_BELOW, MatrixEstimate, coupling_estimate,
-                                                   coupling_from_estimate, measure_scale, scaled)
+from identification.diagnosis.coupling_fit import (INDEPENDENT_BELOW, MatrixEstimate, coupling_estimate, measure_scale,
+                                                   scaled)
 from identification.diagnosis.data import LogArrays
 from identification.from_log import p_gain_of, timing_search
 from identification.timing import Timing, TimingSearch
