@@ -101,14 +101,16 @@ def resolve_structure(ident: LogArrays, fit_logs: list[LogArrays], timing: Timin
         return timing, coupling, report
     first = timing.command_delay_ticks if timing else fit_logs[0].command_delay_ticks
     coupling, report, plain, hidden = structure_estimate(timed(fit_logs, timing, first), pattern)
+    if not np.any(coupling.rho):
+        return timing, coupling, report
     found = {first: (coupling, report, plain)}
-    if not np.any(found[first][0].rho):
-        return timing, *found[first][:2]
     if timing is not None and not timing.insisted:
         other = 1 - first
         found[other] = coupling_estimate(timed(fit_logs, timing, other), pattern)
         timing = equation_error_timing(timing, {d: est for d, (_, _, est) in found.items()}, fit_logs[0].dt)
     delay = timing.command_delay_ticks if timing else first
+    if hidden and delay == first:  # structure_estimate made this very estimate beside the effect shapes
+        return timing, coupling, report
     coupling, report, _ = coupling_estimate(timed(fit_logs, timing, delay), pattern, own_effects=True)
     return timing, coupling, {**report, "note": report["note"] + hidden} if np.any(coupling.rho) else report
 
