@@ -1,7 +1,8 @@
 """Compiled window simulation: model.simulate's loop for the nominal step and the forms written out here.
 
 The same arithmetic as the numpy loop and the forms' own methods, in the same order and without fast-math, one
-cylinder-window at a time: numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
+cylinder-window at a time, except that the rod's exact step multiplies by a cylinder's 1/b where the numpy loop
+divides by b (the results agree to a few 1e-16 m; the divisions were a quarter of a nominal simulation's time): numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
 array operations per substep, 2 substeps per tick, a few hundred simulations per fit). A form whose loop points
 are not written here runs in numpy (forms.base.Form.loop_form returns None). The nominal step (every form but
 friction's and the oil lag's) has a kernel of its own, linear_windows, that runs a cylinder's windows side by side.
@@ -14,9 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from rig.cylinder import segment
-
-exact_step = njit(cache=True)(segment)  # a rod's exact step under a constant drive, as the numpy loop's
 
 STEP_LINEAR, STEP_FRICTION, STEP_LAG = 0, 1, 2  # the substep: nominal, friction's implicit one, compressibility's lag
 READ_ROD, READ_PLAY = 0, 1  # the reading: the rod itself, or a sensor dragged through backlash play
@@ -45,17 +43,24 @@ def _or(value, empty):
 
 
 @njit(cache=True)
-def _friction_substep(x, v, drive, b, decay, ds, coulomb, ratio, stribeck_v, creep_v):
-    """forms/friction.friction_step for one rod."""
-    gain = (1.0 - decay) / b
-    free = v * decay + drive * gain
-    reach = coulomb * (1.0 + (ratio - 1.0) * math.exp(-((v / stribeck_v) ** 2))) * gain
+def _friction_substep(x, v, drive, inv_b, decay, relax, ds, coulomb, ratio, stribeck_v, creep_v):
+    """forms/friction.friction_step for one rod (relax = (1 - decay) / b, the numpy step's gain)."""
+    free = v * decay + drive * relax
+    reach = coulomb * (1.0 + (ratio - 1.0) * math.exp(-((v / stribeck_v) ** 2))) * relax
     if abs(free) > creep_v + reach:
         v_end = free - (1.0 if free > 0 else -1.0 if free < 0 else 0.0) * reach
     else:
         v_end = free * creep_v / max(creep_v + reach, 1e-30)
-    _, moved = exact_step(v, drive - (free - v_end) / gain, b, decay, ds)
-    return x + moved, v_end
+    _, x_end = _reciprocal_step(x, v, drive - (free - v_end) / relax, inv_b, decay, relax, ds)
+    return x_end, v_end
+
+
+@njit(cache=True)
+def _reciprocal_step(x, v, drive, inv_b, decay, relax, ds):
+    """rig.cylinder.segment's step with 1/b and (1 - decay)/b given: (velocity, position) after ds."""
+    v_inf = drive * inv_b
+    dv = v - v_inf
+    return v_inf + dv * decay, x + (v_inf * ds + dv * relax)
 
 
 @njit(cache=True)
@@ -84,6 +89,8 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
     n_cyl, n_win, horizon = u_eff.shape
     x_end, v_end, shown_end = np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win)), np.empty((n_cyl, n_win))
     for c in range(n_cyl):
+        inv_b_e, inv_b_r = 1.0 / be[c], 1.0 / br[c]
+        relax_e, relax_r = (1.0 - decay_e[c]) * inv_b_e, (1.0 - decay_r[c]) * inv_b_r
         for m in range(n_win):
             x, v = x0[c, m], v0[c, m]
             w = lag_w0[c, m] if step_kind == STEP_LAG else 0.0
@@ -96,10 +103,10 @@ def windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null_slope,
                         ue = u_parts[part, c, m, h]
                     expanding, drive = _drive(ue, ae[c], ar[c], bias, x, v, null0[c], null_slope[c], spool_rule,
                                               direction_speed, mid_stroke)
-                    b = be[c] if expanding else br[c]
-                    decay = decay_e[c] if expanding else decay_r[c]
                     if step_kind == STEP_FRICTION:
-                        x, v = _friction_substep(x, v, drive, b, decay, ds, friction[c, 0], friction[c, 1],
+                        inv_b, relax = (inv_b_e, relax_e) if expanding else (inv_b_r, relax_r)
+                        decay = decay_e[c] if expanding else decay_r[c]
+                        x, v = _friction_substep(x, v, drive, inv_b, decay, relax, ds, friction[c, 0], friction[c, 1],
                                                  friction[c, 2], friction[c, 3])
                     else:  # STEP_LAG
                         k = 0 if expanding else 1
@@ -131,7 +138,9 @@ def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null
     has_parts, play = u_parts.shape[0] != 0, read_kind == READ_PLAY
     for c in range(n_cyl):
         xs, vs, shown = x_end[c], v_end[c], shown_end[c]
-        a_e, a_r, b_e, b_r, d_e, d_r = ae[c], ar[c], be[c], br[c], decay_e[c], decay_r[c]
+        a_e, a_r, d_e, d_r = ae[c], ar[c], decay_e[c], decay_r[c]
+        inv_b_e, inv_b_r = 1.0 / be[c], 1.0 / br[c]
+        relax_e, relax_r = (1.0 - d_e) * inv_b_e, (1.0 - d_r) * inv_b_r
         half = half_play[c] if play else 0.0
         for m in range(n_win):
             xs[m], vs[m] = x0[c, m], v0[c, m]
@@ -145,8 +154,10 @@ def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null
                         ue = u_parts[part, c, m, h]
                     expanding, drive = _drive(ue, a_e, a_r, bias, x, v, null0[c], null_slope[c], spool_rule,
                                               direction_speed, mid_stroke)
-                    v, moved = exact_step(v, drive, b_e if expanding else b_r, d_e if expanding else d_r, ds)
-                    x = x + moved
+                    if expanding:
+                        v, x = _reciprocal_step(x, v, drive, inv_b_e, d_e, relax_e, ds)
+                    else:
+                        v, x = _reciprocal_step(x, v, drive, inv_b_r, d_r, relax_r, ds)
                 xs[m], vs[m] = x, v
                 shown[m] = min(max(shown[m], x - half), x + half) if play else x
                 out[c, m, h] = shown[m]
