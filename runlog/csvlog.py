@@ -46,8 +46,9 @@ def read_csv(path: str | Path) -> RunLog:
 
 
 def _text_lines(path: Path) -> list[str]:
+    """The file's lines; a UTF-8 byte-order mark (spreadsheet and Windows exports write one) is dropped."""
     try:
-        return path.read_text(encoding="utf-8").splitlines()
+        return path.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError as exc:
         raise LogError(path, f"not a text CSV file (byte {exc.start} is not UTF-8)") from None
     except OSError as exc:
@@ -132,8 +133,16 @@ def _check_metadata(path: Path, metadata: dict, key_lines: dict, header_line: in
         raise LogError(path, "command_delay_ticks must be >= 0", line=key_lines["command_delay_ticks"])
 
 
+OTHER_SEPARATORS = {";": "semicolons", "\t": "tabs", "|": "bars"}
+
+
 def _header(path: Path, text: str, line: int) -> list[str]:
     names = [name.strip() for name in text.split(",")]
+    if len(names) == 1:
+        for separator, called in OTHER_SEPARATORS.items():
+            if separator in text:
+                raise LogError(path, f"the header's fields are separated by {called}; this format takes commas (and a "
+                               "decimal point): re-export the file as comma-separated", line=line)
     seen = set()
     for name in names:
         if name in seen:

@@ -95,6 +95,8 @@ BAD = {
     "controller": (edited("# controller: p", "# controller: fuzzy"), 3, None, "controller must be"),
     "bad rate": (edited("# rate_hz: 100", "# rate_hz: fast"), 2, None, "rate_hz must be a positive number"),
     "one row": ("t,ref_1,pos_1,u_1\n0,0,0,0\n", 2, None, "at least 2 data rows"),
+    "semicolons": ("t;ref_1;pos_1;u_1\n0;0,1;0,1;0\n0,01;0,1;0,1;0\n", 1, None, "separated by semicolons"),
+    "tabs": ("t\tref_1\tpos_1\tu_1\n0\t0.1\t0.1\t0\n0.01\t0.1\t0.1\t0\n", 1, None, "separated by tabs"),
 }
 
 
@@ -105,6 +107,16 @@ def test_bad_csv_names_line_and_column(tmp_path, case):
         read_log(write(tmp_path, text))
     assert (caught.value.line, caught.value.column) == (line, column)
     assert f"line {line}" in str(caught.value) and "log.csv" in str(caught.value)
+
+
+def test_a_byte_order_mark_before_the_header_is_read_past(tmp_path):
+    """Spreadsheets and Windows tools write a UTF-8 byte-order mark; before, it made the header's first name
+    '\ufefft' and the file was refused for a missing column t."""
+    bare = GOOD[GOOD.index("t,ref_1"):]
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + bare.replace("\n", "\r\n").encode())
+    log = read_csv(path)
+    assert log.cylinders == [1, 3] and np.allclose(log.pos(1), [0.101, 0.105, 0.112, 0.121])
 
 
 def test_bad_csv_exits_2_without_traceback(tmp_path, capsys):
