@@ -126,7 +126,9 @@ def structure_estimate(logs: list[LogArrays], pattern: Coupling) -> tuple[Coupli
     if np.any(coupling.rho):
         return coupling, report, plain, ""
     seen, seen_report, _ = coupling_estimate(logs, pattern, own_effects=True)
-    if not np.any(seen.rho):
+    if not np.any(seen.rho) or seen_report["source"] != "inferred":
+        # "assumed" is the effect shapes' own columns taking the motion's separable share below what tells the
+        # coupling (legs moving alike: 0.21 plainly, 0.06 beside them): that is no platform found
         return coupling, report, plain, ""
     hidden = (f"; seen beside the legs' own effect shapes (beside their plain laws the others' motion explains "
               f"{100 * plain.explained_share:.0f} %, which reads as independent legs)")

@@ -98,6 +98,24 @@ def test_friction_on_every_leg_does_not_hide_a_platform(coupled):
         assert not np.any(coupling.rho) and report["scale"] == 0.0 and hidden == ""
 
 
+def test_legs_moving_alike_beside_the_effect_shapes_are_no_platform_found():
+    """The independent stand-in's 80 s ident record (the signal on every leg, seed 77): plainly the legs read as
+    independent (separable share 0.21); the effect shapes' own columns take the separable share to 0.06, below what
+    tells a coupling, so beside them the estimate cannot tell. That is no platform found: before, it was taken as
+    one, and identify wrote the paper rig's coupling, source "assumed", for single legs."""
+    from identification.diagnosis.coupling import for_logs
+    from identification.diagnosis.coupling_fit import coupling_estimate
+    from identification.diagnosis.data import LogArrays
+    from identification.diagnosis.structure import structure_estimate
+
+    run = fr.diagnosis_logs(fr.StandIn(convention=0, coupled=False, seed=77), 77, only="ident")["ident"]
+    logs = [LogArrays("ident", fr.RATE_HZ, run["ref"].T, run["pos"].T, run["u"].T, 0, "p", fr.KP)]
+    _, seen_report, _ = coupling_estimate(logs, for_logs(logs[0]), own_effects=True)
+    assert seen_report["source"] == "assumed"  # what the effect shapes' estimate says on its own
+    coupling, report, _, hidden = structure_estimate(logs, for_logs(logs[0]))
+    assert not np.any(coupling.rho) and report["scale"] == 0.0 and report["source"] == "inferred" and hidden == ""
+
+
 def test_a_near_tie_of_the_timing_conventions_reports_the_verdict_under_the_runner_up(tmp_path, capsys, monkeypatch):
     import identification.timing
 
