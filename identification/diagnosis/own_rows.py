@@ -23,7 +23,7 @@ from identification.diagnosis import coupling_fit
 from identification.diagnosis.coupling import Coupling, mean_tick_velocity
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis.forms.base import Form
-from identification.diagnosis.fit import FitResult, fit, residuals
+from identification.diagnosis.fit import FitResult, fit, refine, residuals
 from identification.diagnosis.model import FORMS, N_NOM, WindowSet
 from identification.diagnosis.windows import build_windows
 
@@ -112,13 +112,25 @@ def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: l
     for _ in range(ROUNDS):
         coupling = rows_beside(logs, coupling, form, theta[rows, N_NOM:], rows, formed)
         windows = cut(logs, horizon, fit_stride, coupling, rule)
-        part = fit(windows.of_cylinders(rows), theta[rows, :N_NOM], result.candidate, iterations, held=held,
-                   also_from=(start[rows],))
-        theta[rows] = part.theta
+        theta[rows] = refit_rows(windows.of_cylinders(rows), theta[rows], result.candidate, start[rows], iterations,
+                                 held)
     r = residuals(windows, theta, result.candidate)
     mine = FitResult(result.candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
     return OwnRowsFit(mine, coupling, windows, cut(held_logs, horizon, held_stride, coupling, rule),
                       [int(r) + 1 for r in rows])
+
+
+def refit_rows(windows: WindowSet, theta: np.ndarray, candidate, start: np.ndarray, iterations: int,
+               held: tuple[int, ...]) -> np.ndarray:
+    """The candidate refitted on the rows' windows, per leg the better of two starts: its grid on the nominal it
+    had and on `start` (as a first fit), and where it stood, effect parameters included.
+
+    From the grid alone, a friction fitted at 0.56 m/s^2 with a static ratio of 3 restarted at the grid's points
+    and stopped at one (bench-like coupled cases 5001, 5010: the leg's fit went from 645 and 626 um at the first fit
+    to 1211 and 2050 um beside its own rows, worse than the nominal's 1107 and 1960)."""
+    fresh = fit(windows, theta[:, :N_NOM], candidate, iterations, held=held, also_from=(start,))
+    carried = refine(windows, FitResult(candidate, theta.copy(), np.full(theta.shape[0], np.inf), 0), iterations, held)
+    return np.where((carried.rms < fresh.rms)[:, None], carried.theta, fresh.theta)
 
 
 def has_own_law(form: Form) -> bool:
