@@ -193,11 +193,18 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
             out[name] = rebuilt
     for name in (name for name in fits if has_own_law(FORMS[name])):
         rows = np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
-        if rows.size:
-            progress(settings, f"{name}: the coupling rows of cylinders {[int(r) + 1 for r in rows]} re-estimated "
-                               "beside its own law, and refitted in them")
-            out[name] = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
-                                              settings.iterations, HELD_ALWAYS)
+        if not rows.size:
+            continue
+        own_fit = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
+                                        settings.iterations, HELD_ALWAYS)
+        cylinders = [int(r) + 1 for r in rows]
+        if np.mean(own_fit.result.rms[rows] ** 2) > np.mean(fits[name].rms[rows] ** 2):
+            progress(settings, f"{name}: coupling rows of its own for cylinders {cylinders} fit worse than the "
+                               "estimate's: kept in the estimate's")
+            continue
+        progress(settings, f"{name}: the coupling rows of cylinders {cylinders} re-estimated beside its own law, and "
+                           "refitted in them")
+        out[name] = own_fit
     return out
 
 
