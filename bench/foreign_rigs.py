@@ -39,9 +39,19 @@ SHOWN_FACTOR = 2.0
 ALL = ("none", "friction", "deadband", "valve_dynamics", "delay", "compressibility", "saturation", "backlash", "load_bias")
 
 
-def quiet_platformd(args: list[str]) -> int:
-    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+def quiet_platformd(args: list[str], said: io.StringIO | None = None) -> int:
+    with contextlib.redirect_stderr(said or io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
         return platformd(args)
+
+
+def refused_case(convention: int, coupled: bool, effect: str, legs, shown, footprint, ident: dict, seconds: float,
+                 why: str) -> dict:
+    """A case whose logs diagnose refused (exit 2, e.g. a rig that ran to its end stops): scored as a miss."""
+    return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": "refused",
+            "expected": effect if shown else "none", "expected_legs": shown, "footprint_um": footprint, "cylinders": [],
+            "shrink_pct": 0.0, "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": None,
+            "coupling": None, "runner_up": None, "ident_err": None, "seconds": seconds, "candidates": {},
+            "refused": why}
 
 
 def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
@@ -56,10 +66,14 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
             fr.write_csv(tmp / f"{name}.csv", run)
         assert quiet_platformd(["identify", "--from-log", str(tmp / "ident.csv"), "--out", str(tmp / "ident")]) == 0
         ident = json.loads((tmp / "ident" / "identification.json").read_text())
-        started = time.perf_counter()
-        assert quiet_platformd(["diagnose", "--ident", str(tmp / "ident.csv"), "--real", str(tmp / "real.csv"),
-                                "--holdout", str(tmp / "hold.csv"), "--out", str(tmp / "diag"), "--quiet"]) == 0
+        started, said = time.perf_counter(), io.StringIO()
+        code = quiet_platformd(["diagnose", "--ident", str(tmp / "ident.csv"), "--real", str(tmp / "real.csv"),
+                                "--holdout", str(tmp / "hold.csv"), "--out", str(tmp / "diag"), "--quiet"], said)
         seconds = time.perf_counter() - started
+        if code == 2:
+            return refused_case(convention, coupled, effect, legs, shown, footprint, ident, seconds,
+                                said.getvalue().strip().splitlines()[-1])
+        assert code == 0, said.getvalue()
         diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
         scores = json.loads((tmp / "diag" / "diagnosis_details.json").read_text())["scores"]
     return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
@@ -148,7 +162,8 @@ def figures(cases: list[dict]) -> dict:
             "effect_pct_as_drawn": 100 * sum(c["found"] == c["hidden"] for c in drawn) / max(1, len(drawn)),
             "cylinders_pct_as_drawn": 100 * sum(sorted(c["cylinders"]) == c["legs"] for c in drawn) / max(1, len(drawn)),
             "ident_worst_err_pct": {k: max(e[k] for e in errors) for k in ("wn", "zeta")} if errors else None,
-            "median_diagnosis_s": float(np.median([c["seconds"] for c in cases]))}
+            "median_diagnosis_s": float(np.median([c["seconds"] for c in cases])),
+            "refused": sum(c["found"] == "refused" for c in cases)}
 
 
 def main() -> int:
@@ -190,9 +205,10 @@ def run_plan(effects: list[str], seeds: list[int], coupling: str = "both", conve
         unseen = [leg for leg in case["legs"] if leg not in case["expected_legs"]]
         print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
               f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
-              f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling']:.2f} {'ok' if ok else 'MISS'} "
+              f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling'] if case['coupling'] is None else round(case['coupling'], 2)} {'ok' if ok else 'MISS'} "
               f"({case['seconds']:.1f} s)" + (f"; timing near tie: {case['runner_up']['note']}" if case["runner_up"] else "")
-              + (f"; not shown by the logs on legs {unseen} (footprint {case['footprint_um']} um)" if unseen else ""),
+              + (f"; not shown by the logs on legs {unseen} (footprint {case['footprint_um']} um)" if unseen else "")
+              + (f"; {case['refused']}" if case.get("refused") else ""),
               file=sys.stderr, flush=True)
     return cases
 

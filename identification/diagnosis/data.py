@@ -122,3 +122,39 @@ def check_usable(arrays: LogArrays) -> None:
             raise DiagnosisInputError(f"{arrays.name}: {label}_{arrays.cylinders[c]} is not a number at row {k}")
     if arrays.command_delay_ticks < 0 or arrays.command_delay_ticks > 10:
         raise DiagnosisInputError(f"{arrays.name}: command_delay_ticks = {arrays.command_delay_ticks} is outside 0..10")
+    held = held_at_range_end(arrays.pos, arrays.ref, arrays.rate_hz)
+    if np.max(held) > HELD_AT_END_MAX_SHARE:
+        legs = [arrays.cylinders[c] for c in np.flatnonzero(held > HELD_AT_END_MAX_SHARE)]
+        raise DiagnosisInputError(
+            f"{arrays.name}: cylinder(s) {legs} sit still at the end of their reading's range for "
+            f"{100 * np.max(held):.0f} % of the log (stretches of {HELD_AT_END_S:g} s and more): a rod on its end stop or "
+            "a sensor at full scale is outside the model (the rig ran away or hit its stroke); give logs of runs "
+            "that stay inside the stroke")
+
+
+HELD_AT_END_S = 0.5  # a reading held this long at its log's extreme is a rod on an end stop or a sensor at full scale
+HELD_AT_END_MAX_SHARE = 0.1  # more of a log than this held so on a leg: refused (friction's stops at an extreme: < 1 %)
+HELD_AT_END_TOLERANCE = 5e-4  # of the reading's range: the extreme within it (a quantised sensor sits on one code)
+HELD_AWAY_M = 0.005  # and the reference this far away at least (a quarter of the range where that is more): the loop
+# asks for the leg elsewhere (an idle leg, or one held at its reference, sits at its extreme with no error)
+
+
+def held_at_range_end(pos: np.ndarray, ref: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Per leg (C, N positions and references), the share of ticks its reading sits at the log's lowest or highest
+    value, away from its reference, in stretches of HELD_AT_END_S at least."""
+    span = np.ptp(pos, axis=1, keepdims=True)
+    tolerance = HELD_AT_END_TOLERANCE * span
+    at_end = (pos <= pos.min(axis=1, keepdims=True) + tolerance) | (pos >= pos.max(axis=1, keepdims=True) - tolerance)
+    at_end &= np.abs(ref - pos) > np.maximum(HELD_AWAY_M, 0.25 * span)
+    return np.array([long_runs(leg, max(2, int(round(HELD_AT_END_S * rate_hz)))).mean() for leg in at_end])
+
+
+def long_runs(flags: np.ndarray, min_length: int) -> np.ndarray:
+    """The True ticks of `flags` (N,) in runs of min_length or more."""
+    edges = np.diff(np.r_[0, flags.astype(np.int8), 0])
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    out = np.zeros(flags.size, bool)
+    for start, end in zip(starts, ends):
+        if end - start >= min_length:
+            out[start:end] = True
+    return out

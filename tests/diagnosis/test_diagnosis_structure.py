@@ -229,3 +229,27 @@ def test_sensor_play_on_one_leg_of_a_platform_is_named_with_its_rods_rebuilt(tmp
     notes = json.loads((tmp_path / "out" / "diagnosis_details.json").read_text())["notes"]
     assert any(note.startswith("backlash is fitted with the rods of cylinders [3") for note in notes)
     assert "The backlash candidate was fitted with the rods of cylinders [3" in (tmp_path / "out" / "report.html").read_text()
+
+
+def test_a_log_whose_legs_sit_on_the_end_of_their_range_is_refused_by_name(tmp_path, capsys):
+    """A platform that ran away (bench case 5033: two valves limited to 0.3 V, the other legs threw the rods to the
+    ends of their stroke, the LVDTs at full scale for 90 % of the run) is outside the model: the diagnosis named
+    compressibility on four legs. Such a log is refused, naming it and the legs; an idle leg at its reference, which
+    also sits at its own extreme, is not."""
+    rig = fr.StandIn(convention=0, seed=21)
+    ident = rig.run(fr.periodic_test_signal(periods=3, seed=3))
+    real = rig.run(fr.motion_run(20, seed=4))
+    runaway = {**real, "pos": real["pos"].copy()}
+    runaway["pos"][500:1500, 1] = fr.STROKE_M  # leg 2 on its end stop for half the run, its reference about mid-stroke
+    idle = {**real, "ref": real["ref"].copy(), "pos": real["pos"].copy()}
+    idle["ref"][:, 4] = idle["pos"][:, 4] = fr.MID_M  # leg 5 held still at its reference
+    for name, run in (("ident", ident), ("runaway", runaway), ("idle", idle)):
+        fr.write_csv(tmp_path / f"{name}.csv", run)
+    args = ["diagnose", "--ident", str(tmp_path / "ident.csv"), "--out", str(tmp_path / "out"), "--quiet", "--real"]
+    assert main(args + [str(tmp_path / "runaway.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "runaway.csv: cylinder(s) [2] sit still at the end of their reading's range for 50 %" in err
+    assert "Traceback" not in err and not (tmp_path / "out").exists()
+    from identification.diagnosis.data import check_usable, read_arrays
+
+    check_usable(read_arrays(tmp_path / "idle.csv"))  # an idle leg is no runaway
