@@ -1,9 +1,10 @@
 """Compiled window simulation: model.simulate's loop for the nominal step and the forms written out here.
 
 The same arithmetic as the numpy loop and the forms' own methods, in the same order and without fast-math, one
-cylinder-window at a time, except that the rod's exact step multiplies by a cylinder's 1/b where the numpy loop
-divides by b (the results agree to a few 1e-16 m; the divisions were a quarter of a nominal simulation's time): numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
-array operations per substep, 2 substeps per tick, a few hundred simulations per fit). A form whose loop points
+cylinder-window at a time: numpy's per-call overhead on (C, M) arrays was most of a diagnosis's time (about 20
+array operations per substep, 2 substeps per tick, a few hundred simulations per fit). One difference: the rod's
+exact step multiplies by a cylinder's 1/b where the numpy loop divides by b (the results agree to a few 1e-16 m;
+the divisions were a quarter of a nominal simulation's time). A form whose loop points
 are not written here runs in numpy (forms.base.Form.loop_form returns None). The nominal step (every form but
 friction's and the oil lag's) has a kernel of its own, linear_windows, that runs a cylinder's windows side by side.
 """
