@@ -40,6 +40,10 @@ HELD_ALWAYS = (COUPLING_COLUMN,)
 # noise floors does not fit the rig: a gap it hides is not `none` (clean stand-in platforms: 1.5-1.6x; 1.4 mm of sensor
 # play on two legs, which corrupts every leg's pull and the estimate itself: 8.8x)
 STRUCTURE_FITS_WITHIN = 4.0
+# the nominal refit on an estimated coupling leaves more than this many noise floors on the median cylinder: sensor
+# play suspected, which corrupts every leg's pull as read (coupled stand-in cases with play: 3.55x with 0.75 mm on one
+# leg, 7.5-8.9x with 1 mm and more on two; 21 cases without play: 1.53-2.07x, the highest a spool on two legs)
+PLAY_SUSPECTED_ABOVE = 3.0
 
 
 @dataclass
@@ -176,14 +180,12 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
     hold (an oil lag lags the damping too) beside coupling rows re-estimated under it (own_rows), on the cylinders
     with a gap whose mean square its first fit lowers by min_shrink at least (on the others its law is not what the
     rows stand beside); a sensor form with the coupling re-estimated from the rods it rebuilds (played_rods), where
-    the refit leaves more than STRUCTURE_FITS_WITHIN times the noise floor on the median cylinder."""
+    the refit leaves more than PLAY_SUSPECTED_ABOVE times the noise floor on the median cylinder."""
     if not coupling.estimated:
         return {}
     gappy = refit.rms > settings.gap_factor * floor
     out = {}
-    # sensor play on a platform leaves every leg's pull wrong (bench cases 4007, 4016: 7.5-8.9x the noise floor on the
-    # median cylinder; the other coupled cases 1.6x)
-    broken = float(np.median(refit.rms / floor)) > STRUCTURE_FITS_WITHIN
+    broken = float(np.median(refit.rms / floor)) > PLAY_SUSPECTED_ABOVE
     for name in (name for name in fits if broken and has_rods(FORMS[name])):
         rebuilt = refit_with_rebuilt_rods(fits[name], fit_logs, held_logs, plan, refit, gappy, settings.iterations,
                                           HELD_ALWAYS)
