@@ -44,16 +44,6 @@ def quiet_platformd(args: list[str], said: io.StringIO | None = None) -> int:
         return platformd(args)
 
 
-def refused_case(convention: int, coupled: bool, effect: str, legs, shown, footprint, ident: dict, seconds: float,
-                 why: str) -> dict:
-    """A case whose logs diagnose refused (exit 2, e.g. a rig that ran to its end stops): scored as a miss."""
-    return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": "refused",
-            "expected": effect if shown else "none", "expected_legs": shown, "footprint_um": footprint, "cylinders": [],
-            "shrink_pct": 0.0, "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": None,
-            "coupling": None, "runner_up": None, "ident_err": None, "seconds": seconds, "candidates": {},
-            "refused": why}
-
-
 def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     effects, legs = fr.hidden_effect(effect, rng)
@@ -70,19 +60,20 @@ def run_case(convention: int, coupled: bool, effect: str, seed: int) -> dict:
         code = quiet_platformd(["diagnose", "--ident", str(tmp / "ident.csv"), "--real", str(tmp / "real.csv"),
                                 "--holdout", str(tmp / "hold.csv"), "--out", str(tmp / "diag"), "--quiet"], said)
         seconds = time.perf_counter() - started
-        if code == 2:
-            return refused_case(convention, coupled, effect, legs, shown, footprint, ident, seconds,
-                                said.getvalue().strip().splitlines()[-1])
+        case = {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs,
+                "expected": effect if shown else "none", "expected_legs": shown, "footprint_um": footprint,
+                "ident_delay": ident["timing"]["command_delay_ticks"], "seconds": seconds,
+                "ident_err": ident_error(ident) if not coupled and effect == "none" else None}
+        if code == 2:  # refused (e.g. a rig that ran to its end stops): scored as a miss
+            return {**case, "found": "refused", "cylinders": [], "shrink_pct": 0.0, "diag_delay": None,
+                    "coupling": None, "runner_up": None, "candidates": {},
+                    "refused": said.getvalue().strip().splitlines()[-1]}
         assert code == 0, said.getvalue()
         diag = json.loads((tmp / "diag" / "diagnosis.json").read_text())
         scores = json.loads((tmp / "diag" / "diagnosis_details.json").read_text())["scores"]
-    return {"convention": convention, "coupled": coupled, "hidden": effect, "legs": legs, "found": diag["effect"],
-            "expected": effect if shown else "none", "expected_legs": shown,
-            "footprint_um": footprint,
-            "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
-            "ident_delay": ident["timing"]["command_delay_ticks"], "diag_delay": diag["timing"]["command_delay_ticks"],
-            "coupling": diag["coupling"]["scale"], "runner_up": diag.get("runner_up_structure"), "ident_err": ident_error(ident) if not coupled and effect == "none" else None,
-            "seconds": seconds, "candidates": candidate_rows(diag, scores)}
+    return {**case, "found": diag["effect"], "cylinders": diag["location"]["cylinders"], "shrink_pct": diag["shrink_pct"],
+            "diag_delay": diag["timing"]["command_delay_ticks"], "coupling": diag["coupling"]["scale"],
+            "runner_up": diag.get("runner_up_structure"), "candidates": candidate_rows(diag, scores)}
 
 
 def candidate_rows(diag: dict, scores: dict) -> dict:
@@ -203,9 +194,10 @@ def run_plan(effects: list[str], seeds: list[int], coupling: str = "both", conve
         cases.append(case)
         ok = case["found"] == case["expected"] and sorted(case["cylinders"]) == case["expected_legs"]
         unseen = [leg for leg in case["legs"] if leg not in case["expected_legs"]]
+        coupling = "-" if case["coupling"] is None else f"{case['coupling']:.2f}"
         print(f"[{i + 1}/{len(plan)}] convention {conv} {'coupled' if coupled else 'independent':<11} {effect:<16} on "
               f"{case['legs']} -> {case['found']:<16} on {case['cylinders']} shrink {case['shrink_pct']:6.1f}% delay "
-              f"{case['ident_delay']}/{case['diag_delay']} coupling {case['coupling'] if case['coupling'] is None else round(case['coupling'], 2)} {'ok' if ok else 'MISS'} "
+              f"{case['ident_delay']}/{case['diag_delay']} coupling {coupling} {'ok' if ok else 'MISS'} "
               f"({case['seconds']:.1f} s)" + (f"; timing near tie: {case['runner_up']['note']}" if case["runner_up"] else "")
               + (f"; not shown by the logs on legs {unseen} (footprint {case['footprint_um']} um)" if unseen else "")
               + (f"; {case['refused']}" if case.get("refused") else ""),

@@ -155,7 +155,7 @@ def linear_windows(u_eff, u_parts, ae, ar, be, br, decay_e, decay_r, null0, null
                         ue = u_parts[part, c, m, h]
                     expanding, drive = _drive(ue, a_e, a_r, bias, x, v, null0[c], null_slope[c], spool_rule,
                                               direction_speed, mid_stroke)
-                    if expanding:
+                    if expanding:  # two calls, not one on selected values: 0.66x the old step's time against 0.74x
                         v, x = _reciprocal_step(x, v, drive, inv_b_e, d_e, relax_e, ds)
                     else:
                         v, x = _reciprocal_step(x, v, drive, inv_b_r, d_r, relax_r, ds)
