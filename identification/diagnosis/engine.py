@@ -10,7 +10,7 @@ import structlog
 
 from identification.diagnosis.data import LogArrays
 from identification.diagnosis import locate
-from identification.diagnosis.own_rows import OwnRowsFit, has_own_law, refit_beside_own_rows
+from identification.diagnosis.own_rows import OwnRowsFit, has_own_law, keep_better_rows, refit_beside_own_rows
 from identification.diagnosis.played_rods import has_rods, refit_with_rebuilt_rods
 from identification.diagnosis.coupling import Coupling
 from identification.diagnosis.fit import FitResult, fit, refine
@@ -193,19 +193,26 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
             progress(settings, f"{name}: the rods of cylinders {rebuilt.cylinders} rebuilt from their readings, the "
                                "coupling re-estimated from them, and refitted in it")
             out[name] = rebuilt
-    for name in (name for name in fits if has_own_law(FORMS[name])):
-        rows = np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
-        if not rows.size:
+    rows_of = {name: np.flatnonzero(gappy & (fits[name].rms**2 <= (1 - settings.min_shrink) * refit.rms**2))
+               for name in fits if has_own_law(FORMS[name])}
+
+    def own_rows_job(name: str) -> tuple[list[int], OwnRowsFit | None]:
+        tried = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows_of[name], refit.theta,
+                                      settings.iterations, HELD_ALWAYS)
+        return tried.cylinders, keep_better_rows(tried, fits[name], coupling, fit_logs, held_logs, plan)
+
+    # in line: side by side (map_fits) the forked workers' results, windows included, came back slower than the
+    # fits themselves (case 5021 warm: 25.0 s against 19.1 s)
+    done = {name: own_rows_job(name) for name, rows in rows_of.items() if rows.size}
+    for name, (tried_cylinders, own_fit) in done.items():
+        worse = sorted(set(tried_cylinders) - set(own_fit.cylinders if own_fit else []))
+        if worse:
+            progress(settings, f"{name}: coupling rows of its own for cylinders {worse} fit worse than the "
+                               "estimate's: kept in the estimate's there")
+        if own_fit is None:
             continue
-        own_fit = refit_beside_own_rows(fits[name], fit_logs, held_logs, coupling, plan, rows, refit.theta,
-                                        settings.iterations, HELD_ALWAYS)
-        cylinders = [int(r) + 1 for r in rows]
-        if np.mean(own_fit.result.rms[rows] ** 2) > np.mean(fits[name].rms[rows] ** 2):
-            progress(settings, f"{name}: coupling rows of its own for cylinders {cylinders} fit worse than the "
-                               "estimate's: kept in the estimate's")
-            continue
-        progress(settings, f"{name}: the coupling rows of cylinders {cylinders} re-estimated beside its own law, and "
-                           "refitted in them")
+        progress(settings, f"{name}: the coupling rows of cylinders {own_fit.cylinders} re-estimated beside its own "
+                           "law, and refitted in them")
         out[name] = own_fit
     return out
 
@@ -379,15 +386,14 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     order = sorted(scores, key=scores.get, reverse=True)
     order = parsimonious_first(order, scores)
     best = order[0]
-    share = np.where(gappy, closed_share(diag, best), 0.0)
-    # a cylinder disturbed only through the platform keeps most of its gap, and what the effect removes there is
-    # small next to what it removes on the cylinder carrying it (a sensor effect corrupts the neighbours' pull)
-    removed = share * np.maximum(diag.fit_gap**2 - diag.floor**2, 0.0)
-    located = (gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
-               & (removed >= MIN_REMOVED_SHARE * removed.max()))
-    rebuilt = diag.own_rows[best].rebuilt if best in diag.own_rows else None
-    if rebuilt is not None:  # rebuilt rods fix every leg's pull: the effect is on the legs whose rods were rebuilt
-        located = gappy & rebuilt & (share >= settings.min_shrink)
+    located = located_cylinders(diag, best, gappy, settings)
+    if gappy.any() and located.any():
+        runner_up, note = held_out_breaks_near_tie(diag, order, scores, located)
+        chosen = located_cylinders(diag, runner_up, gappy, settings) if runner_up else located
+        if runner_up and chosen.any():  # (a runner-up that locates nothing leaves the best standing)
+            order = [runner_up, *[n for n in order if n != runner_up]]
+            best, located = runner_up, chosen
+            diag.notes.append(note)
     if not gappy.any():
         diag.effect, mask = "none", np.zeros_like(gappy)
     elif not located.any():
@@ -408,6 +414,53 @@ def decide(diag: Diagnosis, settings: Settings) -> None:
     diag.located_mask = mask
     diag.cylinders = [int(c) for c in np.array(diag.cylinder_ids)[mask]]
     diag.ranking = ranking(diag, order, scores, mask if mask.any() else np.ones_like(mask))
+
+
+def located_cylinders(diag: Diagnosis, name: str, gappy: np.ndarray, settings: Settings) -> np.ndarray:
+    """The gappy cylinders whose gap the candidate closes (min_shrink, and a fair share of its best)."""
+    share = np.where(gappy, closed_share(diag, name), 0.0)
+    # a cylinder disturbed only through the platform keeps most of its gap, and what the effect removes there is
+    # small next to what it removes on the cylinder carrying it (a sensor effect corrupts the neighbours' pull)
+    removed = share * np.maximum(diag.fit_gap**2 - diag.floor**2, 0.0)
+    located = (gappy & (share >= max(settings.min_shrink, 0.35 * share.max()))
+               & (removed >= MIN_REMOVED_SHARE * removed.max()))
+    rebuilt = diag.own_rows[name].rebuilt if name in diag.own_rows else None
+    if rebuilt is not None:  # rebuilt rods fix every leg's pull: the effect is on the legs whose rods were rebuilt
+        located = gappy & rebuilt & (share >= settings.min_shrink)
+    return located
+
+
+# a runner-up scoring within this share of the best on the fit data, whose held-out gap on the best's cylinders is
+# smaller by HELD_OUT_CLEARLY, is taken instead: the fit data cannot break that tie and the held-out run can. An oil
+# lag on one leg of a platform, each lag beside coupling rows of its own: the delay 1-3 % ahead on the fit data
+# (its identification record moves the legs in heave, where the lags look alike), the oil lag's held-out gap
+# 26-30 % smaller (bench case 5023, the short-log test). On the other 46 cases of the benches of seeds 3 (independent)
+# and 4, 5 (coupled) no runner-up within 5-10 % of the best score was 10-20 % better held out (a spool and a delay
+# differ by 1-6 % there); with a band of 20 % and 10 % better, a spool on one leg would have gone to the delay
+HELD_OUT_TIE_BAND = 0.05
+HELD_OUT_CLEARLY = 0.15
+
+
+def held_out_breaks_near_tie(diag: Diagnosis, order: list[str], scores: dict,
+                             mask: np.ndarray) -> tuple[str | None, str]:
+    """A close runner-up the held-out data clearly prefer to the best (HELD_OUT_TIE_BAND), and the note saying so;
+    (None, "") where there is none."""
+    best = order[0]
+    if scores[best] <= 0:
+        return None, ""
+
+    def held(name: str) -> float:
+        return float(np.sqrt(np.mean(diag.holdout[name][mask] ** 2)))
+
+    close = [n for n in order[1:] if scores[n] >= (1 - HELD_OUT_TIE_BAND) * scores[best]
+             and held(n) < (1 - HELD_OUT_CLEARLY) * held(best)]
+    if not close:
+        return None, ""
+    chosen = min(close, key=held)
+    return chosen, (f"{best} and {chosen} fit the fit logs within {100 * (1 - scores[chosen] / scores[best]):.1f} % of "
+                    f"each other, and {chosen} leaves {1e6 * held(chosen):.0f} um on the held-out data against "
+                    f"{1e6 * held(best):.0f} um: {chosen} taken (the held-out data broke a tie the fit data could not, "
+                    "so its held-out shrink is not independent of the choice)")
 
 
 def worsens_holdout(diag: Diagnosis, effect: str, mask: np.ndarray) -> bool:

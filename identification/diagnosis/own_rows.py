@@ -120,6 +120,39 @@ def refit_beside_own_rows(result: FitResult, logs: list[LogArrays], held_logs: l
                       [int(r) + 1 for r in rows])
 
 
+def keep_better_rows(own_fit: OwnRowsFit, first: FitResult, estimate: Coupling, logs: list[LogArrays],
+                     held_logs: list[LogArrays], plan: tuple[int, int, int, str]) -> OwnRowsFit | None:
+    """The candidate's own rows kept on the legs where its fit beside them is better than its first fit in the
+    estimate's rows, the estimate's row and that first fit back on the others (a leg's windows see its own row
+    only); None where no leg's is better.
+
+    Kept or dropped as a whole, an oil lag's own rows on two legs of a platform (the one with the lag and a clean
+    one) made the clean leg's fit 156 -> 168 um and the lagged one's 300 -> 246 um, and that lost its score on the
+    clean leg to a delay beside rows of its own on the lagged leg alone."""
+    rows = np.array(own_fit.cylinders) - 1
+    better = own_fit.result.rms[rows] < first.rms[rows]
+    if better.all() or not better.any():
+        return own_fit if better.all() else None
+    back = rows[~better]
+    coupling = own_fit.coupling
+    parts = {}
+    for name in ("rho", "gravity", "velocity", "pose_inertia"):
+        part = getattr(coupling, name)
+        if part is not None:
+            part = part.copy()
+            part[back] = getattr(estimate, name)[back]
+        parts[name] = part
+    coupling = replace(coupling, **parts, heave_factor=1.0 + parts["rho"].sum(axis=1))
+    theta = own_fit.result.theta.copy()
+    theta[back] = first.theta[back]
+    horizon, fit_stride, held_stride, rule = plan
+    windows = cut(logs, horizon, fit_stride, coupling, rule)
+    r = residuals(windows, theta, first.candidate)
+    result = FitResult(first.candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
+    return OwnRowsFit(result, coupling, windows, cut(held_logs, horizon, held_stride, coupling, rule),
+                      [int(leg) + 1 for leg in rows[better]])
+
+
 def refit_rows(windows: WindowSet, theta: np.ndarray, candidate, start: np.ndarray, iterations: int,
                held: tuple[int, ...]) -> np.ndarray:
     """The candidate refitted on the rows' windows, per leg the better of two starts: its grid on the nominal it

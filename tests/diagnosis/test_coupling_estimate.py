@@ -118,3 +118,57 @@ def test_a_valve_law_on_one_leg_gets_its_row_back_beside_its_own_law(effect, par
     before, after = np.abs(plain.rho[1] - truth).max(), np.abs(own.rho[1] - truth).max()
     assert before > 0.05  # measured 0.071 (dead-band), 0.112 (saturation)
     assert after < 0.3 * before and after < 0.02  # measured 0.010, 0.004
+
+
+@pytest.mark.parametrize("effect, params, field, value", [
+    ("delay", [0.02], "transport_delay_s", 0.02),
+    ("valve_dynamics", [50.0, 0.75], "spool_wn_rad_s", 50.0),
+])
+def test_a_lag_on_one_leg_gets_rows_of_its_own_at_its_lag(effect, params, field, value):
+    """A delay or a spool on leg 2 of a platform: beside the form's own law at the stand-in's values (own_rows: the
+    command the valve sees, delayed or through the spool), the leg's row is the stand-in's own kinematics', as close
+    as the estimate's with the command's past, and the other rows are left as they were."""
+    from identification.diagnosis.model import FORMS
+    from identification.diagnosis.own_rows import rows_beside
+
+    values = np.zeros(6)
+    values[1] = value
+    rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(**{field: values}))
+    logs, plain = estimated_with_own_effects(rig)
+    own = rows_beside(logs, plain, FORMS[effect], np.array([params]), np.array([1]))
+    truth = fr.leg_space_rho(rig.platform)[1]
+    assert np.abs(own.rho[1] - truth).max() < 0.03
+    assert np.array_equal(np.delete(own.rho, 1, axis=0), np.delete(plain.rho, 1, axis=0))
+
+
+def test_own_rows_are_kept_only_on_the_legs_they_fit_better():
+    """Rows of a candidate's own on two legs, one fitting better than its first fit and one worse: the better leg
+    keeps its own row and refit, the other gets the estimate's row and the first fit back (a leg's windows see its
+    own row only), and the fit there is the first fit's again."""
+    from identification.diagnosis.fit import FitResult, residuals
+    from identification.diagnosis.model import CANDIDATES, FORMS, N_NOM
+    from identification.diagnosis.own_rows import OwnRowsFit, cut, keep_better_rows, rows_beside
+    from identification.diagnosis.engine import default_start, leg_local
+
+    rig = fr.StandIn(convention=1, coupled=True, seed=8, effects=fr.Effects(force_lag_s=np.array([0, 0.02, 0, 0, 0, 0])))
+    logs, plain = estimated_with_own_effects(rig)
+    plan = (40, 20, 20, "motion")
+    candidate = CANDIDATES["compressibility"]
+    theta = np.c_[leg_local(default_start(6)[:, :4], plain)[:, :N_NOM], np.tile([0.01, 1.0], (6, 1))]
+    first_windows = cut(logs, *plan[:2], plain, plan[3])
+    r = residuals(first_windows, theta, candidate)
+    first = FitResult(candidate, theta, np.sqrt(np.mean(r**2, axis=1)), r.shape[1])
+    own_coupling = rows_beside(logs, plain, FORMS["compressibility"], np.array([[0.02, 1.0], [0.02, 1.0]]), np.array([1, 4]))
+    own_theta = theta.copy()
+    own_theta[[1, 4], N_NOM] = 0.02
+    own_windows = cut(logs, *plan[:2], own_coupling, plan[3])
+    rms = first.rms.copy()
+    rms[1], rms[4] = 0.5 * first.rms[1], 2.0 * first.rms[4]  # leg 2 better beside its own row, leg 5 worse
+    tried = OwnRowsFit(FitResult(candidate, own_theta, rms, r.shape[1]), own_coupling, own_windows,
+                       cut(logs, plan[0], plan[2], own_coupling, plan[3]), [2, 5])
+    kept = keep_better_rows(tried, first, plain, logs, logs, plan)
+    assert kept.cylinders == [2]
+    assert np.array_equal(kept.coupling.rho[4], plain.rho[4]) and np.array_equal(kept.coupling.rho[1], own_coupling.rho[1])
+    assert np.array_equal(kept.result.theta[4], theta[4]) and kept.result.theta[1, N_NOM] == 0.02
+    assert kept.result.rms[4] == pytest.approx(first.rms[4], rel=1e-9)
+    assert keep_better_rows(tried, FitResult(candidate, theta, np.zeros(6), 1), plain, logs, logs, plan) is None

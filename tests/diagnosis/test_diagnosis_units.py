@@ -115,6 +115,41 @@ def test_an_effect_that_worsens_the_held_out_gap_is_never_the_answer(monkeypatch
     assert worse.effect == "none" and worse.cylinders == [] and "held-out gap worse" in worse.notes[-1]
 
 
+def test_a_close_runner_up_the_held_out_data_clearly_prefer_is_taken(monkeypatch):
+    """Two candidates fitting the fit logs within a few % of each other (an oil lag and a delay on one leg of a
+    platform): the one whose held-out gap is clearly smaller is the verdict, and a note says the held-out data chose;
+    a runner-up only a little better held out, or further behind on the fit data, leaves the best standing."""
+    from types import SimpleNamespace
+
+    from identification.diagnosis import engine
+    from identification.diagnosis.model import CANDIDATES
+
+    monkeypatch.setattr(engine, "per_cylinder_gaps", lambda diag: [])
+    n = 6
+    floor = np.full(n, 1e-4)
+    fit_gap = np.r_[5e-4, np.full(n - 1, 1e-4)]
+
+    def diag_with(compressibility_fit, compressibility_held):
+        fits = {name: SimpleNamespace(rms=fit_gap.copy(), n_points=1000, candidate=c, theta=np.zeros((n, 12)))
+                for name, c in CANDIDATES.items()}
+        fits["delay"].rms = np.r_[2.0e-4, np.full(n - 1, 1e-4)]
+        fits["compressibility"].rms = np.r_[compressibility_fit, np.full(n - 1, 1e-4)]
+        holdout = {name: np.full(n, 6e-4) for name in CANDIDATES} | {"nominal": np.full(n, 6e-4), "refit": np.full(n, 6e-4)}
+        holdout["delay"] = np.r_[3.2e-4, np.full(n - 1, 1e-4)]
+        holdout["compressibility"] = np.r_[compressibility_held, np.full(n - 1, 1e-4)]
+        diag = SimpleNamespace(fit_gap=fit_gap, floor=floor, fits=fits, holdout=holdout, floor_holdout=floor,
+                               cylinder_ids=(1, 2, 3, 4, 5, 6), notes=[], refit=SimpleNamespace(rms=fit_gap.copy()),
+                               structure_ratio=0.0, noise_floor=None, own_rows={})
+        engine.decide(diag, engine.Settings())
+        return diag
+
+    clearly = diag_with(2.02e-4, 2.3e-4)  # 1 % behind on the fit data, 28 % smaller held out
+    assert clearly.effect == "compressibility" and clearly.cylinders == [1]
+    assert clearly.ranking[0]["effect"] == "compressibility" and "held-out data broke a tie" in clearly.notes[-1]
+    assert diag_with(2.02e-4, 3.0e-4).effect == "delay"  # 6 % smaller held out: not clearly
+    assert diag_with(2.6e-4, 2.3e-4).effect == "delay"  # far behind on the fit data
+
+
 def test_the_compiled_window_loop_matches_the_numpy_one_for_every_form(monkeypatch):
     from identification.diagnosis import model
 

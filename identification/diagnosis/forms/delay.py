@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from identification.diagnosis.forms.base import Form
+from identification.diagnosis.forms.base import Form, command_law_columns
 
 
 def delayed(u: np.ndarray, delay_ticks: np.ndarray, segment_start: np.ndarray) -> np.ndarray:
@@ -37,6 +37,13 @@ class Delay(Form):
         """The delayed staircase steps inside a tick: its average over each substep."""
         return [delayed_average(ws.u_applied, params[:, 0] / ws.dt, s / substeps, (s + 1) / substeps,
                                 ws.segment_start)[:, ws.index] for s in range(substeps)]
+
+    def own_law_columns(self, series, params):
+        """The leg's law for its own coupling rows (own_rows): the command the valve sees is the delayed one. The
+        estimate's four lagged command columns hold a delay about as well as a spool, so in its rows the two tied
+        (command_law_columns of the delayed command)."""
+        u = series.u[None, :]
+        return command_law_columns(series, delayed(u, params[:1] / series.dt, np.zeros(u.shape[1], int))[0])
 
     def lag_s(self, params):
         return params[:, 0]

@@ -5,7 +5,7 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.signal import lfilter, lfilter_zi, ss2tf
 
-from identification.diagnosis.forms.base import Form
+from identification.diagnosis.forms.base import Form, command_law_columns
 
 
 def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_start: np.ndarray) -> np.ndarray:
@@ -28,6 +28,12 @@ def spool(u: np.ndarray, wn: np.ndarray, zeta: np.ndarray, dt: float, segment_st
 class ValveDynamics(Form):
     def command(self, ws, params, u):
         return spool(u, params[:, 0], params[:, 1], ws.dt, ws.segment_start)
+
+    def own_law_columns(self, series, params):
+        """The leg's law for its own coupling rows (own_rows): the command the valve sees is the spool's
+        (command_law_columns of the spool's output; see Delay.own_law_columns)."""
+        u = series.u[None, :]
+        return command_law_columns(series, spool(u, params[:1], params[1:2], series.dt, np.zeros(u.shape[1], int))[0])
 
     def lag_s(self, params):
         return 2 * params[:, 1] / params[:, 0]  # the phase lag 2 zeta / wn of the spool well below wn
