@@ -179,8 +179,9 @@ def own_row_fits(fits: dict[str, FitResult], fit_logs, held_logs, coupling: Coup
     """The candidates an estimated coupling cannot hold, each with a coupling of its own: a law the estimate cannot
     hold (an oil lag lags the damping too) beside coupling rows re-estimated under it (own_rows), on the cylinders
     with a gap whose mean square its first fit lowers by min_shrink at least (on the others its law is not what the
-    rows stand beside); a sensor form with the coupling re-estimated from the rods it rebuilds (played_rods), where
-    the refit leaves more than PLAY_SUSPECTED_ABOVE times the noise floor on the median cylinder."""
+    rows stand beside), kept on the legs where they fit better than the first fit (own_rows.keep_better_rows); a
+    sensor form with the coupling re-estimated from the rods it rebuilds (played_rods), where the refit leaves more
+    than PLAY_SUSPECTED_ABOVE times the noise floor on the median cylinder."""
     if not coupling.estimated:
         return {}
     gappy = refit.rms > settings.gap_factor * floor
