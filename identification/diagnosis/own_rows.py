@@ -127,8 +127,9 @@ def keep_better_rows(own_fit: OwnRowsFit, first: FitResult, estimate: Coupling, 
     only); None where no leg's is better.
 
     Kept or dropped as a whole, an oil lag's own rows on two legs of a platform (the one with the lag and a clean
-    one) made the clean leg's fit 156 -> 168 um and the lagged one's 300 -> 246 um, and that lost its score on the
-    clean leg to a delay beside rows of its own on the lagged leg alone."""
+    one) made the clean leg's fit 156 -> 168 um and the lagged one's 300 -> 246 um: the clean leg kept the worse fit
+    (on that short-log case it was not among the scored legs, so the verdict there turned on the held-out tie rule,
+    engine.held_out_breaks_near_tie, not on this)."""
     rows = np.array(own_fit.cylinders) - 1
     better = own_fit.result.rms[rows] < first.rms[rows]
     if better.all() or not better.any():
